@@ -1,0 +1,1 @@
+"""The 2-DoF manipulandum: admittance and position modes, perturbations, safety."""

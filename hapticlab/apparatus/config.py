@@ -1,0 +1,95 @@
+"""Rig-file sections of the apparatus and of its safety supervisor (SI units).
+
+These pydantic models are the ``apparatus:`` and ``safety:`` sections of a rig
+file (``docs/rig-files.md``). Unknown fields are errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hapticlab.design import D_ADM, M_ADM
+
+Pair = tuple[float, float]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ApparatusSection(_Section):
+    """The 2-DoF manipulandum: which devices form it and its admittance (eq 25-26).
+
+    Attributes
+    ----------
+    stages : (str, str)
+        Device names of the x1 and x2 stages.
+    force_sensor : str
+        Device name of the force/torque sensor under the handle.
+    motion_capture : str or None
+        Device name of the motion-capture system (None: arm geometry typed in).
+    M_adm, D_adm : (float, float)
+        Diagonal admittance inertia (kg) and damping (N s/m), eq 26.
+    M_handle : (float, float)
+        Diagonal handle inertia above the sensor, kg (eq 25).
+    workspace : ((float, float), (float, float))
+        Allowed handle box per axis, m, apparatus frame.
+    shoulder_fallback : (float, float)
+        Shoulder position in the apparatus frame (m) used when it cannot be
+        measured.
+    """
+
+    stages: tuple[str, str] = ("stage_x1", "stage_x2")
+    force_sensor: str = "force"
+    motion_capture: str | None = "mocap"
+    M_adm: Pair = (float(M_ADM[0, 0]), float(M_ADM[1, 1]))
+    D_adm: Pair = (float(D_ADM[0, 0]), float(D_ADM[1, 1]))
+    M_handle: Pair = (0.25, 0.25)
+    workspace: tuple[Pair, Pair] = ((-0.2, 0.2), (-0.2, 0.2))
+    shoulder_fallback: Pair = (0.0, -0.45)
+
+    @model_validator(mode="after")
+    def _check(self) -> ApparatusSection:
+        if min(self.M_adm) <= 0 or min(self.D_adm) < 0 or min(self.M_handle) < 0:
+            raise ValueError("M_adm must be > 0, D_adm and M_handle >= 0")
+        for lo, hi in self.workspace:
+            if not lo < hi:
+                raise ValueError(f"workspace limits {lo}, {hi} must satisfy min < max")
+        if self.stages[0] == self.stages[1]:
+            raise ValueError("the two stages must be different devices")
+        return self
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``M_adm``, ``D_adm``, ``M_handle`` as (2, 2) diagonal arrays."""
+        return np.diag(self.M_adm), np.diag(self.D_adm), np.diag(self.M_handle)
+
+
+class SafetySection(_Section):
+    """Limits of the safety supervisor (always on).
+
+    Attributes
+    ----------
+    speed_limit : float
+        Handle speed limit while the apparatus moves by itself (position
+        mode), m/s: 0.25 m/s, the collaborative-robot speed limit.
+    admittance_speed_limit : float
+        Handle speed limit while the participant drives the handle
+        (admittance mode), m/s. A 2 s reach peaks near 0.23 m/s and a 40 N
+        perturbation adds about 0.1 m/s, so this is a runaway guard (see
+        docs/decisions.md).
+    force_limit : float
+        Limit of the horizontal force on the sensor, N.
+    stale_after_s : float
+        Watchdog: a sensor or stage whose readings do not change for this
+        long trips the supervisor, s.
+    hold_s : float
+        After a trip the stages hold their position this long, then are
+        disabled, s.
+    """
+
+    speed_limit: float = Field(0.25, gt=0)
+    admittance_speed_limit: float = Field(1.0, gt=0)
+    force_limit: float = Field(100.0, gt=0)
+    stale_after_s: float = Field(0.01, gt=0)
+    hold_s: float = Field(0.2, ge=0)

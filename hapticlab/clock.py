@@ -1,0 +1,103 @@
+"""Clocks: the one source of time for the control loop, timeouts and waits.
+
+Everything time-based in hapticlab reads a :class:`Clock`. Hardware runs on
+:class:`RealTimeClock`; simulation runs on :class:`SimulatedClock`, whose
+``sleep_until`` returns at once after moving time forward, so a simulated
+session runs as fast as the computation allows and is reproducible: the same
+commands at the same clock times give the same result.
+
+Times are in seconds from the clock's start.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol, runtime_checkable
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """A monotonic time source that can wait."""
+
+    simulated: bool
+    """True when time advances only by sleeping (no relation to wall time)."""
+
+    def now(self) -> float:
+        """Seconds since the clock started."""
+        ...
+
+    def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t`` (at once when already past)."""
+        ...
+
+    def sleep(self, duration: float) -> None:
+        """Wait ``duration`` seconds (``sleep_until(now() + duration)``)."""
+        ...
+
+
+class RealTimeClock:
+    """Wall-clock time from :func:`time.perf_counter`.
+
+    ``sleep_until`` sleeps in the OS until ``spin_s`` before the deadline and
+    then spins, which trades a little CPU for wake-up jitter of a few
+    microseconds instead of the scheduler's tens to hundreds.
+
+    Parameters
+    ----------
+    spin_s : float
+        Busy-wait margin in s (0 disables spinning).
+    """
+
+    simulated = False
+
+    def __init__(self, spin_s: float = 2e-4) -> None:
+        self._t0 = time.perf_counter()
+        self.spin_s = float(spin_s)
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def sleep_until(self, t: float) -> None:
+        remaining = t - self.now()
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
+        while self.now() < t:
+            pass
+
+    def sleep(self, duration: float) -> None:
+        self.sleep_until(self.now() + duration)
+
+
+class SimulatedClock:
+    """Simulated time: starts at ``start`` and moves only when slept on.
+
+    Parameters
+    ----------
+    start : float
+        Initial time in s.
+    """
+
+    simulated = True
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._t = float(start)
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self._t:
+            self._t = float(t)
+
+    def sleep(self, duration: float) -> None:
+        if duration > 0:
+            self._t += float(duration)
+
+
+def make_clock(kind: str) -> RealTimeClock | SimulatedClock:
+    """The clock named ``kind``: ``"realtime"`` or ``"simulated"``."""
+    if kind == "realtime":
+        return RealTimeClock()
+    if kind == "simulated":
+        return SimulatedClock()
+    raise ValueError(f"unknown clock {kind!r}; known: realtime, simulated")

@@ -1,0 +1,75 @@
+"""The methods a backend implements, one protocol per device kind.
+
+A backend is the only code that talks to hardware (or to the simulated
+world); the device classes in :mod:`hapticlab.devices.stage`,
+:mod:`~hapticlab.devices.force_sensor` and :mod:`~hapticlab.devices.motion_capture`
+add the lifecycle, the checks and the units contract on top. Backends take
+and return SI units and convert to counts or raw values themselves.
+
+Every backend also offers the lifecycle hooks ``configure() -> dict``
+(identity information such as vendor, model, serial, firmware),
+``activate()``, ``deactivate()``, ``cleanup()`` and ``reset_fault()``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from hapticlab.devices.readings import MocapFrame, StageFeedback, WrenchSample
+
+
+@runtime_checkable
+class LifecycleBackend(Protocol):
+    def configure(self) -> dict[str, str]: ...
+    def activate(self) -> None: ...
+    def deactivate(self) -> None: ...
+    def cleanup(self) -> None: ...
+    def reset_fault(self) -> None: ...
+
+
+@runtime_checkable
+class StageBackend(LifecycleBackend, Protocol):
+    """One linear servo axis."""
+
+    def enable(self) -> None:
+        """Power stage on; the drive holds its current position."""
+        ...
+
+    def disable(self) -> None:
+        """Power stage off (must work in any state, it is the safe stop)."""
+        ...
+
+    def write_setpoint(self, position_m: float, velocity_m_s: float) -> None:
+        """Cyclic synchronous position setpoint with velocity feed-forward."""
+        ...
+
+    def read(self) -> StageFeedback: ...
+
+    def home(self) -> None:
+        """Establish the position reference (blocking until done)."""
+        ...
+
+
+@runtime_checkable
+class ForceSensorBackend(LifecycleBackend, Protocol):
+    """A 6-axis force/torque sensor."""
+
+    full_scale: tuple[float, ...]
+    """Full scale of the six channels, N and N m."""
+
+    def read(self) -> WrenchSample: ...
+
+    def tare(self) -> None:
+        """Zero the sensor at the current load (bias removal)."""
+        ...
+
+
+@runtime_checkable
+class MotionCaptureBackend(LifecycleBackend, Protocol):
+    """A motion-capture system streaming labelled markers and rigid bodies."""
+
+    marker_names: tuple[str, ...]
+
+    def read(self) -> MocapFrame:
+        """The newest frame."""
+        ...
