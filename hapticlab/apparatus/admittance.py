@@ -1,0 +1,82 @@
+"""The admittance rendered by the apparatus, eq 26, discretised exactly.
+
+The controller integrates the admittance model driven by the measured
+force of the handle on the sensor and the perturbation force,
+
+    M_adm xdd_r + D_adm xd_r = f_sensor + u_pert,                     (eq 26)
+
+and the stages track the reference (x_r, xd_r). Since f_sensor = -u_ext -
+M_handle xdd (the handle's inertia sits above the sensor), a perfect
+rendering gives u_ext = u_pert - u_adm - M_handle xdd, eq 25: the hand feels
+M_adm + M_handle and D_adm.
+
+The force is held over one control period (zero-order hold); with state
+``s = [x, xd]`` the exact discrete system is ``s_k+1 = A_d s_k + B_d f_k``
+with ``A_d = expm(A T)``, ``B_d = int_0^T expm(A t) dt B`` (computed once by
+one matrix exponential of the augmented matrix), so the rendered dynamics do
+not depend on the loop rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+
+class AdmittanceModel:
+    """Exact zero-order-hold discretisation of eq 26 (SI units).
+
+    Parameters
+    ----------
+    M_adm : (2, 2) array
+        Admittance inertia, kg (positive definite).
+    D_adm : (2, 2) array
+        Admittance damping, N s/m.
+    period : float
+        Control period T in s.
+    """
+
+    def __init__(self, M_adm: np.ndarray, D_adm: np.ndarray, period: float) -> None:
+        M = np.asarray(M_adm, dtype=float)
+        D = np.asarray(D_adm, dtype=float)
+        Minv = np.linalg.inv(M)
+        A = np.zeros((4, 4))
+        A[:2, 2:] = np.eye(2)
+        A[2:, 2:] = -Minv @ D
+        B = np.zeros((4, 2))
+        B[2:] = Minv
+        aug = np.zeros((6, 6))
+        aug[:4, :4] = A * period
+        aug[:4, 4:] = B * period
+        E = expm(aug)
+        self.A_d = E[:4, :4]
+        self.B_d = E[:4, 4:]
+        self.M_inv = Minv
+        self.D = D
+        self.period = float(period)
+        self.state = np.zeros(4)
+        """Reference ``[x1, x2, xd1, xd2]`` in m and m/s (apparatus frame)."""
+
+    def reset(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Start the reference at ``position`` (m) and ``velocity`` (m/s, default rest)."""
+        self.state[:2] = position
+        self.state[2:] = 0.0 if velocity is None else velocity
+
+    def acceleration(self, force: np.ndarray) -> np.ndarray:
+        """Reference acceleration ``M_adm^-1 (f - D_adm xd_r)`` now, m/s^2."""
+        return self.M_inv @ (force - self.D @ self.state[2:])
+
+    def step(self, force: np.ndarray) -> np.ndarray:
+        """Advance one period with ``force`` = f_sensor + u_pert (N) held; returns the state."""
+        self.state = self.A_d @ self.state + self.B_d @ force
+        return self.state
+
+
+def step_response(M: float, D: float, force: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity of ``M xdd + D xd = F`` from rest for a force step at t = 0.
+
+    ``xd = F/D (1 - exp(-t D/M))``, ``x = F/D (t - M/D (1 - exp(-t D/M)))``.
+    """
+    tau = M / D
+    decay = 1.0 - np.exp(-np.asarray(t) / tau)
+    return force / D * (t - tau * decay), force / D * decay

@@ -1,0 +1,435 @@
+"""The 2-DoF manipulandum: two servo stages, the force sensor and the handle.
+
+One call of :meth:`Manipulandum.step` is one control cycle: read the stages
+and the sensor, let the safety supervisor check them, compute the stage
+setpoints of the current mode, command them and record the sample. Modes:
+
+- ``DISABLED``: power stages off;
+- ``HOLD``: hold a fixed position;
+- ``POSITION``: follow a position path sample by sample (moves to the start,
+  the open-loop position perturbation of the static task);
+- ``ADMITTANCE``: render eq 26 from the measured force plus the
+  perturbation force (:class:`~hapticlab.apparatus.admittance.AdmittanceModel`);
+- ``TRIPPED``: after a safety trip, hold where the handle was for
+  ``safety.hold_s``, then disable (``STOPPED``). Recording goes on.
+
+Everything is in the apparatus frame (the stages' axes), SI units. The force
+sensor's x/y axes are taken to be the stages' axes. Devices know nothing of
+this module; protocols drive it.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from hapticlab.apparatus.admittance import AdmittanceModel
+from hapticlab.apparatus.config import ApparatusSection, SafetySection
+from hapticlab.apparatus.safety import SafetySupervisor, SafetyTrip
+from hapticlab.clock import Clock
+from hapticlab.control.recorder import Channel, SampleRecorder
+from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage
+
+
+class Mode(enum.IntEnum):
+    """Control mode of the manipulandum (stored per sample as an int8)."""
+
+    DISABLED = 0
+    HOLD = 1
+    POSITION = 2
+    ADMITTANCE = 3
+    TRIPPED = 4
+    STOPPED = 5
+
+
+RECORD_CHANNELS: tuple[Channel, ...] = (
+    Channel("t", ()),
+    Channel("x", (2,)),
+    Channel("v", (2,)),
+    Channel("x_cmd", (2,)),
+    Channel("v_cmd", (2,)),
+    Channel("wrench", (6,)),
+    Channel("u_pert", (2,)),
+    Channel("mode", (), np.int8),
+    Channel("sensor_counter", (), np.int64),
+)
+"""What :meth:`Manipulandum.step` records every cycle: clock time (s), handle
+position (m) and velocity (m/s), stage setpoints, the sensor's wrench
+(N, N m), the perturbation force (N), the mode and the sensor counter."""
+
+CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
+
+
+class Manipulandum:
+    """The apparatus of paper section 2.4.1 behind one control-cycle method.
+
+    Parameters
+    ----------
+    stages : (ServoStage, ServoStage)
+        The x1 and x2 axes, both ACTIVE.
+    force_sensor : ForceSensor
+        ACTIVE.
+    section : ApparatusSection
+        Admittance, handle inertia and workspace.
+    safety : SafetySection
+        Limits of the supervisor.
+    clock : Clock
+    rate_hz : float
+        Control-loop rate.
+    recorder : SampleRecorder or None
+        Receives every cycle's sample (:data:`RECORD_CHANNELS`).
+    """
+
+    def __init__(
+        self,
+        stages: Sequence[ServoStage],
+        force_sensor: ForceSensor,
+        section: ApparatusSection,
+        safety: SafetySection,
+        clock: Clock,
+        rate_hz: float,
+        recorder: SampleRecorder | None = None,
+    ) -> None:
+        if len(stages) != 2:
+            raise ValueError("the manipulandum needs exactly two stages")
+        self.stages = tuple(stages)
+        self.force_sensor = force_sensor
+        self.section = section
+        self.safety = safety
+        self.clock = clock
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.recorder = recorder
+        M_adm, D_adm, M_handle = section.matrices()
+        self.M_adm, self.D_adm, self.M_handle = M_adm, D_adm, M_handle
+        self.admittance = AdmittanceModel(M_adm, D_adm, self.period)
+        self.supervisor = SafetySupervisor(safety, section.workspace)
+        self.mode = Mode.DISABLED
+        self.trip: SafetyTrip | None = None
+        self.cycle = -1
+        # measured state (apparatus frame) and commands, reused every cycle
+        self.x = np.zeros(2)
+        self.v = np.zeros(2)
+        self.f = np.zeros(2)
+        self.wrench = np.zeros(6)
+        self.x_cmd = np.zeros(2)
+        self.v_cmd = np.zeros(2)
+        self.u_pert = np.zeros(2)
+        self.sensor_counter = -1
+        self._stamps = [0.0, 0.0]
+        self._faults: list[str | None] = [None, None]
+        self._hold = np.zeros(2)
+        self._path_x: np.ndarray | None = None
+        self._path_v: np.ndarray | None = None
+        self._path_i = 0
+        self._pert: np.ndarray | None = None
+        self._pert_i = 0
+        self._trigger: tuple[int, float] | None = None
+        self.perturbation_onset: int | None = None
+        """Cycle at which the last perturbation started (None before it fires)."""
+        self._trip_until = math.inf
+        self._capture: dict[str, np.ndarray] | None = None
+        self._capture_n = 0
+
+    # ------------------------------------------------------------------ commands
+    @property
+    def stopped(self) -> bool:
+        """True once a trip has disabled the stages (the safe stop is complete)."""
+        return self.mode is Mode.STOPPED
+
+    def enable(self) -> None:
+        """Power both stages and hold the present position."""
+        self._refuse_if_tripped("enable")
+        for stage in self.stages:
+            stage.enable()
+        self._read()
+        self._hold[:] = self.x
+        self.x_cmd[:] = self.x
+        self.v_cmd[:] = 0.0
+        self.supervisor.reset(self.clock.now())
+        self.mode = Mode.HOLD
+
+    def disable(self) -> None:
+        """Power both stages off (never refused)."""
+        for stage in self.stages:
+            if stage.state is not LifecycleState.FINALIZED:
+                try:
+                    stage.disable()
+                except DeviceError:
+                    pass  # a faulted stage is off already
+        if self.mode not in (Mode.TRIPPED, Mode.STOPPED):
+            self.mode = Mode.DISABLED
+        elif self.mode is Mode.TRIPPED:
+            self.mode = Mode.STOPPED
+
+    def hold(self, position: np.ndarray | None = None) -> None:
+        """Hold ``position`` (m; default: where the handle is)."""
+        self._require_enabled("hold")
+        self._hold[:] = self.x if position is None else position
+        self.mode = Mode.HOLD
+
+    def follow_path(self, x: np.ndarray, v: np.ndarray) -> None:
+        """Follow the position path ``x`` (N, 2) m with velocities ``v`` (N, 2) m/s.
+
+        One row per cycle from the next cycle on; the last row is held after.
+        """
+        self._require_enabled("follow a path")
+        x = np.asarray(x, dtype=float)
+        v = np.asarray(v, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 2 or v.shape != x.shape:
+            raise ValueError("path x and v must both have shape (N, 2)")
+        lo = np.array([w[0] for w in self.section.workspace])
+        hi = np.array([w[1] for w in self.section.workspace])
+        if np.any(x < lo) or np.any(x > hi):
+            raise ValueError("the path leaves the workspace")
+        if np.any(np.hypot(v[:, 0], v[:, 1]) > self.safety.speed_limit):
+            raise ValueError(
+                f"the path is faster than the speed limit {self.safety.speed_limit} m/s"
+            )
+        self._path_x, self._path_v, self._path_i = x, v, 0
+        self._hold[:] = x[-1]
+        self.mode = Mode.POSITION
+
+    def move_to(self, target: np.ndarray, duration: float | None = None) -> float:
+        """Minimum-jerk move to ``target`` (m) in position mode; returns its duration (s).
+
+        Without ``duration`` the move peaks at 80 % of the position-mode speed
+        limit (peak speed of a minimum-jerk move: 1.875 distance / duration).
+        """
+        target = np.asarray(target, dtype=float)
+        start = self.x_cmd.copy() if self.mode is not Mode.DISABLED else self.x.copy()
+        distance = float(np.hypot(*(target - start)))
+        if duration is None:
+            duration = max(0.2, 1.875 * distance / (0.8 * self.safety.speed_limit))
+        n = max(1, int(math.ceil(duration * self.rate_hz)))
+        s = np.arange(1, n + 1) / n
+        shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+        dshape = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+        delta = target - start
+        self.follow_path(start + shape[:, None] * delta, dshape[:, None] * delta)
+        return n / self.rate_hz
+
+    def start_admittance(self) -> None:
+        """Render eq 26 from the next cycle, starting at the measured position and velocity."""
+        self._require_enabled("start admittance")
+        self.admittance.reset(self.x, self.v)
+        self.mode = Mode.ADMITTANCE
+
+    def stop_admittance(self) -> None:
+        """Leave admittance mode and hold where the handle is."""
+        if self.mode is Mode.ADMITTANCE:
+            self.hold()
+
+    def arm_perturbation(self, force: np.ndarray, trigger: tuple[int, float] | None = None) -> None:
+        """Add the force profile ``force`` (P, 2) N to u_pert, one row per cycle.
+
+        ``trigger = (axis, threshold)`` fires it at the first cycle whose
+        measured position on ``axis`` (0: x1, 1: x2) reaches ``threshold`` m
+        (the dynamic task's onset at x2 = 0.40 m in the shoulder frame);
+        None fires it at the next cycle. :attr:`perturbation_onset` is the cycle.
+        """
+        force = np.asarray(force, dtype=float)
+        if force.ndim != 2 or force.shape[1] != 2:
+            raise ValueError("the perturbation force must have shape (P, 2)")
+        peak = float(np.max(np.hypot(force[:, 0], force[:, 1]), initial=0.0))
+        if peak > self.safety.force_limit:
+            raise ValueError(
+                f"perturbation peak {peak:.1f} N above the force limit {self.safety.force_limit} N"
+            )
+        self._pert, self._pert_i = force, -1
+        self._trigger = trigger
+        self.perturbation_onset = None
+
+    def emergency_stop(self, message: str = "stop requested by the operator") -> None:
+        """Trip now (code ``operator``): hold, then disable."""
+        self._trip_now(SafetyTrip("operator", message, self.clock.now(), self.cycle))
+
+    # ------------------------------------------------------------------ capture
+    def capture_begin(self, max_samples: int) -> None:
+        """Start copying t, x, f_sensor, u_pert of the following cycles into fresh buffers."""
+        self._capture = {
+            "t": np.zeros(max_samples),
+            "x": np.zeros((max_samples, 2)),
+            "f_sensor": np.zeros((max_samples, 2)),
+            "u_pert": np.zeros((max_samples, 2)),
+        }
+        self._capture_n = 0
+
+    def capture_end(self) -> dict[str, np.ndarray]:
+        """The captured samples since :meth:`capture_begin` (views trimmed to the count)."""
+        if self._capture is None:
+            raise RuntimeError("no capture in progress")
+        n = self._capture_n
+        out = {k: v[:n] for k, v in self._capture.items()}
+        self._capture = None
+        return out
+
+    @property
+    def capture_full(self) -> bool:
+        return self._capture is not None and self._capture_n >= self._capture["t"].shape[0]
+
+    # ------------------------------------------------------------------ the cycle
+    def step(self, k: int, t: float) -> bool:
+        """One control cycle at scheduled time ``t`` (s); always returns True.
+
+        The loop goes on after a trip: the supervisor's hold and disable run
+        in the following cycles and every sample is recorded.
+        """
+        self.cycle = k
+        self._read()
+        if self.trip is None:
+            trip = self.supervisor.check(
+                t,
+                k,
+                self.x,
+                self.v,
+                self.f,
+                self.mode is Mode.ADMITTANCE,
+                self.sensor_counter,
+                self._saturated,
+                (self._stamps[0], self._stamps[1]),
+                (self._faults[0], self._faults[1]),
+            )
+            if trip is not None:
+                self._trip_now(trip)
+        self._perturbation_sample(k)
+        self._command(t)
+        self._record(t)
+        return True
+
+    # ------------------------------------------------------------------ internals
+    def _require_enabled(self, action: str) -> None:
+        self._refuse_if_tripped(action)
+        if self.mode is Mode.DISABLED:
+            raise RuntimeError(f"cannot {action}: the stages are disabled (call enable())")
+
+    def _refuse_if_tripped(self, action: str) -> None:
+        if self.trip is not None:
+            raise RuntimeError(
+                f"cannot {action}: safety trip ({self.trip.code}: {self.trip.message}); "
+                "clear_trip() after fixing the cause"
+            )
+
+    def clear_trip(self) -> None:
+        """Forget a completed trip (after the cause is fixed); the stages stay disabled."""
+        if self.mode is Mode.TRIPPED:
+            raise RuntimeError("the safe stop is still in progress")
+        self.trip = None
+        self.mode = Mode.DISABLED
+
+    def _read(self) -> None:
+        for axis, stage in enumerate(self.stages):
+            if self._faults[axis] is not None:
+                continue  # a faulted stage is not read again until reset
+            try:
+                fb = stage.read()
+            except DeviceError as exc:
+                self._faults[axis] = str(exc)
+                continue
+            self.x[axis] = fb.position
+            self.v[axis] = fb.velocity
+            self._stamps[axis] = fb.timestamp
+            if fb.fault is not None:
+                self._faults[axis] = fb.fault
+        try:
+            w = self.force_sensor.read()
+        except DeviceError as exc:
+            self._saturated = False
+            if self.trip is None:
+                self._trip_now(
+                    SafetyTrip("device_fault", f"force sensor: {exc}", self.clock.now(), self.cycle)
+                )
+            return
+        self.wrench[:] = w.wrench
+        self.f[0] = w.wrench[0]
+        self.f[1] = w.wrench[1]
+        self.sensor_counter = w.counter
+        self._saturated = w.saturated
+
+    _saturated = False
+
+    def _trip_now(self, trip: SafetyTrip) -> None:
+        if self.trip is not None:
+            return
+        self.trip = trip
+        self._pert = None
+        self._trigger = None
+        self._hold[:] = self.x
+        self._trip_until = trip.time + self.safety.hold_s
+        self.mode = Mode.TRIPPED
+
+    def _perturbation_sample(self, k: int) -> None:
+        self.u_pert[:] = 0.0
+        pert = self._pert
+        if pert is None:
+            return
+        if self._pert_i < 0:
+            trig = self._trigger
+            if trig is not None and self.x[trig[0]] < trig[1]:
+                return
+            self._pert_i = 0
+            self.perturbation_onset = k
+        self.u_pert[:] = pert[self._pert_i]
+        self._pert_i += 1
+        if self._pert_i >= pert.shape[0]:
+            self._pert = None
+
+    def _command(self, t: float) -> None:
+        mode = self.mode
+        if mode is Mode.ADMITTANCE:
+            s = self.admittance.step(self.f + self.u_pert)
+            self.x_cmd[:] = s[:2]
+            self.v_cmd[:] = s[2:]
+        elif mode is Mode.POSITION:
+            i = self._path_i
+            self.x_cmd[:] = self._path_x[i]
+            self.v_cmd[:] = self._path_v[i]
+            self._path_i = i + 1
+            if self._path_i >= self._path_x.shape[0]:
+                self.mode = Mode.HOLD
+        elif mode is Mode.HOLD or mode is Mode.TRIPPED:
+            self.x_cmd[:] = self._hold
+            self.v_cmd[:] = 0.0
+            if mode is Mode.TRIPPED and t >= self._trip_until:
+                self.disable()
+                return
+        else:
+            return
+        for axis, stage in enumerate(self.stages):
+            if self._faults[axis] is not None:
+                continue
+            try:
+                stage.command_position(float(self.x_cmd[axis]), float(self.v_cmd[axis]))
+            except DeviceError as exc:
+                self._faults[axis] = str(exc)
+                if self.trip is None:
+                    self._trip_now(
+                        SafetyTrip("device_fault", f"stage x{axis + 1}: {exc}", t, self.cycle)
+                    )
+
+    def _record(self, t: float) -> None:
+        if self.recorder is not None:
+            self.recorder.write(
+                (
+                    t,
+                    self.x,
+                    self.v,
+                    self.x_cmd,
+                    self.v_cmd,
+                    self.wrench,
+                    self.u_pert,
+                    int(self.mode),
+                    self.sensor_counter,
+                )
+            )
+        cap = self._capture
+        if cap is not None and self._capture_n < cap["t"].shape[0]:
+            i = self._capture_n
+            cap["t"][i] = t
+            cap["x"][i] = self.x
+            cap["f_sensor"][i] = self.f
+            cap["u_pert"][i] = self.u_pert
+            self._capture_n = i + 1

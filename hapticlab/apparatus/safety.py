@@ -1,0 +1,182 @@
+"""The safety supervisor: always on, checked every control cycle.
+
+It watches the measured handle state and the devices and reports the first
+violated limit as a :class:`SafetyTrip`; the manipulandum then stops motion
+safely (hold, then disable) and keeps recording. The limits come from the
+rig file's ``safety:`` section (:class:`hapticlab.apparatus.config.SafetySection`).
+
+Checks, in order:
+
+- ``stage_fault``: a stage reports a fault (or raised one);
+- ``workspace``: the handle leaves the workspace box;
+- ``speed``: the handle speed exceeds the limit of the mode (``speed_limit``
+  when the apparatus moves by itself, ``admittance_speed_limit`` when the
+  participant drives it);
+- ``force``: the horizontal force on the sensor exceeds ``force_limit``;
+- ``saturation``: the force sensor reports a saturated channel;
+- ``stale_sensor`` / ``stale_stage``: the sensor's sample counter or a
+  stage's feedback time has not changed for ``stale_after_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hapticlab.apparatus.config import SafetySection
+
+TRIP_CODES = (
+    "stage_fault",
+    "device_fault",
+    "workspace",
+    "speed",
+    "force",
+    "saturation",
+    "stale_sensor",
+    "stale_stage",
+    "operator",
+)
+"""Reasons a trip can have (``operator``: an emergency stop asked by a person)."""
+
+
+@dataclass(frozen=True)
+class SafetyTrip:
+    """Why and when the supervisor stopped the apparatus.
+
+    Attributes
+    ----------
+    code : str
+        One of :data:`TRIP_CODES`.
+    message : str
+        Operator-facing explanation with the measured value and the limit.
+    time : float
+        Clock time of the cycle that tripped, s.
+    cycle : int
+        Index of the control cycle that tripped.
+    """
+
+    code: str
+    message: str
+    time: float
+    cycle: int
+
+    def as_attrs(self) -> dict[str, str | float | int]:
+        """The trip as HDF5-friendly attributes."""
+        return asdict(self)
+
+
+class SafetySupervisor:
+    """Checks one cycle's measurements against the rig's limits.
+
+    Parameters
+    ----------
+    limits : SafetySection
+    workspace : ((float, float), (float, float))
+        Allowed handle box per axis, m (apparatus frame).
+    """
+
+    def __init__(self, limits: SafetySection, workspace: tuple) -> None:
+        self.limits = limits
+        self.lo = np.array([workspace[0][0], workspace[1][0]], dtype=float)
+        self.hi = np.array([workspace[0][1], workspace[1][1]], dtype=float)
+        self._counter: int | None = None
+        self._counter_since = 0.0
+        self._stage_stamp: list[float | None] = [None, None]
+        self._stage_since = [0.0, 0.0]
+
+    def reset(self, t: float) -> None:
+        """Forget the watchdog history (after a pause or a re-enable), at clock time t."""
+        self._counter = None
+        self._counter_since = t
+        self._stage_stamp = [None, None]
+        self._stage_since = [t, t]
+
+    def check(
+        self,
+        t: float,
+        cycle: int,
+        x: np.ndarray,
+        v: np.ndarray,
+        f: np.ndarray,
+        admittance: bool,
+        sensor_counter: int,
+        saturated: bool,
+        stage_stamps: tuple[float, float],
+        stage_faults: tuple[str | None, str | None],
+    ) -> SafetyTrip | None:
+        """The first violated limit this cycle, or None.
+
+        Parameters
+        ----------
+        t : float
+            Clock time, s.
+        cycle : int
+        x, v : (2,) arrays
+            Handle position (m) and velocity (m/s), apparatus frame.
+        f : (2,) array
+            Horizontal force on the sensor, N.
+        admittance : bool
+            True while the participant drives the handle.
+        sensor_counter : int
+            Force-sensor sample counter.
+        saturated : bool
+            Force-sensor saturation flag.
+        stage_stamps : (float, float)
+            Timestamps of the two stages' feedback, s.
+        stage_faults : (str or None, str or None)
+        """
+        lim = self.limits
+        for axis, fault in enumerate(stage_faults):
+            if fault is not None:
+                return SafetyTrip("stage_fault", f"stage x{axis + 1} fault: {fault}", t, cycle)
+        if np.any(x < self.lo) or np.any(x > self.hi):
+            return SafetyTrip(
+                "workspace",
+                f"handle at [{x[0]:+.4f}, {x[1]:+.4f}] m left the workspace "
+                f"[{self.lo[0]}, {self.hi[0]}] x [{self.lo[1]}, {self.hi[1]}] m",
+                t,
+                cycle,
+            )
+        speed = math.hypot(v[0], v[1])
+        limit = lim.admittance_speed_limit if admittance else lim.speed_limit
+        if speed > limit:
+            mode = "admittance" if admittance else "position"
+            return SafetyTrip(
+                "speed",
+                f"handle speed {speed:.3f} m/s above the {mode}-mode limit {limit} m/s",
+                t,
+                cycle,
+            )
+        force = math.hypot(f[0], f[1])
+        if force > lim.force_limit:
+            return SafetyTrip(
+                "force", f"force {force:.1f} N above the limit {lim.force_limit} N", t, cycle
+            )
+        if saturated:
+            return SafetyTrip("saturation", "force sensor saturated", t, cycle)
+        if sensor_counter != self._counter:
+            self._counter = sensor_counter
+            self._counter_since = t
+        elif t - self._counter_since > lim.stale_after_s:
+            return SafetyTrip(
+                "stale_sensor",
+                f"force sensor sample {sensor_counter} unchanged for "
+                f"{1e3 * (t - self._counter_since):.1f} ms (limit {1e3 * lim.stale_after_s} ms)",
+                t,
+                cycle,
+            )
+        for axis, stamp in enumerate(stage_stamps):
+            if stamp != self._stage_stamp[axis]:
+                self._stage_stamp[axis] = stamp
+                self._stage_since[axis] = t
+            elif t - self._stage_since[axis] > lim.stale_after_s:
+                return SafetyTrip(
+                    "stale_stage",
+                    f"stage x{axis + 1} feedback unchanged for "
+                    f"{1e3 * (t - self._stage_since[axis]):.1f} ms",
+                    t,
+                    cycle,
+                )
+        return None
