@@ -186,7 +186,8 @@ def test_sensor_tare_needs_active_and_shutdown_never_raises():
 
 
 def test_unknown_backend_lists_the_known_ones():
-    with pytest.raises(UnknownBackendError, match=r"unknown stage backend 'nope'; known: .*simulated"):
+    message = r"unknown stage backend 'nope'; known: .*simulated"
+    with pytest.raises(UnknownBackendError, match=message):
         backend_class("stage", "nope")
     register_backend("motion_capture", "fake-lifecycle-test", FakeSensor)
     assert "fake-lifecycle-test" in known_backends("motion_capture")
