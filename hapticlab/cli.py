@@ -309,6 +309,35 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_devices_check(args: argparse.Namespace) -> int:
+    """Bring every device of the rig up, read it, bring it down; exit 1 if any failed."""
+    from hapticlab.config import ConfigError
+    from hapticlab.devices.check import check_rig, format_table
+    from hapticlab.devices.lifecycle import DeviceError
+    from hapticlab.rig import Rig, default_rig_path
+
+    if args.reads < 1:
+        raise InputError("--reads must be at least 1")
+    try:
+        path = args.rig if args.rig is not None else default_rig_path()
+        rig = Rig.load(path)
+    except (ConfigError, FileNotFoundError) as exc:
+        raise InputError(str(exc)) from exc
+    except DeviceError as exc:
+        print(f"hapticlab: error: {exc}", file=sys.stderr)
+        return 1
+    with rig:
+        rows = check_rig(rig, reads=args.reads)
+    print(f"rig {rig.name} ({path}), clock {rig.spec.clock}, {rig.spec.rate_hz:g} Hz")
+    print(format_table(rows))
+    failed = [r.device for r in rows if not r.ok]
+    if failed:
+        print(f"\n{len(failed)} of {len(rows)} device(s) failed: {', '.join(failed)}")
+        return 1
+    print(f"\nall {len(rows)} devices ok")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hapticlab",
@@ -426,6 +455,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", default="fji,gom,erd,twin")
     add_sim_options(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("devices", help="the devices of a rig file")
+    devices = p.add_subparsers(dest="devices_command", required=True)
+    q = devices.add_parser("check", help="bring every device up, read it, bring it down")
+    q.add_argument("--rig", metavar="RIG.yaml", help="rig file (default: devices/simulated.yaml)")
+    q.add_argument("--reads", type=int, default=50, metavar="N", help="readings per device (50)")
+    q.set_defaults(func=cmd_devices_check)
     return parser
 
 

@@ -1,0 +1,417 @@
+"""Simulated backends: a servo stage, a force/torque sensor and a motion-capture system.
+
+All three read the rig's one :class:`~hapticlab.devices.simulated.world.SimulatedWorld`
+(``context.get_shared("simulated_world", ...)``), which every backend call
+first advances to the clock's time. Each backend draws its noise from its own
+generator ``default_rng([seed, crc32(device name)])``, so results do not
+depend on the order in which devices are built or read. SI units; the sensor
+frame and the motion-capture frame are the apparatus frame. See
+``docs/simulated-devices.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+from scipy.special import ndtri
+
+from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
+from hapticlab.devices.registry import BackendContext
+from hapticlab.devices.simulated.world import SimulatedWorld
+
+GRAVITY = 9.81
+"""m/s^2."""
+
+WORLD_KEY = "simulated_world"
+"""Key of the shared world in ``BackendContext.shared``."""
+
+MARKER_ROLES = ("shoulder", "elbow", "hand")
+"""Markers the simulated world can show."""
+
+_DRAW_CHUNK = 4096
+
+
+class _Options(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def shared_world(context: BackendContext) -> SimulatedWorld:
+    """The rig's simulated world, created from the context on first use."""
+    return context.get_shared(WORLD_KEY, lambda: SimulatedWorld.from_context(context))
+
+
+def _rng(world: SimulatedWorld, device: str) -> np.random.Generator:
+    return np.random.default_rng([int(world.simulation.seed), zlib.crc32(device.encode())])
+
+
+def _draw_last(rng: np.random.Generator, count: int, width: int) -> np.ndarray:
+    """Draw ``count`` rows of ``width`` normals in order and return the last one."""
+    last = None
+    while count > 0:
+        n = min(count, _DRAW_CHUNK)
+        last = rng.standard_normal((n, width))[-1]
+        count -= n
+    return last
+
+
+def _quantise(value: float, resolution: float) -> float:
+    return round(value / resolution) * resolution if resolution > 0 else value
+
+
+class _SimulatedBackend:
+    model = "simulated device"
+
+    def __init__(self, context: BackendContext) -> None:
+        self.context = context
+        self.clock = context.clock
+        self.device = context.device
+        self.world = shared_world(context)
+        self.rng = _rng(self.world, self.device)
+
+    def _now(self) -> float:
+        t = self.clock.now()
+        self.world.advance_to(t)
+        return t
+
+    def _identity(self, **extra: str) -> dict[str, str]:
+        return {"vendor": "hapticlab", "model": self.model, "serial": self.device, **extra}
+
+    def activate(self) -> None:
+        self._now()
+
+    def deactivate(self) -> None:
+        self._now()
+
+    def cleanup(self) -> None:
+        pass
+
+    def reset_fault(self) -> None:
+        pass
+
+
+# ---------------------------------------------------------------------- stage
+class SimulatedStageBackend(_SimulatedBackend):
+    """One axis of the simulated apparatus (position servo with velocity feed-forward).
+
+    The reported position is the handle position along ``axis`` plus
+    ``power_on_offset`` until :meth:`home`, quantised to the encoder
+    resolution; setpoints are in the same (reported) coordinates.
+    """
+
+    model = "simulated servo stage"
+
+    class Options(_Options):
+        """Options of a simulated stage.
+
+        Attributes
+        ----------
+        axis : 0 or 1
+            Apparatus axis x1 or x2.
+        encoder_resolution : float
+            Position quantisation, m (0: none).
+        velocity_resolution : float
+            Velocity quantisation, m/s (0: none).
+        latency_s : float
+            Age of the reported position and velocity, s.
+        home_position : float
+            Position of the homing reference, m. Simulated homing needs no
+            motion; the value is reported in the identity.
+        power_on_offset : float
+            Error of the reported position before homing, m.
+        """
+
+        axis: Literal[0, 1]
+        encoder_resolution: float = Field(1e-6, ge=0)
+        velocity_resolution: float = Field(1e-7, ge=0)
+        latency_s: float = Field(0.0, ge=0, le=0.25)
+        home_position: float = 0.0
+        power_on_offset: float = 0.0
+
+    def __init__(self, options: Options, context: BackendContext) -> None:
+        super().__init__(context)
+        self.options = options
+        self.axis = int(options.axis)
+        self.offset = float(options.power_on_offset)
+        self.homed = False
+
+    def configure(self) -> dict[str, str]:
+        self._now()
+        return self._identity(axis=str(self.axis), home_position=str(self.options.home_position))
+
+    def deactivate(self) -> None:
+        self._now()
+        self.world.disable_axis(self.axis)
+
+    def reset_fault(self) -> None:
+        self._now()
+        self.world.clear_stage_fault(self.axis)
+
+    def enable(self) -> None:
+        self._now()
+        self.world.enable_axis(self.axis)
+
+    def disable(self) -> None:
+        self._now()
+        self.world.disable_axis(self.axis)
+
+    def write_setpoint(self, position_m: float, velocity_m_s: float) -> None:
+        t = self._now()
+        self.world.set_setpoint(self.axis, float(position_m) - self.offset, velocity_m_s, t)
+
+    def read(self) -> StageFeedback:
+        t = self._now()
+        r = self.world.record_at(t - self.options.latency_s)
+        o = self.options
+        return StageFeedback(
+            position=_quantise(r[1 + self.axis] + self.offset, o.encoder_resolution),
+            velocity=_quantise(r[3 + self.axis], o.velocity_resolution),
+            enabled=self.world.axis_enabled(self.axis),
+            fault=self.world.stage_fault(self.axis),
+            timestamp=t,
+        )
+
+    def home(self) -> None:
+        """Clear the power-on offset; the stage is enabled holding its position."""
+        self._now()
+        self.offset = 0.0
+        self.homed = True
+        self.world.enable_axis(self.axis)
+
+
+# ---------------------------------------------------------------------- force sensor
+class SimulatedForceSensorBackend(_SimulatedBackend):
+    """The 6-axis force/torque sensor under the handle.
+
+    Raw sample of tick ``n`` (time ``n / rate_hz``): ``[fx, fy] = f_sensor``
+    of the world, ``fz = 9.81 M_handle[0]`` (the handle's weight),
+    ``mx = -h fy``, ``my = h fx``, ``mz = 0`` (h = grip height), plus the bias
+    and white noise; channels at or beyond full scale are clipped and flag
+    saturation. :meth:`tare` subtracts the raw reading at that moment. The
+    timestamp is the tick's time (the measurement instant).
+    """
+
+    model = "simulated 6-axis force/torque sensor"
+
+    class Options(_Options):
+        """Options of the simulated force/torque sensor.
+
+        Attributes
+        ----------
+        rate_hz : float
+            Sample rate, Hz.
+        noise_force, noise_moment : float
+            Standard deviation of the white noise, N and N m.
+        latency_s : float
+            Age of the newest sample, s.
+        full_scale : 6 floats
+            Full scale of fx, fy, fz (N), mx, my, mz (N m).
+        bias : 6 floats
+            Offset of the channels until tared, N and N m.
+        grip_height : float
+            Height of the grip point above the sensor origin, m.
+        """
+
+        rate_hz: float = Field(4000.0, gt=0)
+        noise_force: float = Field(0.05, ge=0)
+        noise_moment: float = Field(0.005, ge=0)
+        latency_s: float = Field(0.0, ge=0, le=0.25)
+        full_scale: tuple[float, float, float, float, float, float] = (
+            200.0,
+            200.0,
+            400.0,
+            20.0,
+            20.0,
+            20.0,
+        )
+        bias: tuple[float, float, float, float, float, float] = (
+            0.6,
+            -0.4,
+            2.5,
+            0.02,
+            -0.01,
+            0.005,
+        )
+        grip_height: float = 0.05
+
+        @field_validator("full_scale")
+        @classmethod
+        def _positive(cls, v):
+            if min(v) <= 0:
+                raise ValueError("full_scale must be > 0")
+            return v
+
+    def __init__(self, options: Options, context: BackendContext) -> None:
+        super().__init__(context)
+        self.options = options
+        self.full_scale = tuple(float(v) for v in options.full_scale)
+        self._fs = np.array(self.full_scale)
+        self._bias = np.array(options.bias, dtype=float)
+        self._noise_std = np.array([options.noise_force] * 3 + [options.noise_moment] * 3)
+        self._weight = GRAVITY * float(world_handle_mass(self.world))
+        self._tare = np.zeros(6)
+        self._tick = -1
+        self._raw: np.ndarray | None = None
+        self._last: WrenchSample | None = None
+        self._stale = False
+
+    def configure(self) -> dict[str, str]:
+        self._now()
+        return self._identity(rate_hz=str(self.options.rate_hz))
+
+    def inject_stale(self) -> None:
+        """Fault injection: the sensor repeats its last sample (counter frozen)."""
+        self._stale = True
+
+    def clear_stale(self) -> None:
+        """End the stale-sample injection."""
+        self._stale = False
+
+    def _sample(self, now: float) -> WrenchSample:
+        o = self.options
+        n = max(math.floor((now - o.latency_s) * o.rate_hz + 1e-9), 0)
+        if n != self._tick or self._last is None:
+            noise = _draw_last(self.rng, n - self._tick, 6)
+            self._tick = n
+            t_n = n / o.rate_hz
+            r = self.world.record_at(t_n)
+            fx, fy, h = r[7], r[8], o.grip_height
+            clean = np.array([fx, fy, self._weight, -h * fy, h * fx, 0.0])
+            self._raw = clean + self._bias + self._noise_std * noise
+            self._t_n = t_n
+            self._last = self._make()
+        return self._last
+
+    def _make(self) -> WrenchSample:
+        raw = self._raw
+        saturated = bool(np.any(np.abs(raw) >= self._fs))
+        clipped = np.clip(raw, -self._fs, self._fs)
+        return WrenchSample(clipped - self._tare, self._tick, saturated, self._t_n)
+
+    def read(self) -> WrenchSample:
+        now = self._now()
+        if self._stale and self._last is not None:
+            return self._last
+        return self._sample(now)
+
+    def tare(self) -> None:
+        """Zero the sensor at the present raw reading (bias and handle weight removed)."""
+        now = self._now()
+        if not (self._stale and self._last is not None):
+            self._sample(now)
+        self._tare = np.clip(self._raw, -self._fs, self._fs)
+        self._last = self._make()
+
+
+def world_handle_mass(world: SimulatedWorld) -> float:
+    """The handle mass whose weight loads the sensor's z channel, kg (``M_handle[0]``)."""
+    return float(world.apparatus.M_handle[0])
+
+
+# ---------------------------------------------------------------------- motion capture
+class SimulatedMotionCaptureBackend(_SimulatedBackend):
+    """A motion-capture system seeing the shoulder, elbow and hand markers and the handle.
+
+    Frame ``f`` (time ``f / rate_hz``) holds the world's markers at that
+    time plus white noise; a marker is missing with probability ``dropout``
+    per frame, or while injected missing. Roles the world does not have (the
+    arm's markers when the participant is "none") are always missing.
+    """
+
+    model = "simulated motion capture"
+
+    class Options(_Options):
+        """Options of the simulated motion capture.
+
+        Attributes
+        ----------
+        rate_hz : float
+            Frame rate, Hz.
+        noise : float
+            Standard deviation of the marker noise per coordinate, m.
+        labels : dict
+            Role (shoulder, elbow, hand) to the label reported.
+        dropout : float
+            Probability that a marker is missing in a frame.
+        """
+
+        rate_hz: float = Field(100.0, gt=0)
+        noise: float = Field(2e-4, ge=0)
+        labels: dict[str, str] = Field(
+            default_factory=lambda: {"shoulder": "shoulder", "elbow": "elbow", "hand": "hand"}
+        )
+        dropout: float = Field(0.0, ge=0, le=1)
+
+        @field_validator("labels")
+        @classmethod
+        def _roles(cls, v):
+            unknown = set(v) - set(MARKER_ROLES)
+            if unknown:
+                raise ValueError(
+                    f"unknown marker roles {sorted(unknown)}; known: {', '.join(MARKER_ROLES)}"
+                )
+            if len(set(v.values())) != len(v):
+                raise ValueError("marker labels must be distinct")
+            return v
+
+    def __init__(self, options: Options, context: BackendContext) -> None:
+        super().__init__(context)
+        self.options = options
+        self._roles = tuple(options.labels)
+        self.marker_names = tuple(options.labels[r] for r in self._roles)
+        self._missing: set[str] = set()
+        self._frame = -1
+        self._last: MocapFrame | None = None
+        m = len(self._roles)
+        self._width = 3 * m + 3 + m  # marker noise, body noise, dropout draws
+        d = options.dropout
+        self._threshold = -math.inf if d <= 0 else (math.inf if d >= 1 else float(ndtri(d)))
+
+    def configure(self) -> dict[str, str]:
+        self._now()
+        return self._identity(rate_hz=str(self.options.rate_hz))
+
+    def inject_missing(self, label: str) -> None:
+        """Fault injection: ``label`` is missing from every frame until cleared."""
+        if label not in self.marker_names:
+            raise ValueError(f"unknown marker {label!r}; known: {', '.join(self.marker_names)}")
+        self._missing.add(label)
+        self._last = None if self._last is None else self._build(self._last_draw)
+
+    def clear_missing(self, label: str) -> None:
+        """End the injection for ``label``."""
+        self._missing.discard(label)
+        self._last = None if self._last is None else self._build(self._last_draw)
+
+    def read(self) -> MocapFrame:
+        now = self._now()
+        o = self.options
+        f = max(math.floor(now * o.rate_hz + 1e-9), 0)
+        if f != self._frame or self._last is None:
+            self._last_draw = _draw_last(self.rng, f - self._frame, self._width)
+            self._frame = f
+            self._last = self._build(self._last_draw)
+        return self._last
+
+    def _build(self, draw: np.ndarray) -> MocapFrame:
+        o = self.options
+        m = len(self._roles)
+        t_f = self._frame / o.rate_hz
+        truth = self.world.markers(t_f)
+        body = self.world.bodies(t_f)["handle"]
+        noise = o.noise * draw[: 3 * m].reshape(m, 3)
+        gone = draw[3 * m + 3 :] < self._threshold
+        markers: dict[str, np.ndarray] = {}
+        missing = set()
+        for i, role in enumerate(self._roles):
+            label = o.labels[role]
+            if role not in truth or gone[i] or label in self._missing:
+                markers[label] = np.full(3, np.nan)
+                missing.add(label)
+            else:
+                markers[label] = truth[role] + noise[i]
+        pose = RigidBodyPose(body.position + o.noise * draw[3 * m : 3 * m + 3], body.rotation)
+        return MocapFrame(self._frame, t_f, markers, frozenset(missing), {"handle": pose})

@@ -1,0 +1,504 @@
+"""The simulated participant: a model arm holding the handle of the simulated world.
+
+:class:`ArmParticipant` wraps one of the arm models of :mod:`hapticlab.sim`
+(the linear arm or the six-muscle neuromechanical arm) and turns *intentions*
+(follow the handle, hold a posture, reach to a goal) into the arm's inputs at
+each physics sample: desired joint state, feedforward torque, delayed
+voluntary feedback and neural noise (:class:`hapticlab.sim.linear_arm.ArmInputs`).
+The world (:class:`hapticlab.devices.simulated.world.SimulatedWorld`) asks
+for the internal torque ``tau_int`` at the sample and half a sample later
+(explicit midpoint rule) and couples it to the apparatus.
+
+Positions given to the intentions are in the apparatus frame (m); the arm
+works in the shoulder frame (apparatus frame shifted by the shoulder
+position). Times are the world's physics samples.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import zlib
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import signal
+
+from hapticlab.analysis.kinematics import forward_kinematics, inverse_kinematics
+from hapticlab.sim.arm import ApparatusParameters
+from hapticlab.sim.linear_arm import (
+    ArmInputs,
+    ArmState,
+    DesiredMovement,
+    LinearArm,
+    LinearArmParameters,
+    desired_movement,
+    minimum_jerk,
+)
+from hapticlab.sim.neuromechanical import (
+    NeuromechanicalArm,
+    NeuromechanicalParameters,
+    with_calibrated_coactivation,
+)
+from hapticlab.sim.noise import REFERENCE_RATE_HZ
+
+if TYPE_CHECKING:
+    from hapticlab.devices.simulated.world import SimulatedWorld
+
+Pair = tuple[float, float]
+
+PARTICIPANT_KINDS = ("linear", "neuromechanical")
+"""Arm models a participant can be."""
+
+
+@functools.lru_cache(maxsize=8)
+def calibrated_neuromechanical_parameters(
+    M_adm: Pair, D_adm: Pair, M_handle: Pair, sample_rate_hz: float
+) -> NeuromechanicalParameters:
+    """Default neuromechanical parameters with the co-activation calibrated for this apparatus.
+
+    Cached per process (the calibration takes a fraction of a second). The
+    result is shared: do not modify its arrays.
+    """
+    apparatus = ApparatusParameters(
+        M_adm=np.diag(M_adm), D_adm=np.diag(D_adm), M_handle=np.diag(M_handle)
+    )
+    return with_calibrated_coactivation(
+        NeuromechanicalParameters(), apparatus=apparatus, sample_rate_hz=sample_rate_hz
+    )
+
+
+class NoiseStream:
+    """Continuous neural noise: white noise through the Butterworth low-pass of
+    :func:`hapticlab.sim.noise.brownian_noise`, generated in chunks with the
+    filter state carried across, so the stream has no seams.
+
+    Row ``k`` is ``offset + scale * n[k]`` with ``n`` the filtered noise of
+    ``channels`` independent channels at physics sample ``k``.
+
+    Parameters
+    ----------
+    rng : numpy Generator
+    channels : int
+    sample_rate_hz : float
+    alpha, cutoff_hz : float
+        Gain and low-pass cut-off (order 5), as :func:`brownian_noise`.
+    scale, offset : float
+        Affine map of the noise (N m per unit for the linear arm's torque;
+        ``1 + c_N n`` for the muscles' noise factors).
+    enabled : bool
+        False: every row is ``offset``.
+    chunk_s : float
+        Length of the chunks generated at once, s.
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        channels: int,
+        sample_rate_hz: float,
+        alpha: float,
+        cutoff_hz: float,
+        scale: float,
+        offset: float,
+        enabled: bool = True,
+        chunk_s: float = 1.0,
+        order: int = 5,
+    ) -> None:
+        self.channels = channels
+        self.enabled = enabled
+        self._rng = rng
+        self._scale = float(scale)
+        self._offset = float(offset)
+        self._white_gain = float(alpha) * math.sqrt(sample_rate_hz / REFERENCE_RATE_HZ)
+        self._sos = signal.butter(
+            order, cutoff_hz, btype="lowpass", fs=sample_rate_hz, output="sos"
+        )
+        self._zi = np.zeros((self._sos.shape[0], channels, 2))
+        self._chunk = max(int(round(chunk_s * sample_rate_hz)), 2)
+        self._base = 0
+        self._rows = np.full((0 if enabled else 2, channels), self._offset)
+        self._list: list[list[float]] = self._rows.tolist()
+
+    def _extend(self, i: int) -> None:
+        white = self._rng.standard_normal((self.channels, self._chunk))
+        y, self._zi = signal.sosfilt(self._sos, self._white_gain * white, axis=-1, zi=self._zi)
+        new = self._offset + self._scale * y.T
+        self._rows = np.concatenate([self._rows[i:], new])
+        self._list = self._rows.tolist()
+        self._base += i
+
+    def _index(self, k: int) -> int:
+        if not self.enabled:
+            return 0
+        i = k - self._base
+        if i < 0:
+            raise ValueError(f"noise sample {k} was already dropped (samples go forward)")
+        if i + 1 >= self._rows.shape[0]:
+            self._extend(i)
+            i = 0
+        return i
+
+    def rows(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Row ``k`` and the mean of rows ``k`` and ``k + 1`` (half a sample later), (1, C)."""
+        i = self._index(k)
+        now = self._rows[i : i + 1]
+        return now, 0.5 * (now + self._rows[i + 1 : i + 2])
+
+    def values(self, k: int) -> tuple[list[float], list[float]]:
+        """Rows ``k`` and ``k + 1`` as lists of floats (for the scalar fast path)."""
+        i = self._index(k)
+        return self._list[i], self._list[i + 1]
+
+
+class ArmParticipant:
+    """A simulated participant: an arm model and its current intention.
+
+    Built by :class:`~hapticlab.devices.simulated.world.SimulatedWorld`
+    (``world.participant``). The linear arm is
+    ``LinearArm(LinearArmParameters(), apparatus_params, dt)``; the
+    neuromechanical arm is ``NeuromechanicalParameters()`` with the
+    co-activation calibrated for this apparatus
+    (:func:`calibrated_neuromechanical_parameters`). ``apparatus_params``
+    carries the rendered admittance (M_adm, D_adm, M_handle of the rig's
+    ``apparatus`` section), so a reach's feedforward includes its load.
+
+    Intentions (times are the world's present physics sample):
+
+    - :meth:`follow` -- compliant: the desired state is the actual state, no
+      feedforward, no voluntary feedback; only the neural noise acts. The
+      intention at t = 0 and while the stages move the handle.
+    - :meth:`hold` -- hold a posture (do-not-intervene paradigm): intrinsic
+      impedance about it, no feedforward, no voluntary feedback.
+    - :meth:`reach` -- minimum-jerk reach from the hand's present position
+      with the admittance-mode feedforward and the delayed voluntary
+      feedback; afterwards the desired stays at the goal, feedback on.
+
+    Parameters
+    ----------
+    kind : "linear" or "neuromechanical"
+    world : SimulatedWorld
+    noise : bool
+        False: no neural noise (torque 0, muscle noise factors 1).
+    seed : int
+        Seed of the noise stream (``default_rng([seed, crc32(b"participant")])``).
+    """
+
+    def __init__(self, kind: str, world: SimulatedWorld, noise: bool = True, seed: int = 0) -> None:
+        if kind not in PARTICIPANT_KINDS:
+            raise ValueError(f"unknown participant {kind!r}; known: {', '.join(PARTICIPANT_KINDS)}")
+        self.kind = kind
+        self._world = world
+        sim, app = world.simulation, world.apparatus
+        fs = float(sim.physics_rate_hz)
+        self.dt = 1.0 / fs
+        self.shoulder = np.array(sim.shoulder, dtype=float)
+        self.apparatus_params = ApparatusParameters(
+            M_adm=np.diag(app.M_adm),
+            D_adm=np.diag(app.D_adm),
+            M_handle=np.diag(app.M_handle),
+            shoulder=self.shoulder.copy(),
+        )
+        rng = np.random.default_rng([int(seed), zlib.crc32(b"participant")])
+        if kind == "linear":
+            self.arm: LinearArm = LinearArm(LinearArmParameters(), self.apparatus_params, self.dt)
+            p = self.arm.params
+            self._noise = NoiseStream(
+                rng, 2, fs, p.noise_alpha, p.noise_cutoff_hz, p.noise_torque, 0.0, noise
+            )
+        else:
+            params = calibrated_neuromechanical_parameters(
+                tuple(app.M_adm), tuple(app.D_adm), tuple(app.M_handle), fs
+            )
+            self.arm = params.build(self.apparatus_params, fs)
+            self._noise = NoiseStream(
+                rng,
+                6,
+                fs,
+                params.noise_alpha,
+                params.noise_cutoff_hz,
+                params.noise_scale,
+                1.0,
+                noise,
+            )
+        self.segments = self.arm.params.arm
+        self.l1, self.l2 = float(self.segments.l1), float(self.segments.l2)
+        self.delay_samples = int(self.arm.delay_samples)
+        self._zero = np.zeros((1, 2))
+        self._hist_len = self.delay_samples + 2
+        self._e_hist = np.zeros((self._hist_len, 2))
+        self._ed_hist = np.zeros((self._hist_len, 2))
+        # the scalar fast path: exactly LinearArm.internal_torque written out for one arm
+        self._fast = kind == "linear" and type(self.arm) is LinearArm
+        if self._fast:
+            p = self.arm.params
+            self._gains = tuple(
+                float(v) for M in (p.K_q, p.D_q, p.K_v, p.D_v) for v in np.asarray(M).ravel()
+            )
+        self._mode = "follow"
+        self._q_hold = self._zero
+        self._movement: DesiredMovement | None = None
+        self._k0 = 0
+        self._n_mv = 0
+        self._duration = 0.0
+        self._goal = np.zeros(2)
+        self._prepared = -1
+        self._cache_zero_feedforward()
+
+    # ------------------------------------------------------------------ intentions
+    @property
+    def mode(self) -> str:
+        """The present intention: ``"follow"``, ``"hold"`` or ``"reach"``."""
+        return self._mode
+
+    def follow(self) -> None:
+        """Be compliant: desired = actual state, no feedforward or voluntary feedback."""
+        self._world.sync()
+        self._mode = "follow"
+        self._movement = None
+        self._cache_zero_feedforward()
+        self._world._inputs_changed()
+
+    def hold(self, posture) -> None:
+        """Hold ``posture`` (apparatus frame, m): intrinsic impedance only, no feedforward."""
+        self._world.sync()
+        x = np.asarray(posture, dtype=float) - self.shoulder
+        self._q_hold = inverse_kinematics(x, self.l1, self.l2).reshape(1, 2)
+        self._mode = "hold"
+        self._movement = None
+        self._cache_zero_feedforward()
+        self._world._inputs_changed()
+
+    def reach(self, goal, duration: float) -> None:
+        """Reach from the hand's present position to ``goal`` (apparatus frame, m) in
+        ``duration`` s, starting at the world's present sample.
+
+        Minimum-jerk path, admittance-mode feedforward
+        (:func:`~hapticlab.sim.linear_arm.desired_movement` with
+        ``admittance=True``), delayed voluntary feedback once ``delta_v`` of
+        the reach has passed. After ``duration`` the desired holds the goal.
+        """
+        if not duration > 0:
+            raise ValueError(f"reach duration must be > 0, got {duration}")
+        w = self._world
+        w.sync()
+        q, _ = w.joint_state()
+        start = forward_kinematics(q, self.l1, self.l2)
+        goal_sh = np.asarray(goal, dtype=float) - self.shoulder
+        inverse_kinematics(goal_sh, self.l1, self.l2)  # raises if out of reach
+        fs = 1.0 / self.dt
+        n = int(math.ceil(duration * fs - 1e-9)) + 1
+        t = np.arange(n) * self.dt
+        x, xd, xdd = minimum_jerk(start, goal_sh, duration, t)
+        mv = desired_movement(x, xd, xdd, self.segments, self.apparatus_params, admittance=True)
+        nxt = np.minimum(np.arange(n) + 1, n - 1)
+        # the inputs half a sample later, formed as simulate_admittance does
+        self._q_mid = 0.5 * (mv.q + mv.q[nxt])
+        self._qd_mid = 0.5 * (mv.qd + mv.qd[nxt])
+        self._tau_mid = 0.5 * (mv.tau_ff + mv.tau_ff[nxt])
+        self._mv_list = (
+            mv.q.tolist(),
+            mv.qd.tolist(),
+            mv.tau_ff.tolist(),
+            self._q_mid.tolist(),
+            self._qd_mid.tolist(),
+            self._tau_mid.tolist(),
+        )
+        if isinstance(self.arm, NeuromechanicalArm):
+            self.arm.cache_feedforward(mv)
+        self._movement = mv
+        self._n_mv = n
+        self._k0 = w.step_index
+        self._duration = float(duration)
+        self._goal = np.asarray(goal, dtype=float).copy()
+        self._mode = "reach"
+        w._inputs_changed()
+
+    @property
+    def reaching(self) -> bool:
+        """True while a reach's movement time has not yet elapsed."""
+        return self._mode == "reach" and not self.reach_done
+
+    @property
+    def reach_done(self) -> bool:
+        """True once the reach's movement time has elapsed (the desired is at the goal).
+
+        Says nothing about where the hand is; False when not reaching.
+        """
+        if self._mode != "reach":
+            return False
+        self._world.sync()
+        return self._world.step_index - self._k0 >= self._n_mv - 1
+
+    @property
+    def goal(self) -> np.ndarray | None:
+        """Goal of the present reach (apparatus frame, m), None when not reaching."""
+        return self._goal.copy() if self._mode == "reach" else None
+
+    def truth(self) -> dict:
+        """The arm's true parameters at the present sample.
+
+        Returns ``pi`` (3,) kg m^2, ``l1``, ``l2`` m, ``shoulder`` (2,) m
+        (apparatus frame), ``K_q`` (2, 2) N m/rad and ``D_q`` (2, 2) N m s/rad.
+        Linear arm: its constant impedance. Neuromechanical arm: the muscles'
+        joint impedance at the activation of the present physics sample
+        (feedforward, delayed feedback and noise included).
+        """
+        self._world.sync()
+        out = {
+            "pi": np.asarray(self.segments.pi, dtype=float).copy(),
+            "l1": self.l1,
+            "l2": self.l2,
+            "shoulder": self.shoulder.copy(),
+        }
+        if isinstance(self.arm, NeuromechanicalArm):
+            self._world._present()  # the inputs of the present sample are prepared
+            K, D = self.arm.impedance(self._activation())
+            out["K_q"], out["D_q"] = K[0].copy(), D[0].copy()
+        else:
+            out["K_q"] = np.array(self.arm.params.K_q, dtype=float)
+            out["D_q"] = np.array(self.arm.params.D_q, dtype=float)
+        return out
+
+    # ------------------------------------------------------------------ world interface
+    def prepare(self, k: int, q1: float, q2: float, w1: float, w2: float) -> None:
+        """Form the inputs of physics sample ``k`` (state ``q``, ``qd``) and half a sample
+        later; records the reach error of sample ``k`` for the delayed feedback."""
+        self._prepared = k
+        mode = self._mode
+        if self._fast:
+            self._prepare_fast(k, q1, q2, w1, w2, mode)
+            return
+        n_now, n_mid = self._noise.rows(k)
+        self._n_now, self._n_mid = n_now, n_mid
+        if mode == "follow":
+            self._now = self._mid = None
+            return
+        z = self._zero
+        if mode == "hold":
+            self._now = ArmInputs(self._q_hold, z, z, None, n_now, z)
+            self._mid = ArmInputs(self._q_hold, z, z, None, n_mid, z)
+            return
+        mv = self._movement
+        j = k - self._k0
+        i = min(j, self._n_mv - 1)
+        q_d, qd_d = mv.q[i : i + 1], mv.qd[i : i + 1]
+        L = self._hist_len
+        r = j % L
+        self._e_hist[r, 0] = q1 - q_d[0, 0]
+        self._e_hist[r, 1] = q2 - q_d[0, 1]
+        self._ed_hist[r, 0] = w1 - qd_d[0, 0]
+        self._ed_hist[r, 1] = w2 - qd_d[0, 1]
+        d = self.delay_samples
+        early = late = None
+        if j >= d:
+            a = (j - d) % L
+            early = (self._e_hist[a : a + 1].copy(), self._ed_hist[a : a + 1].copy())
+            if d >= 1:
+                b = (j + 1 - d) % L
+                late = (
+                    0.5 * (early[0] + self._e_hist[b : b + 1]),
+                    0.5 * (early[1] + self._ed_hist[b : b + 1]),
+                )
+        self._now = ArmInputs(q_d, qd_d, mv.tau_ff[i : i + 1], early, n_now, z)
+        self._mid = ArmInputs(
+            self._q_mid[i : i + 1],
+            self._qd_mid[i : i + 1],
+            self._tau_mid[i : i + 1],
+            late,
+            n_mid,
+            z,
+        )
+
+    def torque(self, q1: float, q2: float, w1: float, w2: float, mid: bool) -> tuple[float, float]:
+        """``tau_int`` (N m) for the state ``q``, ``qd`` with the prepared inputs of the
+        sample (``mid=False``) or of half a sample later (``mid=True``)."""
+        if self._fast:
+            return self._torque_fast(q1, q2, w1, w2, mid)
+        q = np.array([[q1, q2]])
+        qd = np.array([[w1, w2]])
+        inputs = self._mid if mid else self._now
+        if inputs is None:  # follow: the desired is the actual state
+            z = self._zero
+            inputs = ArmInputs(q, qd, z, None, self._n_mid if mid else self._n_now, z)
+        tau = self.arm.internal_torque(ArmState(q, qd), inputs)
+        return float(tau[0, 0]), float(tau[0, 1])
+
+    # ------------------------------------------------------------------ internals
+    def _cache_zero_feedforward(self) -> None:
+        if isinstance(self.arm, NeuromechanicalArm):
+            z = np.zeros((1, 2))
+            self.arm.cache_feedforward(DesiredMovement(q=z, qd=z, qdd=z, tau_ff=z, x=z))
+
+    def _activation(self) -> np.ndarray:
+        """Muscle activations a (1, 6) of the present sample (as internal_torque forms them)."""
+        arm = self.arm
+        inputs = self._now
+        tau_ff = self._zero if inputs is None else inputs.tau_ff
+        u = arm.feedforward(tau_ff)
+        if inputs is not None and inputs.delayed_error is not None:
+            e, ed = inputs.delayed_error
+            r = float(arm.params.feedback_damping_ratio)
+            fb = ((e + r * ed) @ (-arm.moment_arms.T)) * arm.feedback_stiffness
+            u = np.maximum(u + fb, 0.0)
+        return np.maximum(u * self._n_now, 0.0)
+
+    def _prepare_fast(self, k, q1, q2, w1, w2, mode) -> None:
+        n0, n1 = self._noise.values(k)
+        nm0, nm1 = 0.5 * (n0[0] + n1[0]), 0.5 * (n0[1] + n1[1])
+        if mode == "follow":
+            self._fnow = (None, n0[0], n0[1])
+            self._fmid = (None, nm0, nm1)
+            return
+        if mode == "hold":
+            qh = self._q_hold
+            h1, h2 = float(qh[0, 0]), float(qh[0, 1])
+            self._fnow = (h1, h2, 0.0, 0.0, n0[0], n0[1])
+            self._fmid = (h1, h2, 0.0, 0.0, nm0, nm1)
+            return
+        q_l, qd_l, tau_l, qm_l, qdm_l, taum_l = self._mv_list
+        j = k - self._k0
+        i = min(j, self._n_mv - 1)
+        qd_ = q_l[i]
+        wd_ = qd_l[i]
+        L = self._hist_len
+        r = j % L
+        eh, edh = self._e_hist, self._ed_hist
+        eh[r, 0] = q1 - qd_[0]
+        eh[r, 1] = q2 - qd_[1]
+        edh[r, 0] = w1 - wd_[0]
+        edh[r, 1] = w2 - wd_[1]
+        tau = tau_l[i]
+        taum = taum_l[i]
+        b0, b1 = tau[0] + n0[0], tau[1] + n0[1]
+        bm0, bm1 = taum[0] + nm0, taum[1] + nm1
+        d = self.delay_samples
+        if j >= d:
+            g = self._gains
+            a = (j - d) % L
+            e1, e2, ed1, ed2 = float(eh[a, 0]), float(eh[a, 1]), float(edh[a, 0]), float(edh[a, 1])
+            b0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
+            b1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
+            if d >= 1:
+                c = (j + 1 - d) % L
+                e1 = 0.5 * (e1 + float(eh[c, 0]))
+                e2 = 0.5 * (e2 + float(eh[c, 1]))
+                ed1 = 0.5 * (ed1 + float(edh[c, 0]))
+                ed2 = 0.5 * (ed2 + float(edh[c, 1]))
+                bm0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
+                bm1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
+        qm, wm = qm_l[i], qdm_l[i]
+        self._fnow = (qd_[0], qd_[1], wd_[0], wd_[1], b0, b1)
+        self._fmid = (qm[0], qm[1], wm[0], wm[1], bm0, bm1)
+
+    def _torque_fast(self, q1, q2, w1, w2, mid) -> tuple[float, float]:
+        c = self._fmid if mid else self._fnow
+        if c[0] is None:  # follow: only the noise
+            return c[1], c[2]
+        qd1, qd2, wd1, wd2, b0, b1 = c
+        e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
+        g = self._gains
+        return (
+            b0 - (g[0] * e1 + g[1] * e2) - (g[4] * ed1 + g[5] * ed2),
+            b1 - (g[2] * e1 + g[3] * e2) - (g[6] * ed1 + g[7] * ed2),
+        )

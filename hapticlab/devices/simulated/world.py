@@ -1,0 +1,507 @@
+"""The simulated world behind the simulated backends: apparatus physics and participant.
+
+One :class:`SimulatedWorld` per rig, shared by the simulated stage, force
+sensor and motion-capture backends (``BackendContext.get_shared``). It is
+stepped lazily at the physics rate up to the clock's time whenever a backend
+is used, and it is deterministic under the seed of the ``simulation:``
+section. Equations and parameters: ``docs/simulated-devices.md``.
+
+Frames and units: the apparatus frame is the shoulder frame shifted by
+``simulation.shoulder`` (same axes); m, s, kg, N, rad.
+
+Physics (per stage axis i, carriage and handle rigidly joined through the sensor):
+
+    (m_stage,i + M_handle,i) xdd_i = F_i - b_i xd_i + f_hand,i + f_ext,i
+    F_i = Kp_i (x_r,i(t) - x_i) + Kd_i (v_r,i - xd_i)     (enabled, healthy axis; else 0)
+    x_r(t) = p_set + v_set (t - t_set)                    (CSP with velocity feed-forward)
+    Kp = m_tot omega^2,  Kd = 2 zeta m_tot omega,  m_tot = m_stage + M_handle
+
+With an arm (hand on the handle, ``x = shoulder + FK(q)``) the joint
+accelerations follow from eq 1 with the handle as load
+(:func:`hapticlab.analysis.rigid_body.admittance_coupled_acceleration` with
+``M_a = diag(m_tot)``, ``D = diag(b + Kd enabled)``,
+``u = Kp (x_r - x) + Kd v_r + f_ext``). The sensor measures the force of the
+handle on it: ``f_sensor = f_hand + f_ext - M_handle xdd`` with
+``f_hand = -u_ext`` the hand's force on the handle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hapticlab.analysis.kinematics import inverse_kinematics
+from hapticlab.apparatus.config import ApparatusSection
+from hapticlab.clock import Clock
+from hapticlab.devices.readings import RigidBodyPose
+from hapticlab.devices.simulated.participant import ArmParticipant
+
+Pair = tuple[float, float]
+
+BUFFER_S = 0.5
+"""Length of the ring buffer of physics samples, s (readings may lag up to this)."""
+
+
+class SimulationSection(BaseModel):
+    """The rig file's ``simulation:`` section: the world behind the simulated backends.
+
+    Attributes
+    ----------
+    seed : int
+        Seed of every random stream of the world and its backends.
+    physics_rate_hz : float
+        Integration rate of the physics, Hz.
+    participant : "linear", "neuromechanical" or "none"
+        The simulated arm holding the handle (none: a free handle).
+    participant_noise : bool
+        Neural noise of the arm on (False: noise-free arm).
+    shoulder : (float, float)
+        Shoulder position, apparatus frame, m.
+    start_position : (float, float)
+        Handle position at t = 0, apparatus frame, m (default: shoulder-frame
+        [0, 0.30], the reach start).
+    stage_mass : (float, float)
+        Moving carriage mass per axis without the handle, kg.
+    friction : (float, float)
+        Viscous friction per axis, N s/m.
+    servo_bandwidth_hz : float
+        Bandwidth of the position servo (tuned for carriage + handle), Hz.
+    servo_damping_ratio : float
+        Damping ratio of the position servo.
+    marker_height : float
+        Height of the markers above the apparatus plane, m.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    seed: int = 0
+    physics_rate_hz: float = Field(4000.0, gt=0)
+    participant: Literal["linear", "neuromechanical", "none"] = "linear"
+    participant_noise: bool = True
+    shoulder: Pair = (0.0, -0.45)
+    start_position: Pair = (0.0, -0.15)
+    stage_mass: Pair = (2.0, 2.0)
+    friction: Pair = (5.0, 5.0)
+    servo_bandwidth_hz: float = Field(40.0, gt=0)
+    servo_damping_ratio: float = Field(1.0, gt=0)
+    marker_height: float = 0.0
+
+    @model_validator(mode="after")
+    def _check(self) -> SimulationSection:
+        if min(self.stage_mass) <= 0:
+            raise ValueError("stage_mass must be > 0")
+        if min(self.friction) < 0:
+            raise ValueError("friction must be >= 0")
+        return self
+
+
+class PhysicsSample(NamedTuple):
+    """One physics sample of the handle (apparatus frame, SI units).
+
+    Attributes
+    ----------
+    time : float
+        s.
+    position, velocity, acceleration : (2,) arrays
+        Handle kinematics, m, m/s, m/s^2.
+    force : (2,) array
+        Horizontal force of the handle on the force sensor, N.
+    """
+
+    time: float
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    force: np.ndarray
+
+
+class SimulatedWorld:
+    """Apparatus physics and simulated participant, stepped at the physics rate.
+
+    At t = 0 the handle is at ``start_position``, the arm (if any) in the
+    configuration ``IK(start_position - shoulder)`` at rest, the stages
+    disabled, the participant following (:meth:`ArmParticipant.follow`).
+
+    Integration: explicit midpoint rule (as :meth:`hapticlab.sim.linear_arm.LinearArm.advance`),
+    the inputs evaluated at each sample and half a sample later. The sample
+    at the present instant is evaluated on demand with the inputs as they are
+    when read; the step from it uses the inputs as they are when it is taken.
+
+    Parameters
+    ----------
+    simulation : SimulationSection, optional
+    apparatus : ApparatusSection, optional
+        M_handle (and, for the participant's feedforward, M_adm and D_adm).
+    clock : Clock, optional
+        The session clock; :meth:`sync` advances to its time. Without a clock
+        the world moves only by :meth:`advance_to`.
+    """
+
+    def __init__(
+        self,
+        simulation: SimulationSection | None = None,
+        apparatus: ApparatusSection | None = None,
+        clock: Clock | None = None,
+    ) -> None:
+        sim = simulation if simulation is not None else SimulationSection()
+        app = apparatus if apparatus is not None else ApparatusSection()
+        self.simulation = sim
+        self.apparatus = app
+        self.clock = clock
+        self.rate_hz = float(sim.physics_rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        self.shoulder = np.array(sim.shoulder, dtype=float)
+        self._sh1, self._sh2 = float(self.shoulder[0]), float(self.shoulder[1])
+        self.marker_height = float(sim.marker_height)
+        M_h = np.asarray(app.M_handle, dtype=float)
+        m_tot = np.asarray(sim.stage_mass, dtype=float) + M_h
+        omega = 2.0 * math.pi * sim.servo_bandwidth_hz
+        self.M_handle = M_h
+        self.moving_mass = m_tot
+        """Carriage + handle mass per axis, kg."""
+        self.friction = np.asarray(sim.friction, dtype=float)
+        self.Kp = m_tot * omega**2
+        """Servo stiffness per axis, N/m."""
+        self.Kd = 2.0 * sim.servo_damping_ratio * m_tot * omega
+        """Servo damping per axis, N s/m."""
+        self._Ma = (float(m_tot[0]), float(m_tot[1]))
+        self._Mh = (float(M_h[0]), float(M_h[1]))
+        self._enabled = [False, False]
+        self._fault: list[str | None] = [None, None]
+        self._p_set = [0.0, 0.0]
+        self._v_set = [0.0, 0.0]
+        self._t_set = [0.0, 0.0]
+        self._f_ext = [0.0, 0.0]
+        self._k = 0
+        self._version = 0
+        self._present_key: tuple[int, int] | None = None
+        self._present_val: tuple | None = None
+        self._ring_len = max(int(math.ceil(BUFFER_S * self.rate_hz)) + 1, 16)
+        self._ring: list[tuple | None] = [None] * self._ring_len
+        start = np.asarray(sim.start_position, dtype=float)
+        if sim.participant == "none":
+            self.participant: ArmParticipant | None = None
+            self._state = (float(start[0]), float(start[1]), 0.0, 0.0)
+        else:
+            self.participant = ArmParticipant(
+                sim.participant, self, noise=sim.participant_noise, seed=sim.seed
+            )
+            p = self.participant
+            q0 = inverse_kinematics(start - self.shoulder, p.l1, p.l2)
+            self._state = (float(q0[0]), float(q0[1]), 0.0, 0.0)
+            self._pi = tuple(float(v) for v in p.segments.pi)
+            self._l1, self._l2 = p.l1, p.l2
+        self._inputs_changed()
+
+    @classmethod
+    def from_context(cls, context) -> SimulatedWorld:
+        """The world of a rig: its ``simulation`` and ``apparatus`` sections and clock.
+
+        ``context`` is a :class:`hapticlab.devices.registry.BackendContext`;
+        missing sections take their defaults.
+        """
+        sections = context.sections or {}
+        return cls(sections.get("simulation"), sections.get("apparatus"), context.clock)
+
+    # ------------------------------------------------------------------ time
+    @property
+    def step_index(self) -> int:
+        """Index of the present physics sample."""
+        return self._k
+
+    @property
+    def time(self) -> float:
+        """Time of the present physics sample, s."""
+        return self._k * self.dt
+
+    def sync(self) -> None:
+        """Advance to the clock's time (no-op without a clock)."""
+        if self.clock is not None:
+            self.advance_to(self.clock.now())
+
+    def advance_to(self, t: float) -> None:
+        """Step the physics up to time ``t`` (never backwards).
+
+        Performs ``floor((t - time) / dt + 1e-9)`` steps, so afterwards
+        ``time <= t < time + dt``.
+        """
+        target = math.floor(t * self.rate_hz + 1e-9)
+        n = target - self._k
+        if n <= 0:
+            return
+        step = self._step_arm if self.participant is not None else self._step_free
+        for _ in range(n):
+            step()
+
+    # ------------------------------------------------------------------ samples
+    def record_at(self, t: float) -> tuple[float, ...]:
+        """The newest physics sample with time <= ``t`` as a flat tuple
+        ``(time, x1, x2, v1, v2, a1, a2, f1, f2)`` (advances first if needed).
+
+        The cheap form of :meth:`sample_at` for backends. Times before 0 give
+        the first sample; times more than the buffer (0.5 s) in the past raise
+        LookupError.
+        """
+        self.advance_to(t)
+        idx = max(math.floor(t * self.rate_hz + 1e-9), 0)
+        k = self._k
+        if idx >= k:
+            return self._present()[2]
+        if idx < k - self._ring_len:
+            raise LookupError(f"physics sample at t={t} s is older than the {BUFFER_S} s buffer")
+        return self._ring[idx % self._ring_len]
+
+    def sample_at(self, t: float) -> PhysicsSample:
+        """The newest physics sample with time <= ``t`` (advances first if needed)."""
+        r = self.record_at(t)
+        return PhysicsSample(
+            r[0], np.array(r[1:3]), np.array(r[3:5]), np.array(r[5:7]), np.array(r[7:9])
+        )
+
+    def present(self) -> PhysicsSample:
+        """The sample at the present instant (after :meth:`sync`)."""
+        self.sync()
+        return self.sample_at(self.time)
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles (rad) and velocities (rad/s) of the arm, (2,) each, present sample
+        (after :meth:`sync`)."""
+        if self.participant is None:
+            raise RuntimeError("the simulated world has no participant (participant: none)")
+        self.sync()
+        q1, q2, w1, w2 = self._state
+        return np.array([q1, q2]), np.array([w1, w2])
+
+    # ------------------------------------------------------------------ stages
+    def enable_axis(self, axis: int) -> None:
+        """Power the axis on; it holds its present position (zero velocity)."""
+        self._check_axis(axis)
+        if self._fault[axis] is not None:
+            raise RuntimeError(f"axis {axis} is in fault: {self._fault[axis]}")
+        rec = self._present()[2]
+        self._p_set[axis] = rec[1 + axis]
+        self._v_set[axis] = 0.0
+        self._t_set[axis] = self.time
+        self._enabled[axis] = True
+        self._inputs_changed()
+
+    def disable_axis(self, axis: int) -> None:
+        """Power the axis off: no motor force."""
+        self._check_axis(axis)
+        self._enabled[axis] = False
+        self._inputs_changed()
+
+    def set_setpoint(
+        self, axis: int, position: float, velocity: float = 0.0, t: float | None = None
+    ) -> None:
+        """Position setpoint (m, apparatus frame) with velocity feed-forward (m/s), valid
+        from time ``t`` (default: the present sample) and extrapolated linearly."""
+        self._check_axis(axis)
+        self._p_set[axis] = float(position)
+        self._v_set[axis] = float(velocity)
+        self._t_set[axis] = self.time if t is None else float(t)
+        self._inputs_changed()
+
+    def axis_enabled(self, axis: int) -> bool:
+        """Power stage of the axis on."""
+        return self._enabled[axis]
+
+    def stage_fault(self, axis: int) -> str | None:
+        """The axis's fault, None when healthy."""
+        return self._fault[axis]
+
+    def inject_stage_fault(self, axis: int, reason: str = "injected drive fault") -> None:
+        """Fault injection: the axis loses motor force and reports ``reason`` until cleared."""
+        self._check_axis(axis)
+        self.sync()
+        self._fault[axis] = str(reason)
+        self._enabled[axis] = False
+        self._inputs_changed()
+
+    def clear_stage_fault(self, axis: int) -> None:
+        """Clear the axis's fault (it stays disabled)."""
+        self._check_axis(axis)
+        self._fault[axis] = None
+        self._inputs_changed()
+
+    def set_external_force(self, force) -> None:
+        """External force on the handle (above the sensor), N, apparatus frame."""
+        f = np.asarray(force, dtype=float).reshape(2)
+        self.sync()
+        self._f_ext = [float(f[0]), float(f[1])]
+        self._inputs_changed()
+
+    @property
+    def external_force(self) -> np.ndarray:
+        """The external force on the handle, N."""
+        return np.array(self._f_ext)
+
+    # ------------------------------------------------------------------ markers
+    def markers(self, t: float | None = None) -> dict[str, np.ndarray]:
+        """Marker positions (3,) by label, apparatus frame, m, at time ``t`` (default present).
+
+        ``"hand"`` (the handle), and with an arm ``"shoulder"`` and ``"elbow"``;
+        z is ``marker_height``. The present is taken after :meth:`sync`.
+        """
+        if t is None:
+            self.sync()
+        r = self.record_at(self.time if t is None else t)
+        z = self.marker_height
+        out = {"hand": np.array([r[1], r[2], z])}
+        p = self.participant
+        if p is not None:
+            sh = self.shoulder
+            q = inverse_kinematics(np.array([r[1], r[2]]) - sh, p.l1, p.l2)
+            out["shoulder"] = np.array([sh[0], sh[1], z])
+            out["elbow"] = np.array(
+                [sh[0] + p.l1 * math.cos(q[0]), sh[1] + p.l1 * math.sin(q[0]), z]
+            )
+        return out
+
+    def bodies(self, t: float | None = None) -> dict[str, RigidBodyPose]:
+        """Rigid bodies: ``"handle"`` at the handle position, identity rotation."""
+        if t is None:
+            self.sync()
+        r = self.record_at(self.time if t is None else t)
+        return {"handle": RigidBodyPose(np.array([r[1], r[2], self.marker_height]), np.eye(3))}
+
+    def truth(self) -> dict | None:
+        """The participant's true parameters (:meth:`ArmParticipant.truth`), None without."""
+        return None if self.participant is None else self.participant.truth()
+
+    # ------------------------------------------------------------------ internals
+    @staticmethod
+    def _check_axis(axis: int) -> None:
+        if axis not in (0, 1):
+            raise ValueError(f"axis must be 0 or 1, got {axis}")
+
+    def _inputs_changed(self) -> None:
+        """Recompute the servo constants; the present sample is evaluated again."""
+        self._version += 1
+        c = []
+        for i in range(2):
+            on = self._enabled[i] and self._fault[i] is None
+            kp = float(self.Kp[i]) if on else 0.0
+            kd = float(self.Kd[i]) if on else 0.0
+            c.append(
+                (
+                    kp,
+                    self._p_set[i],
+                    self._v_set[i],
+                    self._t_set[i],
+                    kd * self._v_set[i] + self._f_ext[i],
+                    float(self.friction[i]) + kd,
+                )
+            )
+        self._servo = tuple(c)
+
+    def _present(self) -> tuple:
+        """Evaluation of the present sample: (accelerations..., record), cached per inputs."""
+        key = (self._k, self._version)
+        if self._present_key == key:
+            return self._present_val
+        k = self._k
+        t = k * self.dt
+        if self.participant is not None:
+            q1, q2, w1, w2 = self._state
+            p = self.participant
+            p.prepare(k, q1, q2, w1, w2)
+            tau1, tau2 = p.torque(q1, q2, w1, w2, False)
+            qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = self._arm_eval(
+                q1, q2, w1, w2, t, tau1, tau2
+            )
+            acc = (qdd1, qdd2)
+            D1, D2 = self._servo[0][5], self._servo[1][5]
+            Ma1, Ma2 = self._Ma
+            fh1 = Ma1 * a1 - u1 + D1 * v1  # force of the hand on the handle
+            fh2 = Ma2 * a2 - u2 + D2 * v2
+        else:
+            x1, x2, v1, v2 = self._state
+            a1, a2 = self._free_eval(x1, x2, v1, v2, t)
+            acc = (a1, a2)
+            fh1 = fh2 = 0.0
+        Mh1, Mh2 = self._Mh
+        fe1, fe2 = self._f_ext
+        rec = (t, x1, x2, v1, v2, a1, a2, fh1 + fe1 - Mh1 * a1, fh2 + fe2 - Mh2 * a2)
+        self._present_key = key
+        self._present_val = (acc[0], acc[1], rec)
+        return self._present_val
+
+    def _free_eval(self, x1, x2, v1, v2, t) -> tuple[float, float]:
+        """Handle accelerations without an arm: M_a xdd = u - D xd."""
+        (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+        Ma1, Ma2 = self._Ma
+        u1 = kp1 * (p1 + vs1 * (t - ts1) - x1) + c1
+        u2 = kp2 * (p2 + vs2 * (t - ts2) - x2) + c2
+        return (u1 - D1 * v1) / Ma1, (u2 - D2 * v2) / Ma2
+
+    def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
+        """Coupled arm + handle at one instant (scalar form of admittance_coupled_acceleration).
+
+        Returns (qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2): joint accelerations,
+        handle position, velocity and acceleration (apparatus frame), and the
+        force u = Kp (x_r - x) + Kd v_r + f_ext driving the handle.
+        """
+        l1, l2 = self._l1, self._l2
+        pi0, pi1, pi2 = self._pi
+        (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+        Ma1, Ma2 = self._Ma
+        q12, w12 = q1 + q2, w1 + w2
+        s1, co1, s12, co12 = math.sin(q1), math.cos(q1), math.sin(q12), math.cos(q12)
+        J11, J12 = -l1 * s1 - l2 * s12, -l2 * s12  # J, eq 23
+        J21, J22 = l1 * co1 + l2 * co12, l2 * co12
+        x1 = self._sh1 + l1 * co1 + l2 * co12
+        x2 = self._sh2 + l1 * s1 + l2 * s12
+        v1, v2 = J11 * w1 + J12 * w2, J21 * w1 + J22 * w2
+        w1s, w12s = w1 * w1, w12 * w12
+        jq1 = -l1 * co1 * w1s - l2 * co12 * w12s  # Jd qd
+        jq2 = -l1 * s1 * w1s - l2 * s12 * w12s
+        u1 = kp1 * (p1 + vs1 * (t - ts1) - x1) + c1
+        u2 = kp2 * (p2 + vs2 * (t - ts2) - x2) + c2
+        f1 = u1 - Ma1 * jq1 - D1 * v1
+        f2 = u2 - Ma2 * jq2 - D2 * v2
+        A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * J22  # M_a J
+        p2c = pi2 * math.cos(q2)
+        M11 = pi0 + pi1 + 2.0 * p2c + J11 * A11 + J21 * A21  # M_q + J^T M_a J
+        M12 = pi1 + p2c + J11 * A12 + J21 * A22
+        M21 = pi1 + p2c + J12 * A11 + J22 * A21
+        M22 = pi1 + J12 * A12 + J22 * A22
+        h = pi2 * math.sin(q2)  # C qd = h [-w2 (w1 + w12), w1^2]
+        r1 = tau1 + h * w2 * (w1 + w12) + J11 * f1 + J21 * f2
+        r2 = tau2 - h * w1s + J12 * f1 + J22 * f2
+        det = M11 * M22 - M12 * M21
+        qdd1 = (M22 * r1 - M12 * r2) / det
+        qdd2 = (M11 * r2 - M21 * r1) / det
+        a1 = J11 * qdd1 + J12 * qdd2 + jq1
+        a2 = J21 * qdd1 + J22 * qdd2 + jq2
+        return qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2
+
+    def _step_arm(self) -> None:
+        qdd1, qdd2, rec = self._present()
+        k = self._k
+        self._ring[k % self._ring_len] = rec
+        dt = self.dt
+        h = 0.5 * dt
+        q1, q2, w1, w2 = self._state
+        hq1, hq2 = q1 + h * w1, q2 + h * w2
+        hw1, hw2 = w1 + h * qdd1, w2 + h * qdd2
+        tau1, tau2 = self.participant.torque(hq1, hq2, hw1, hw2, True)
+        m = self._arm_eval(hq1, hq2, hw1, hw2, rec[0] + h, tau1, tau2)
+        self._state = (q1 + dt * hw1, q2 + dt * hw2, w1 + dt * m[0], w2 + dt * m[1])
+        self._k = k + 1
+
+    def _step_free(self) -> None:
+        a1, a2, rec = self._present()
+        k = self._k
+        self._ring[k % self._ring_len] = rec
+        dt = self.dt
+        h = 0.5 * dt
+        x1, x2, v1, v2 = self._state
+        hx1, hx2 = x1 + h * v1, x2 + h * v2
+        hv1, hv2 = v1 + h * a1, v2 + h * a2
+        m1, m2 = self._free_eval(hx1, hx2, hv1, hv2, rec[0] + h)
+        self._state = (x1 + dt * hv1, x2 + dt * hv2, v1 + dt * m1, v2 + dt * m2)
+        self._k = k + 1

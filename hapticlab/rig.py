@@ -1,0 +1,416 @@
+"""Rig files: which devices form the apparatus, with which backends (``docs/rig-files.md``).
+
+A rig file is YAML with the sections of :class:`RigFile`. :meth:`Rig.load`
+validates it (every error is a :class:`~hapticlab.config.ConfigError` with
+file, line and field), looks up each device's backend in the registry,
+validates the backend's options against its ``Options`` model and builds the
+device front-ends, all sharing one clock and one
+:class:`~hapticlab.devices.registry.BackendContext`. Nothing is opened before
+:meth:`Rig.bring_up`.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from hapticlab.apparatus.config import ApparatusSection, SafetySection
+from hapticlab.clock import Clock, make_clock
+from hapticlab.config import ConfigError, YamlSource, load_yaml, parse_yaml, validate
+from hapticlab.devices.force_sensor import ForceSensor
+from hapticlab.devices.lifecycle import Device, DeviceError, DeviceFault
+from hapticlab.devices.motion_capture import MotionCapture
+from hapticlab.devices.registry import (
+    BackendContext,
+    UnknownBackendError,
+    backend_class,
+    known_backends,
+)
+from hapticlab.devices.stage import ServoStage
+
+DeviceKind = Literal["stage", "force_sensor", "motion_capture"]
+
+DEFAULT_RIG = Path(__file__).resolve().parents[1] / "devices" / "simulated.yaml"
+"""The simulated rig of a source checkout (``devices/simulated.yaml``)."""
+
+_FRONT_ENDS: dict[str, type[Device]] = {
+    "stage": ServoStage,
+    "force_sensor": ForceSensor,
+    "motion_capture": MotionCapture,
+}
+
+
+def default_rig_path() -> Path:
+    """The rig used when none is given: ``devices/simulated.yaml`` of the checkout.
+
+    Falls back to the package resource ``hapticlab/data/simulated.yaml`` (for
+    an installation without the source tree).
+
+    Raises
+    ------
+    FileNotFoundError
+        Neither exists.
+    """
+    if DEFAULT_RIG.is_file():
+        return DEFAULT_RIG
+    packaged = resources.files("hapticlab") / "data" / "simulated.yaml"
+    if packaged.is_file():
+        return Path(str(packaged))
+    raise FileNotFoundError(
+        f"no default rig file: neither {DEFAULT_RIG} nor the package resource "
+        "hapticlab/data/simulated.yaml exists; give a rig file (--rig RIG.yaml)"
+    )
+
+
+# ---------------------------------------------------------------------------- schema
+class DeviceEntry(BaseModel):
+    """One entry of the ``devices:`` section.
+
+    Attributes
+    ----------
+    kind : {"stage", "force_sensor", "motion_capture"}
+    backend : str
+        Backend name in the registry (entry points of the kind's group).
+    options : dict
+        The backend's options, validated against its ``Options`` model.
+    travel : (float, float) or None
+        Software travel limits of a stage, m (only for stages; None: the
+        stage default, ±0.2 m).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: DeviceKind
+    backend: str = Field(min_length=1)
+    options: dict[str, Any] = Field(default_factory=dict)
+    travel: tuple[float, float] | None = None
+
+
+class RigFile(BaseModel):
+    """Schema of a rig file (top level). Unknown fields are errors.
+
+    Attributes
+    ----------
+    rig : str
+        Name of the rig (stored in session files).
+    clock : {"simulated", "realtime"}
+        Clock of the session: simulated time runs as fast as it computes.
+    rate_hz : float
+        Control-loop rate, Hz.
+    apparatus : ApparatusSection
+    safety : SafetySection
+    simulation : dict or None
+        The simulated world's settings, validated by
+        ``hapticlab.devices.simulated.world.SimulationSection`` when present.
+    devices : dict of str to DeviceEntry
+        The devices by name, in file order.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rig: str = Field(min_length=1)
+    clock: Literal["simulated", "realtime"] = "simulated"
+    rate_hz: float = Field(1000.0, gt=0, allow_inf_nan=False)
+    apparatus: ApparatusSection = ApparatusSection()
+    safety: SafetySection = SafetySection()
+    simulation: dict[str, Any] | None = None
+    devices: dict[str, DeviceEntry]
+
+
+class _NoOptions(BaseModel):
+    """Options of a backend class that declares none."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+def _simulation_section(spec: RigFile, source: YamlSource) -> BaseModel | None:
+    if spec.simulation is None:
+        return None
+    try:
+        from hapticlab.devices.simulated.world import SimulationSection
+    except ImportError as exc:
+        raise source.error(
+            ("simulation",),
+            f"cannot check this section: the simulated world is unavailable ({exc})",
+        ) from exc
+    return validate(SimulationSection, spec.simulation, source, ("simulation",))
+
+
+def _check_apparatus(spec: RigFile, source: YamlSource) -> None:
+    """The apparatus section names existing devices of the right kind."""
+    app = spec.apparatus
+    refs: list[tuple[tuple, str, str]] = [
+        (("apparatus", "stages", i), name, "stage") for i, name in enumerate(app.stages)
+    ]
+    refs.append((("apparatus", "force_sensor"), app.force_sensor, "force_sensor"))
+    if app.motion_capture is not None:
+        refs.append((("apparatus", "motion_capture"), app.motion_capture, "motion_capture"))
+    for path, name, kind in refs:
+        allowed = [n for n, e in spec.devices.items() if e.kind == kind]
+        given = source.get(path) is not None
+        default = "" if given else " (the default)"
+        at = path if given else ("devices",)  # a default is wrong where the devices are
+        allowed = allowed or [f"no {kind} device defined"]
+        entry = spec.devices.get(name)
+        if entry is None:
+            problem = f"no device {name!r}{default} in the devices section"
+            raise source.error(path, problem, allowed, at)
+        if entry.kind != kind:
+            problem = f"device {name!r}{default} is a {entry.kind}, not a {kind}"
+            raise source.error(path, problem, allowed, at)
+
+
+def _check_entry(name: str, entry: DeviceEntry, source: YamlSource) -> None:
+    path = ("devices", name)
+    if entry.travel is not None:
+        if entry.kind != "stage":
+            raise source.error(
+                (*path, "travel"), f"only stages have travel, this is a {entry.kind}"
+            )
+        if not entry.travel[0] < entry.travel[1]:
+            raise source.error(
+                (*path, "travel"), f"must be [min, max] with min < max, got {list(entry.travel)}"
+            )
+
+
+def _backend(name: str, entry: DeviceEntry, source: YamlSource) -> tuple[type, BaseModel]:
+    """The backend class of a device and its validated options."""
+    path = ("devices", name, "backend")
+    try:
+        cls = backend_class(entry.kind, entry.backend)
+    except UnknownBackendError as exc:
+        known = known_backends(entry.kind) or ["none installed"]
+        raise source.error(path, f"unknown {entry.kind} backend {entry.backend!r}", known) from exc
+    except Exception as exc:  # noqa: BLE001 - a broken entry point is a setup problem
+        raise source.error(
+            path, f"{entry.kind} backend {entry.backend!r} cannot be loaded: {exc!r}"
+        ) from exc
+    options_cls = getattr(cls, "Options", None) or _NoOptions
+    options = validate(options_cls, entry.options, source, ("devices", name, "options"))
+    return cls, options
+
+
+def parse_rig(source: YamlSource) -> tuple[RigFile, dict[str, Any], dict[str, tuple[type, Any]]]:
+    """Validate a parsed rig file completely, without building anything.
+
+    Returns
+    -------
+    spec : RigFile
+    sections : dict
+        ``"apparatus"``, ``"safety"`` and (when present) ``"simulation"``
+        as validated models: the ``sections`` of the backend context.
+    backends : dict
+        Device name -> (backend class, validated options).
+
+    Raises
+    ------
+    ConfigError
+    """
+    spec = validate(RigFile, source.data, source)
+    sections: dict[str, Any] = {"apparatus": spec.apparatus, "safety": spec.safety}
+    simulation = _simulation_section(spec, source)
+    if simulation is not None:
+        sections["simulation"] = simulation
+    for name, entry in spec.devices.items():
+        _check_entry(name, entry, source)
+    _check_apparatus(spec, source)
+    backends = {name: _backend(name, entry, source) for name, entry in spec.devices.items()}
+    return spec, sections, backends
+
+
+# ---------------------------------------------------------------------------- rig
+class Rig:
+    """The devices of a rig file, built and ready to bring up.
+
+    Use :meth:`load`; a ``Rig`` is a context manager that shuts every device
+    down on exit.
+
+    Attributes
+    ----------
+    path : Path or None
+        The rig file (None when built from text).
+    spec : RigFile
+        The validated file.
+    source : YamlSource
+        The parsed file with the positions of its fields.
+    text : str
+        The YAML text as read (stored in session files).
+    clock : Clock
+        The clock shared by all devices.
+    context : BackendContext
+        The context the backends were built with: every backend got
+        ``context.for_device(name)``, which shares ``sections`` and ``shared``.
+    devices : dict of str to Device
+        Front-ends by name, in file order.
+    """
+
+    def __init__(
+        self, source: YamlSource, clock: Clock | None = None, path: Path | None = None
+    ) -> None:
+        spec, sections, backends = parse_rig(source)
+        self.path = path
+        self.source = source
+        self.text = source.text
+        self.spec = spec
+        self.clock: Clock = clock if clock is not None else make_clock(spec.clock)
+        self.context = BackendContext(self.clock, "", spec.rate_hz, sections, {})
+        self.devices: dict[str, Device] = {}
+        self._closed = False
+        try:
+            for name, (cls, options) in backends.items():
+                self.devices[name] = self._build(name, spec.devices[name], cls, options)
+        except BaseException:
+            self.shutdown()  # release what the backends built so far share
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path, clock: Clock | None = None) -> Rig:
+        """Read, validate and build the rig file ``path``.
+
+        Parameters
+        ----------
+        path : str or Path
+        clock : Clock, optional
+            Clock to use; default: the file's ``clock`` (a new clock).
+
+        Raises
+        ------
+        ConfigError
+            The file is wrong (message ``FILE:LINE: field: problem``).
+        DeviceFault
+            A backend could not be created for another reason than its options.
+        """
+        return cls(load_yaml(path), clock, Path(path))
+
+    @classmethod
+    def from_text(cls, text: str, file: str = "<rig>", clock: Clock | None = None) -> Rig:
+        """Build a rig from YAML text (e.g. the copy stored in a session file)."""
+        return cls(parse_yaml(text, file), clock)
+
+    def _build(self, name: str, entry: DeviceEntry, cls: type, options: Any) -> Device:
+        try:
+            backend = cls(options, self.context.for_device(name))
+        except (ValueError, TypeError, ValidationError) as exc:
+            raise self.source.error(
+                ("devices", name), f"backend {entry.backend!r} rejected the device: {exc}"
+            ) from exc
+        except Exception as exc:  # noqa: BLE001 - reported with the device name
+            raise DeviceFault(
+                name, f"backend {entry.backend!r} could not be created: {exc}"
+            ) from exc
+        front_end = _FRONT_ENDS[entry.kind]
+        if entry.kind == "stage" and entry.travel is not None:
+            return ServoStage(name, backend, entry.backend, travel=entry.travel)
+        return front_end(name, backend, entry.backend)
+
+    # ------------------------------------------------------------------ access
+    @property
+    def name(self) -> str:
+        """The rig's name (``rig:``)."""
+        return self.spec.rig
+
+    def device(self, name: str) -> Device:
+        """The device ``name``; KeyError lists the known ones."""
+        try:
+            return self.devices[name]
+        except KeyError:
+            raise KeyError(
+                f"no device {name!r} in rig {self.name!r}; known: {', '.join(self.devices)}"
+            ) from None
+
+    @property
+    def stages(self) -> tuple[ServoStage, ServoStage]:
+        """The x1 and x2 stages of the apparatus, in that order."""
+        a, b = (self.devices[n] for n in self.spec.apparatus.stages)
+        return a, b  # type: ignore[return-value]
+
+    @property
+    def force_sensor(self) -> ForceSensor:
+        """The force/torque sensor under the handle."""
+        return self.devices[self.spec.apparatus.force_sensor]  # type: ignore[return-value]
+
+    @property
+    def motion_capture(self) -> MotionCapture | None:
+        """The motion-capture system, None when the apparatus has none."""
+        name = self.spec.apparatus.motion_capture
+        return None if name is None else self.devices[name]  # type: ignore[return-value]
+
+    # ------------------------------------------------------------------ lifecycle
+    def bring_up(self) -> None:
+        """Configure and activate every device in file order.
+
+        On a failure the devices already touched (including the failing one)
+        are shut down in reverse order and the error is raised again.
+        """
+        touched: list[Device] = []
+        for device in self.devices.values():
+            touched.append(device)
+            try:
+                device.bring_up()
+            except BaseException:
+                for done in reversed(touched):
+                    done.shutdown()
+                raise
+
+    def bring_down(self) -> None:
+        """Deactivate and clean up every device in reverse order, best effort.
+
+        Every device is tried; the first error is raised afterwards.
+        """
+        first: DeviceError | None = None
+        for device in reversed(self.devices.values()):
+            try:
+                device.bring_down()
+            except DeviceError as exc:
+                first = first or exc
+        if first is not None:
+            raise first
+
+    def shutdown(self) -> None:
+        """Finalize every device (reverse order), then close shared resources. Never raises.
+
+        A shared resource (``context.shared``) is closed, once, when it has a
+        ``close()`` method; it stays in ``context.shared`` for inspection.
+        """
+        for device in reversed(self.devices.values()):
+            device.shutdown()
+        if self._closed:
+            return
+        self._closed = True
+        for resource in reversed(list(self.context.shared.values())):
+            close = getattr(resource, "close", None)
+            if callable(close):
+                try:
+                    close()
+                except Exception:  # noqa: BLE001, S110 - shutdown must go on
+                    pass
+
+    def __enter__(self) -> Rig:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.shutdown()
+
+    def __repr__(self) -> str:
+        where = self.path if self.path is not None else self.source.file
+        return f"Rig({self.name!r}, {where}, devices: {', '.join(self.devices)})"
+
+
+__all__ = [
+    "DEFAULT_RIG",
+    "ConfigError",
+    "DeviceEntry",
+    "Rig",
+    "RigFile",
+    "default_rig_path",
+    "parse_rig",
+]
