@@ -140,6 +140,10 @@ class Manipulandum:
         """True once a trip has disabled the stages (the safe stop is complete)."""
         return self.mode is Mode.STOPPED
 
+    def tare(self) -> None:
+        """Zero the force sensor (nobody touching the handle, stages at rest)."""
+        self.force_sensor.tare()
+
     def enable(self) -> None:
         """Power both stages and hold the present position."""
         self._refuse_if_tripped("enable")
@@ -433,3 +437,17 @@ class Manipulandum:
             cap["f_sensor"][i] = self.f
             cap["u_pert"][i] = self.u_pert
             self._capture_n = i + 1
+
+
+def manipulandum_from_rig(rig, recorder: SampleRecorder | None = None) -> Manipulandum:
+    """The manipulandum of a loaded :class:`hapticlab.rig.Rig` (its devices brought up)."""
+    spec = rig.spec
+    return Manipulandum(
+        rig.stages,
+        rig.force_sensor,
+        spec.apparatus,
+        spec.safety,
+        rig.clock,
+        spec.rate_hz,
+        recorder,
+    )

@@ -48,6 +48,10 @@ def _rng(world: SimulatedWorld, device: str) -> np.random.Generator:
     return np.random.default_rng([int(world.simulation.seed), zlib.crc32(device.encode())])
 
 
+TARE_SAMPLES = 400
+"""Samples a simulated tare averages (0.1 s at 4 kHz)."""
+
+
 def _draw_last(rng: np.random.Generator, count: int, width: int) -> np.ndarray:
     """Draw ``count`` rows of ``width`` normals in order and return the last one."""
     last = None
@@ -255,6 +259,8 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         self._tare = np.zeros(6)
         self._tick = -1
         self._raw: np.ndarray | None = None
+        self._noise_now = np.zeros(6)
+        self._tare_rng = _rng(self.world, self.device + ":tare")
         self._last: WrenchSample | None = None
         self._stale = False
 
@@ -280,6 +286,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
             r = self.world.record_at(t_n)
             fx, fy, h = r[7], r[8], o.grip_height
             clean = np.array([fx, fy, self._weight, -h * fy, h * fx, 0.0])
+            self._noise_now = noise
             self._raw = clean + self._bias + self._noise_std * noise
             self._t_n = t_n
             self._last = self._make()
@@ -302,7 +309,11 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         now = self._now()
         if not (self._stale and self._last is not None):
             self._sample(now)
-        self._tare = np.clip(self._raw, -self._fs, self._fs)
+        # like a sensor's zeroing, the offset is the average of TARE_SAMPLES
+        # samples: the present load plus the noise of that average
+        clean = self._raw - self._noise_std * self._noise_now
+        averaged = self._noise_std * self._tare_rng.standard_normal(6) / math.sqrt(TARE_SAMPLES)
+        self._tare = np.clip(clean + averaged, -self._fs, self._fs)
         self._last = self._make()
 
 

@@ -1,0 +1,168 @@
+"""Benchmark: cost of SampleRecorder.write() in the loop and the writer thread's throughput.
+
+A sample has 10 channels: 4 scalars and 6 two-vectors (16 values, the size of
+a 2-DoF rig's sample: time, stage position/velocity/force, sensor force,
+perturbation, ...), chunks of ``--chunk`` samples.
+
+Prints
+- the median cost of one ``write()`` (µs) into a sink that discards the
+  chunks, so that nothing competes for the GIL: from batches of 256 calls
+  (and the 99th percentile over batches), and from single timed calls;
+- the same cost inside a 4 kHz :class:`ControlLoop` on the real clock for 1 s
+  while the writer streams to HDF5 (the loop's compute p50/p99/max);
+- the HDF5 writer's throughput: samples per second of time spent in the
+  sink's ``write_chunk`` (resize, write, ``H5Fflush``), and end to end
+  (writing as fast as possible until ``close()`` returns) into a file in a
+  temporary directory.
+
+Usage:  python benchmarks/recorder.py [--samples 200000] [--chunk 4096]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hapticlab.clock import RealTimeClock
+from hapticlab.control import Channel, ControlLoop, HDF5StreamSink, SampleRecorder
+
+CHANNELS = (
+    Channel("t"),
+    Channel("phase"),
+    Channel("u_pert_norm"),
+    Channel("flag", (), np.int8),
+    Channel("x", (2,)),
+    Channel("xd", (2,)),
+    Channel("f_stage", (2,)),
+    Channel("f_sensor", (2,)),
+    Channel("u_pert", (2,)),
+    Channel("x_des", (2,)),
+)
+
+
+class NullSink:
+    """Accepts chunks and discards them."""
+
+    def open(self, channels):  # type: ignore[no-untyped-def]
+        pass
+
+    def write_chunk(self, arrays, n):  # type: ignore[no-untyped-def]
+        pass
+
+    def close(self, attrs):  # type: ignore[no-untyped-def]
+        pass
+
+
+class TimedSink(HDF5StreamSink):
+    """An HDF5StreamSink that adds up the time spent writing chunks."""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)  # type: ignore[arg-type]
+        self.write_s = 0.0
+
+    def write_chunk(self, arrays, n):  # type: ignore[no-untyped-def]
+        t0 = time.perf_counter()
+        super().write_chunk(arrays, n)
+        self.write_s += time.perf_counter() - t0
+
+
+def _values(i: int) -> list[object]:
+    v = np.array([0.1 * i, -0.1 * i])
+    return [i * 2.5e-4, 0.5, 0.0, 1, v, v, v, v, v, v]
+
+
+def bench_write_cost(samples: int, chunk: int) -> dict[str, float]:
+    sink = NullSink()
+    values = _values(1)
+    batch = 256
+    per_write = []
+    single = []
+    perf = time.perf_counter_ns
+    with SampleRecorder(sink, CHANNELS, chunk_samples=chunk) as rec:
+        write = rec.write
+        for _ in range(samples // batch):
+            t0 = perf()
+            for _ in range(batch):
+                write(values)
+            per_write.append((perf() - t0) / batch / 1e3)
+        overhead = statistics.median(perf() - perf() for _ in range(1000))
+        for _ in range(20_000):
+            t0 = perf()
+            write(values)
+            single.append((perf() - t0 - overhead) / 1e3)
+        extra = rec.extra_chunks_allocated
+    return {
+        "median_us": statistics.median(per_write),
+        "p99_us": float(np.percentile(per_write, 99)),
+        "single_median_us": statistics.median(single),
+        "extra_chunks": extra,
+    }
+
+
+def bench_in_loop(path: Path, chunk: int) -> dict[str, float]:
+    values = _values(1)
+    with SampleRecorder(HDF5StreamSink(path, "loop"), CHANNELS, chunk_samples=chunk) as rec:
+        write = rec.write
+
+        def step(k: int, t: float) -> bool:
+            write(values)
+            return True
+
+        timing = ControlLoop(RealTimeClock(), 4000.0).run(step, duration_s=1.0)
+    return {
+        "p50_us": timing.compute_us_p50,
+        "p99_us": timing.compute_us_p99,
+        "max_us": timing.compute_us_max,
+        "cycles": timing.cycles,
+    }
+
+
+def bench_throughput(path: Path, samples: int, chunk: int) -> dict[str, float]:
+    sink = TimedSink(path, "throughput")
+    values = _values(1)
+    t0 = time.perf_counter()
+    rec = SampleRecorder(sink, CHANNELS, chunk_samples=chunk)
+    for _ in range(samples):
+        rec.write(values)
+    rec.close()
+    elapsed = time.perf_counter() - t0
+    return {
+        "writer_samples_per_s": samples / sink.write_s,
+        "end_to_end_samples_per_s": samples / elapsed,
+        "extra_chunks": rec.extra_chunks_allocated,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=200_000)
+    parser.add_argument("--chunk", type=int, default=4096)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        cost = bench_write_cost(args.samples, args.chunk)
+        loop = bench_in_loop(Path(tmp) / "loop.h5", args.chunk)
+        thr = bench_throughput(Path(tmp) / "throughput.h5", args.samples, args.chunk)
+    print(f"sample: {len(CHANNELS)} channels, 16 values; chunk {args.chunk} samples")
+    print(
+        f"write(): median {cost['median_us']:.2f} µs per call (batches of 256), "
+        f"p99 over batches {cost['p99_us']:.2f} µs, single-call median "
+        f"{cost['single_median_us']:.2f} µs"
+    )
+    print(
+        f"write() in a 4 kHz loop streaming to HDF5: p50 {loop['p50_us']:.2f} µs, "
+        f"p99 {loop['p99_us']:.2f} µs, max {loop['max_us']:.1f} µs ({loop['cycles']} cycles)"
+    )
+    print(
+        f"writer: {thr['writer_samples_per_s']:,.0f} samples/s in write_chunk; "
+        f"end to end {thr['end_to_end_samples_per_s']:,.0f} samples/s "
+        f"({args.samples} samples; extra chunks {thr['extra_chunks']})"
+    )
+
+
+if __name__ == "__main__":
+    main()

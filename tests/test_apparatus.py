@@ -1,0 +1,202 @@
+"""The simulated rig driven by the control loop: admittance, safety trips, determinism."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from hapticlab.apparatus.admittance import step_response
+from hapticlab.apparatus.exercise import ReachingExercise
+from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Mode, manipulandum_from_rig
+from hapticlab.control.loop import ControlLoop
+from hapticlab.control.recorder import MemorySink, SampleRecorder
+from hapticlab.rig import Rig
+
+ROOT = Path(__file__).resolve().parents[1]
+SIMULATED = ROOT / "devices" / "simulated.yaml"
+
+
+def make_rig(tmp_path: Path, *, rate_hz: float = 4000, **simulation) -> Rig:
+    """The simulated rig with ``simulation`` fields and the loop rate overridden."""
+    spec = yaml.safe_load(SIMULATED.read_text())
+    spec["rate_hz"] = rate_hz
+    spec["simulation"].update(simulation)
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return Rig.load(path)
+
+
+class Bench:
+    """A brought-up rig, its manipulandum, an in-memory recorder and a loop."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+        rig.bring_up()
+        self.sink = MemorySink()
+        self.recorder = SampleRecorder(self.sink, RECORD_CHANNELS, chunk_samples=1024)
+        self.m = manipulandum_from_rig(rig, self.recorder)
+        self.world = rig.context.shared["simulated_world"]
+        self.loop = ControlLoop(rig.clock, rig.spec.rate_hz)
+        self.cycles = 0  # cycle numbers continue across runs
+        self.m.tare()
+
+    def run(self, duration_s: float, hook=None):
+        def step(k, t):
+            self.m.step(self.cycles + k, t)
+            if hook is not None:
+                hook(self.cycles + k, t)
+            return True
+
+        timing = self.loop.run(step, duration_s=duration_s)
+        self.cycles += timing.cycles
+        return timing
+
+    def data(self) -> dict[str, np.ndarray]:
+        self.recorder.close()
+        return self.sink.data()
+
+    def close(self) -> None:
+        self.rig.shutdown()
+
+
+@pytest.fixture
+def free_handle(tmp_path):
+    bench = Bench(make_rig(tmp_path, participant="none"))
+    yield bench
+    bench.close()
+
+
+def test_force_step_renders_the_admittance_within_one_percent(free_handle):
+    """A force step on the free handle: (M_adm + M_handle) xdd + D_adm xd = F (eq 25-26)."""
+    b = free_handle
+    b.m.enable()
+    b.run(0.1)
+    b.m.start_admittance()
+    x0 = b.m.x.copy()
+    F = np.array([1.5, 2.0])  # moves the handle 6 and 7 cm in 1 s
+    b.world.set_external_force(F)
+    t_on = b.rig.clock.now()
+    b.run(1.0)
+    d = b.data()
+    after = d["t"] >= t_on
+    t = d["t"][after] - t_on
+    M = b.m.M_adm[0, 0] + b.m.M_handle[0, 0]
+    D = b.m.D_adm[0, 0]
+    for axis in range(2):
+        x_ref, v_ref = step_response(M, D, F[axis], t)
+        dx = d["x"][after, axis] - x0[axis]
+        assert np.max(np.abs(dx - x_ref)) < 0.01 * np.max(np.abs(x_ref))
+        assert np.max(np.abs(d["v"][after, axis] - v_ref)) < 0.01 * np.max(np.abs(v_ref))
+
+
+def run_until_stopped(b: Bench, hook, max_s: float = 2.0):
+    b.m.enable()
+    b.run(0.05)
+    b.m.start_admittance()
+    b.run(max_s, hook)
+    return b.data()
+
+
+def assert_safe_stop(b: Bench, d: dict, code: str):
+    trip = b.m.trip
+    assert trip is not None and trip.code == code, trip
+    assert b.m.mode is Mode.STOPPED
+    assert all(not s.enabled for s in b.rig.stages)
+    # every cycle was recorded, before and after the trip
+    assert d["t"].size == b.m.cycle + 1
+    assert np.all(np.diff(d["t"]) > 0)
+    tripped = np.flatnonzero(d["mode"] == Mode.TRIPPED)
+    # the cycle that tripped (or, for a stop asked between cycles, the next one)
+    period = 1.0 / b.rig.spec.rate_hz
+    assert tripped.size > 0 and trip.time - 1e-9 <= d["t"][tripped[0]] <= trip.time + 1.5 * period
+    # the stages held the position of the trip, then were disabled
+    hold = d["x_cmd"][tripped]
+    assert np.allclose(hold, hold[0])
+    assert np.all(d["mode"][tripped[-1] + 1 :] == Mode.STOPPED)
+
+
+@pytest.mark.parametrize(
+    ("code", "force"),
+    [("workspace", [0.0, 8.0]), ("speed", [0.0, 30.0]), ("force", [0.0, 150.0])],
+)
+def test_limit_trips_stop_motion_and_keep_the_data(free_handle, code, force):
+    b = free_handle
+    d = run_until_stopped(b, lambda k, t: b.world.set_external_force(np.array(force)))
+    assert_safe_stop(b, d, code)
+
+
+def test_stale_sensor_trips(free_handle):
+    b = free_handle
+    sensor = b.rig.force_sensor.backend
+    d = run_until_stopped(b, lambda k, t: sensor.inject_stale() if t > 0.3 else None)
+    assert_safe_stop(b, d, "stale_sensor")
+    assert b.m.trip.time == pytest.approx(0.3 + b.rig.spec.safety.stale_after_s, abs=2e-3)
+
+
+def test_stage_fault_trips_and_the_other_stage_holds(free_handle):
+    b = free_handle
+    d = run_until_stopped(
+        b, lambda k, t: b.world.inject_stage_fault(1, "following error") if t > 0.3 else None
+    )
+    assert_safe_stop(b, d, "stage_fault")
+    assert "following error" in b.m.trip.message
+
+
+def test_operator_stop(free_handle):
+    b = free_handle
+    d = run_until_stopped(b, lambda k, t: b.m.emergency_stop() if k == 1000 else None, 1.0)
+    assert_safe_stop(b, d, "operator")
+
+
+def test_refusals_before_motion(free_handle):
+    b = free_handle
+    with pytest.raises(RuntimeError, match="disabled"):
+        b.m.start_admittance()
+    b.m.enable()
+    with pytest.raises(ValueError, match="workspace"):
+        b.m.follow_path(np.full((10, 2), 0.3), np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="speed limit"):
+        b.m.follow_path(np.zeros((10, 2)), np.full((10, 2), 0.3))
+    with pytest.raises(ValueError, match="force limit"):
+        b.m.arm_perturbation(np.full((10, 2), 200.0))
+    b.data()
+
+
+def scenario(tmp_path: Path, seed: int, duration_s: float = 60.0):
+    """60 s of reaching with the linear arm at 1 kHz on the simulated clock."""
+    b = Bench(make_rig(tmp_path, rate_hz=1000, seed=seed))
+    try:
+        b.m.enable()
+        shoulder = np.asarray(b.rig.spec.apparatus.shoulder_fallback)
+        ex = ReachingExercise(
+            b.m,
+            start=shoulder + [0.0, 0.30],
+            goal=shoulder + [0.0, 0.55],
+            trigger_x2=shoulder[1] + 0.40,
+            participant=b.world.participant,
+            duration_s=duration_s,
+        )
+        wall = time.perf_counter()
+        timing = b.loop.run(ex)
+        wall = time.perf_counter() - wall
+        return b.data(), ex.log, timing, wall
+    finally:
+        b.close()
+
+
+def test_simulated_clock_scenario_is_fast_and_reproducible(tmp_path):
+    d1, log1, timing, wall = scenario(tmp_path, seed=3)
+    assert timing.duration_s == pytest.approx(60.0, abs=0.01)
+    assert wall < 60.0  # faster than real time (benchmarks/loop.py measures how much)
+    assert log1.trip is None
+    assert len(log1.reach_starts) >= 10 and len(log1.onsets) >= 5
+    goal_x2 = -0.45 + 0.55
+    assert abs(d1["x"][:, 1].max() - goal_x2) < 0.02  # the participant reached the goal
+    d2, log2, _, _ = scenario(tmp_path, seed=3)
+    for name in d1:
+        np.testing.assert_array_equal(d1[name], d2[name])
+    assert log1.onsets == log2.onsets
