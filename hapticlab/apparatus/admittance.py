@@ -45,12 +45,8 @@ class AdmittanceModel:
         A[2:, 2:] = -Minv @ D
         B = np.zeros((4, 2))
         B[2:] = Minv
-        aug = np.zeros((6, 6))
-        aug[:4, :4] = A * period
-        aug[:4, 4:] = B * period
-        E = expm(aug)
-        self.A_d = E[:4, :4]
-        self.B_d = E[:4, 4:]
+        self._A, self._B = A, B
+        self.A_d, self.B_d = self.discretise(period)
         self.M_inv = Minv
         self.D = D
         self.period = float(period)
@@ -66,9 +62,26 @@ class AdmittanceModel:
         """Reference acceleration ``M_adm^-1 (f - D_adm xd_r)`` now, m/s^2."""
         return self.M_inv @ (force - self.D @ self.state[2:])
 
-    def step(self, force: np.ndarray) -> np.ndarray:
-        """Advance one period with ``force`` = f_sensor + u_pert (N) held; returns the state."""
-        self.state = self.A_d @ self.state + self.B_d @ force
+    def discretise(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``A_d, B_d`` for a hold of ``dt`` s (matrix exponential of the augmented system)."""
+        aug = np.zeros((6, 6))
+        aug[:4, :4] = self._A * dt
+        aug[:4, 4:] = self._B * dt
+        E = expm(aug)
+        return E[:4, :4], E[:4, 4:]
+
+    def step(self, force: np.ndarray, dt: float | None = None) -> np.ndarray:
+        """Advance with ``force`` = f_sensor + u_pert (N) held; returns the state.
+
+        ``dt`` (s) defaults to the period; a late cycle passes the time that
+        really elapsed, so a stall of the loop does not leave the reference
+        behind the handle (the stages would then pull it back).
+        """
+        if dt is None or abs(dt - self.period) < 1e-6 * self.period:
+            A_d, B_d = self.A_d, self.B_d
+        else:
+            A_d, B_d = self.discretise(dt)
+        self.state = A_d @ self.state + B_d @ force
         return self.state
 
 

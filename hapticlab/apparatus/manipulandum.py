@@ -62,6 +62,9 @@ position (m) and velocity (m/s), stage setpoints, the sensor's wrench
 
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 
+MAX_ADMITTANCE_DT = 0.05
+"""Longest gap between cycles (s) the admittance integrates as elapsed time."""
+
 
 class Manipulandum:
     """The apparatus of paper section 2.4.1 behind one control-cycle method.
@@ -133,6 +136,8 @@ class Manipulandum:
         self._trip_until = math.inf
         self._capture: dict[str, np.ndarray] | None = None
         self._capture_n = 0
+        self._t_prev: float | None = None
+        self._dt = self.period
 
     # ------------------------------------------------------------------ commands
     @property
@@ -154,6 +159,7 @@ class Manipulandum:
         self.x_cmd[:] = self.x
         self.v_cmd[:] = 0.0
         self.supervisor.reset(self.clock.now())
+        self._t_prev = None
         self.mode = Mode.HOLD
 
     def disable(self) -> None:
@@ -247,6 +253,11 @@ class Manipulandum:
         self._trigger = trigger
         self.perturbation_onset = None
 
+    def cancel_perturbation(self) -> None:
+        """Drop an armed or running perturbation (u_pert is zero from the next cycle)."""
+        self._pert = None
+        self._trigger = None
+
     def emergency_stop(self, message: str = "stop requested by the operator") -> None:
         """Trip now (code ``operator``): hold, then disable."""
         self._trip_now(SafetyTrip("operator", message, self.clock.now(), self.cycle))
@@ -283,6 +294,11 @@ class Manipulandum:
         in the following cycles and every sample is recorded.
         """
         self.cycle = k
+        # the time since the last cycle: a late cycle integrates what really elapsed
+        # (capped: after a pause between loop runs the admittance restarts anyway)
+        dt = t - self._t_prev if self._t_prev is not None else self.period
+        self._dt = dt if 0.0 < dt <= MAX_ADMITTANCE_DT else self.period
+        self._t_prev = t
         self._read()
         if self.trip is None:
             trip = self.supervisor.check(
@@ -384,7 +400,7 @@ class Manipulandum:
     def _command(self, t: float) -> None:
         mode = self.mode
         if mode is Mode.ADMITTANCE:
-            s = self.admittance.step(self.f + self.u_pert)
+            s = self.admittance.step(self.f + self.u_pert, self._dt)
             self.x_cmd[:] = s[:2]
             self.v_cmd[:] = s[2:]
         elif mode is Mode.POSITION:

@@ -81,6 +81,8 @@ class SafetySupervisor:
         self.limits = limits
         self.lo = np.array([workspace[0][0], workspace[1][0]], dtype=float)
         self.hi = np.array([workspace[0][1], workspace[1][1]], dtype=float)
+        self._lo1, self._lo2 = float(self.lo[0]), float(self.lo[1])
+        self._hi1, self._hi2 = float(self.hi[0]), float(self.hi[1])
         self._counter: int | None = None
         self._counter_since = 0.0
         self._stage_stamp: list[float | None] = [None, None]
@@ -131,7 +133,8 @@ class SafetySupervisor:
         for axis, fault in enumerate(stage_faults):
             if fault is not None:
                 return SafetyTrip("stage_fault", f"stage x{axis + 1} fault: {fault}", t, cycle)
-        if np.any(x < self.lo) or np.any(x > self.hi):
+        x1, x2 = float(x[0]), float(x[1])
+        if not (self._lo1 <= x1 <= self._hi1 and self._lo2 <= x2 <= self._hi2):
             return SafetyTrip(
                 "workspace",
                 f"handle at [{x[0]:+.4f}, {x[1]:+.4f}] m left the workspace "
@@ -139,7 +142,7 @@ class SafetySupervisor:
                 t,
                 cycle,
             )
-        speed = math.hypot(v[0], v[1])
+        speed = math.hypot(float(v[0]), float(v[1]))
         limit = lim.admittance_speed_limit if admittance else lim.speed_limit
         if speed > limit:
             mode = "admittance" if admittance else "position"
@@ -149,7 +152,7 @@ class SafetySupervisor:
                 t,
                 cycle,
             )
-        force = math.hypot(f[0], f[1])
+        force = math.hypot(float(f[0]), float(f[1]))
         if force > lim.force_limit:
             return SafetyTrip(
                 "force", f"force {force:.1f} N above the limit {lim.force_limit} N", t, cycle

@@ -28,8 +28,15 @@ class ForceSensor(Device):
 
     def read(self) -> WrenchSample:
         """The newest wrench sample (the force of the handle on the sensor)."""
-        self._require("read", *_READABLE)
-        return self._call("read", self.backend.read)
+        if self.state is not LifecycleState.ACTIVE and self.state is not LifecycleState.INACTIVE:
+            self._require("read", *_READABLE)
+        try:
+            return self.backend.read()
+        except Exception as exc:  # noqa: BLE001 - every backend failure is a fault
+            error = self._failed("read", exc)
+            if error is exc:
+                raise
+            raise error from exc
 
     def tare(self) -> None:
         """Zero the sensor at its present load (nobody touching the handle)."""

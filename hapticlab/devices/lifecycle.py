@@ -89,13 +89,20 @@ class Device:
         """Run a backend call; any exception faults the device."""
         try:
             return fn(*args)
-        except DeviceError:
+        except Exception as exc:  # noqa: BLE001 - every backend failure is a fault
+            error = self._failed(action, exc)
+            if error is exc:
+                raise
+            raise error from exc
+
+    def _failed(self, action: str, exc: Exception) -> DeviceError:
+        """The error to raise for a backend exception in ``action`` (the device faults)."""
+        if isinstance(exc, DeviceError):
             if self.state is not LifecycleState.FAULT:
                 self.state = LifecycleState.FAULT
-            raise
-        except Exception as exc:  # noqa: BLE001 - every backend failure is a fault
-            self.set_fault(f"{action} failed: {exc}")
-            raise DeviceFault(self.name, f"{action} failed: {exc}") from exc
+            return exc
+        self.set_fault(f"{action} failed: {exc}")
+        return DeviceFault(self.name, f"{action} failed: {exc}")
 
     def set_fault(self, reason: str) -> None:
         """Enter FAULT with ``reason`` (for faults reported by readings or supervisors)."""

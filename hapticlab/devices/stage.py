@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 from hapticlab.devices.backends import StageBackend
-from hapticlab.devices.lifecycle import Device, DeviceError, DeviceStateError, LifecycleState
+from hapticlab.devices.lifecycle import (
+    Device,
+    DeviceError,
+    DeviceStateError,
+    LifecycleState,
+)
 from hapticlab.devices.readings import StageFeedback
 
 _ACTIVE = LifecycleState.ACTIVE
@@ -71,12 +76,25 @@ class ServoStage(Device):
             raise StageLimitError(
                 self.name, f"setpoint {position_m:.6f} m outside travel [{lo}, {hi}] m"
             )
-        self._call("write a setpoint", self.backend.write_setpoint, position_m, velocity_m_s)
+        try:
+            self.backend.write_setpoint(position_m, velocity_m_s)
+        except Exception as exc:  # noqa: BLE001 - every backend failure is a fault
+            error = self._failed("write a setpoint", exc)
+            if error is exc:
+                raise
+            raise error from exc
 
     def read(self) -> StageFeedback:
         """Position, velocity, enable and fault state. A reported fault faults the device."""
-        self._require("read", *_READABLE)
-        feedback = self._call("read", self.backend.read)
+        if self.state is not _ACTIVE and self.state is not LifecycleState.INACTIVE:
+            self._require("read", *_READABLE)
+        try:
+            feedback = self.backend.read()
+        except Exception as exc:  # noqa: BLE001 - every backend failure is a fault
+            error = self._failed("read", exc)
+            if error is exc:
+                raise
+            raise error from exc
         if feedback.fault is not None:
             self.enabled = False
             self.set_fault(feedback.fault)
