@@ -462,7 +462,69 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--rig", metavar="RIG.yaml", help="rig file (default: devices/simulated.yaml)")
     q.add_argument("--reads", type=int, default=50, metavar="N", help="readings per device (50)")
     q.set_defaults(func=cmd_devices_check)
+
+    p = sub.add_parser("run", help="run a protocol on a rig and record the session")
+    p.add_argument(
+        "protocol", nargs="?", metavar="PROTOCOL.yaml", help="e.g. protocols/experiment.yaml"
+    )
+    p.add_argument("--rig", metavar="RIG.yaml", help="rig file (default: devices/simulated.yaml)")
+    p.add_argument("--participant", metavar="ID", help="participant identifier")
+    p.add_argument("--handedness", help="skip the handedness prompt")
+    p.add_argument("--out", default=".", metavar="DIR", help="folder for the session file")
+    p.add_argument(
+        "--yes", action="store_true", help="answer every prompt with its default (unattended)"
+    )
+    p.add_argument(
+        "--resume", metavar="FILE.h5", help="continue this session file at its next trial"
+    )
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("protocol", help="about the protocol state machine")
+    proto = p.add_subparsers(dest="protocol_command", required=True)
+    q = proto.add_parser("diagram", help="the state machine as a diagram")
+    q.add_argument("--format", choices=("mermaid", "dot"), default="mermaid")
+    q.add_argument("--out", metavar="FILE", help="write to FILE instead of printing")
+    q.set_defaults(func=cmd_protocol_diagram)
     return parser
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run a protocol on a rig (or continue a session file); exit 0 when completed."""
+    from hapticlab.config import ConfigError
+    from hapticlab.protocols.session import run_session
+    from hapticlab.session.model import SessionFormatError
+
+    if args.resume is None and (args.protocol is None or args.participant is None):
+        raise InputError("a new session needs PROTOCOL.yaml and --participant ID")
+    try:
+        result = run_session(
+            args.protocol,
+            args.rig,
+            args.participant,
+            args.out,
+            yes=args.yes,
+            resume=args.resume,
+            handedness=args.handedness,
+        )
+    except (ConfigError, SessionFormatError, FileNotFoundError) as exc:
+        raise InputError(str(exc)) from exc
+    return 0 if result.summary.status == "completed" else 1
+
+
+def cmd_protocol_diagram(args: argparse.Namespace) -> int:
+    """Print (or write) the state machine as a Mermaid or dot diagram."""
+    from hapticlab.protocols.machine import diagram
+
+    try:
+        text = diagram(args.format)
+    except RuntimeError as exc:
+        raise InputError(str(exc)) from exc
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
