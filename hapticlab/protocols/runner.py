@@ -34,6 +34,8 @@ from hapticlab.session.model import Trial
 
 DISPLAY_RATE_HZ = 60.0
 MAX_TRIPS_IN_A_ROW = 3
+MAX_ATTEMPTS = 5
+"""Attempts of one design entry in one run before it is left unfinished (for --resume)."""
 
 
 class Interrupts:
@@ -90,8 +92,10 @@ class TrialQueue:
 class TrialWriter:
     """Writes finished trials on a thread of its own so the loop does no file I/O."""
 
-    def __init__(self, recording) -> None:
+    def __init__(self, recording, on_written=None) -> None:
         self.recording = recording
+        self.on_written = on_written
+        """Called on the writer thread with each trial once it is in the file."""
         self._queue: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="hapticlab-trials", daemon=True)
@@ -106,6 +110,8 @@ class TrialWriter:
                 if self._error is None:
                     self.recording.add_trial(trial)
                     self.recording.flush_events()
+                    if self.on_written is not None:
+                        self.on_written(trial)
             except BaseException as exc:  # noqa: BLE001 - surfaced on the loop's thread
                 self._error = exc
             finally:
@@ -207,6 +213,8 @@ class ExperimentRunner:
         self._t = self.clock.now()
         self._exit: str | None = None
         self._trips_in_a_row = 0
+        self._beep_at: float | None = None
+        self._attempts: dict[int, int] = {}
         self.entry: DesignEntry | None = None
         self.queue = TrialQueue([], self.rng)
         self._prepare_profiles()
@@ -230,7 +238,8 @@ class ExperimentRunner:
             "blockdone": _nothing,
             "done": _nothing,
         }
-        self.writer = TrialWriter(recording)
+        self._stored = 0
+        self.writer = TrialWriter(recording, self._written)
 
     # ------------------------------------------------------------------ setup
     def _prepare_profiles(self) -> None:
@@ -354,6 +363,10 @@ class ExperimentRunner:
         if self.interrupts.stop_now and m.trip is None:
             m.emergency_stop("operator: Ctrl-C twice")
         self._ticks[self.state](t)
+        if self._beep_at is not None and t >= self._beep_at:
+            self._beep_at = None  # the timing beep, 2 s after the go cue, whatever the state
+            self.display.beep()
+            self._log("beep", "")
         if self._cycle % self._display_every == 0:
             self.display.cursor(m.x)
         if self.mocap_recorder is not None and self._cycle % self._mocap_every == 0:
@@ -390,7 +403,6 @@ class ExperimentRunner:
             self._exit = "block_done"
             return
         self.entry = entry
-        self._trips_in_a_row = 0 if m.trip is None else self._trips_in_a_row
         if entry.task == "static":
             self.begin_static()
         else:
@@ -500,10 +512,6 @@ class ExperimentRunner:
             return
         dy = self.spec.dynamic
         m = self.m
-        if self._beep_at is not None and t >= self._beep_at:
-            self._beep_at = None
-            self.display.beep()
-            self._log("beep", "")
         if m.perturbation_onset is not None and dy.hide_cursor_during_perturbation:
             inside = (self._cycle - m.perturbation_onset) / self.rate < self._dynamic_T_pert
             if inside != self._cursor_hidden:
@@ -573,7 +581,7 @@ class ExperimentRunner:
             self.summary.abort_reasons[key] = self.summary.abort_reasons.get(key, 0) + 1
         else:
             self.summary.completed += 1
-            self._progress()
+            self._trips_in_a_row = 0
 
     def _abort(self, reason: str) -> None:
         entry = self.entry
@@ -583,12 +591,22 @@ class ExperimentRunner:
             self.m.stop_admittance()
         self.m.cancel_perturbation()
         self.display.release()
-        self.queue.requeue(entry)
+        self._attempts[entry.design_index] = self._attempts.get(entry.design_index, 0) + 1
+        if self._attempts[entry.design_index] < MAX_ATTEMPTS:
+            self.queue.requeue(entry)
+        else:
+            self._log("give_up", f"design entry {entry.design_index}: {MAX_ATTEMPTS} attempts")
         self.abort()
 
+    def _written(self, trial: Trial) -> None:
+        """Progress, reported once a completed trial is in the file (writer thread)."""
+        if not trial.aborted:
+            self._stored += 1
+            self._progress()
+
     def _progress(self) -> None:
-        done = self.done_before + self.summary.completed
-        per_trial = (self._t - self._t_first) / max(self.summary.completed, 1)
+        done = self.done_before + self._stored
+        per_trial = (self._t - self._t_first) / max(self._stored, 1)
         left = (self.total - done) * per_trial
         self.operator.progress(
             f"trial {done}/{self.total} done, {self.summary.aborted} aborted, "

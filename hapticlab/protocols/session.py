@@ -63,10 +63,11 @@ def _simulated_participant(rig: Rig):
 
 
 def _display(rig: Rig, display: Display | None) -> Display:
-    displays = [display or NullDisplay()]
+    displays: list[Display] = []
     participant = _simulated_participant(rig)
     if participant is not None:
         displays.append(SimulatedParticipantDisplay(participant))
+    displays.append(display or NullDisplay())
     return Displays(displays)
 
 

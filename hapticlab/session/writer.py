@@ -103,6 +103,42 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
             truth_group.create_dataset(key, data=np.asarray(value, dtype=np.float32))
 
 
+def write_trial(file: h5py.File, trial: Trial) -> str:
+    """Write one trial into an open session file and flush it.
+
+    The trial is checked, written into an anonymous group and linked under its
+    name (``/<task>/trials/<index:04d>``) only once complete, so a crash while
+    writing leaves no partial trial in the file.
+
+    Parameters
+    ----------
+    file : h5py.File
+        Session file open for writing (its metadata already written).
+    trial : Trial
+        Trial to write; its ``task`` and ``index`` give the group name.
+
+    Returns
+    -------
+    str
+        HDF5 path of the written trial group, e.g. ``/dynamic/trials/0007``.
+
+    Raises
+    ------
+    ValueError
+        If the trial is inconsistent (shapes, sample counts, task, mode,
+        onset, posture) or a trial of that name was already written.
+    """
+    _check_trial(trial)
+    name = trial.name
+    if name in file:
+        raise ValueError(f"{file.filename}: trial {name} already written")
+    group = file.create_group(None)
+    _write_trial_group(group, trial)
+    file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
+    file.flush()
+    return name
+
+
 class SessionWriter:
     """Write a session file trial by trial.
 
@@ -184,15 +220,7 @@ class SessionWriter:
         """
         if not self._file:
             raise ValueError(f"{self.path}: writer is closed")
-        _check_trial(trial)
-        name = trial.name
-        if name in self._file:
-            raise ValueError(f"{self.path}: trial {name} already written")
-        group = self._file.create_group(None)
-        _write_trial_group(group, trial)
-        self._file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
-        self._file.flush()
-        return name
+        return write_trial(self._file, trial)
 
     def close(self) -> None:
         """Close the file (idempotent)."""

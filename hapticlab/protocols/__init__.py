@@ -1,0 +1,10 @@
+"""Experiment protocols: what a session does, as YAML files checked against the rig.
+
+A protocol file (``protocols/*.yaml``, schema in ``docs/protocols.md``) names
+the tasks of a session (the static postural task and/or the dynamic reaching
+task of Börner, Endo & Hirche 2020, sections 2.3.2, 2.4.1, 2.4.2) and their
+parameters. :mod:`hapticlab.protocols.schema` validates it with
+line-accurate errors, :mod:`hapticlab.protocols.design` draws the randomised
+trial list from a seed, :mod:`hapticlab.protocols.limits` checks that the
+protocol is possible on a rig.
+"""
