@@ -470,6 +470,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", metavar="RIG.yaml", help="rig file (default: devices/simulated.yaml)")
     p.add_argument("--participant", metavar="ID", help="participant identifier")
     p.add_argument("--handedness", help="skip the handedness prompt")
+    p.add_argument(
+        "--seed", type=int, help="seed of the trial list (default: the protocol's, else drawn)"
+    )
     p.add_argument("--out", default=".", metavar="DIR", help="folder for the session file")
     p.add_argument(
         "--yes", action="store_true", help="answer every prompt with its default (unattended)"
@@ -505,6 +508,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             yes=args.yes,
             resume=args.resume,
             handedness=args.handedness,
+            seed=args.seed,
         )
     except (ConfigError, SessionFormatError, FileNotFoundError) as exc:
         raise InputError(str(exc)) from exc

@@ -139,9 +139,11 @@ def run_session(
     operator: Operator | None = None,
     display: Display | None = None,
     handedness: str | None = None,
+    seed: int | None = None,
 ) -> RunResult:
     """Run a protocol (or continue a session file with ``resume``) and return the result.
 
+    ``seed`` overrides the protocol's seed of the trial list (both are stored).
     Raises ``hapticlab.config.ConfigError`` for a bad protocol or rig before
     any device moves.
     """
@@ -172,7 +174,7 @@ def run_session(
 
             rig = Rig.load(default_rig_path())
         check_against_rig(loaded, rig.spec, rig_file=str(rig.path))
-        seed = resolve_seed(loaded.spec)
+        seed = resolve_seed(loaded.spec) if seed is None else int(seed)
         entries = draw_trial_list(loaded.spec, seed)
         todo = entries
     try:

@@ -1,0 +1,62 @@
+"""The whole paper experiment on the simulated rig, unattended, then analysed.
+
+``hapticlab run protocols/experiment.yaml --rig devices/simulated.yaml --yes``
+(100 static trials, then 3 dynamic blocks of 60 reaches, 60 of them perturbed)
+with the simulated linear arm as participant, then ``hapticlab analyze`` on the
+file it wrote. The estimates must recover the participant's true pi, D and K
+within the FJI tolerances of the validation study (tests/test_pipeline.py):
+pi 2 %, D 6 %, K11 and K12 25 %, K22 50 %. This is the slowest test (a few
+minutes: about 25 min of simulated experiment at 4 kHz).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hapticlab.sim.arm import ArmParameters
+from hapticlab.sim.linear_arm import D_Q_SIM, K_Q_SIM
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("e2e")
+    command = "run protocols/experiment.yaml --rig devices/simulated.yaml --yes --seed 1"
+    cmd = [sys.executable, "-m", "hapticlab.cli", *command.split()]
+    cmd += ["--participant", "SIM", "--out", str(out)]
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert "Session completed: 280 trials completed" in run.stdout
+    (path,) = out.glob("SIM_experiment_*.h5")
+    return path
+
+
+def test_the_recorded_experiment_analyses_to_the_truth(recorded, tmp_path):
+    out = tmp_path / "result.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "hapticlab.cli", "analyze", str(recorded), "--json", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(out.read_text())
+    if isinstance(summary, list):
+        (summary,) = summary
+    nae = {
+        "pi": np.abs(np.asarray(summary["pi"]) / ArmParameters().pi - 1) * 100,
+        "D": np.abs(np.asarray(summary["D_q"]) / D_Q_SIM - 1) * 100,
+        "K": np.abs(np.asarray(summary["K_q"]) / K_Q_SIM - 1) * 100,
+    }
+    assert nae["pi"].max() < 2.0, nae
+    assert nae["D"].max() < 6.0, nae
+    K = nae["K"]
+    assert K[0, 0] < 25.0 and K[0, 1] < 25.0 and K[1, 1] < 50.0, nae
+    assert summary["n_windows"] == 41  # 60 perturbed reaches, windows of 20
