@@ -13,6 +13,7 @@ from hapticlab.devices.backends import ForceSensorBackend, MotionCaptureBackend,
 from hapticlab.devices.lifecycle import DeviceStateError
 from hapticlab.devices.registry import BackendContext, backend_class
 from hapticlab.devices.simulated.backends import (
+    NoiseRows,
     SimulatedForceSensorBackend,
     SimulatedMotionCaptureBackend,
     SimulatedStageBackend,
@@ -179,6 +180,40 @@ def test_force_sensor_noise_is_deterministic_and_independent_of_reads():
         np.testing.assert_array_equal(a[n], w)
     assert not np.array_equal(b[396], c[396])
     assert np.std([w[0] for w in a.values()]) == pytest.approx(0.05, rel=0.2)
+
+
+def test_noise_rows_are_the_generator_stream_in_order():
+    ref = np.random.default_rng(9).standard_normal((200, 3))
+    scale = np.array([1.0, 0.5, 2.0])
+    arrays = NoiseRows(np.random.default_rng(9), 3, block=7)
+    lists = NoiseRows(np.random.default_rng(9), 3, scale=scale, as_list=True, block=7)
+    n = 0
+    for count in (1, 1, 5, 2, 7, 1, 30, 3, 1, 14, 6, 8, 1, 1, 1, 50, 9):
+        n += count
+        np.testing.assert_array_equal(arrays.skip_to_last(count), ref[n - 1])
+        row = lists.skip_to_last(count)
+        assert isinstance(row, list) and row == (scale * ref[n - 1]).tolist()
+
+
+def test_force_sensor_noise_is_its_generator_stream():
+    """Tick n carries row n of default_rng([seed, crc32(name)]) (drawn in blocks, in order)."""
+    import zlib
+
+    ctx = make_context(participant="none", seed=5)
+    sensor = make_sensor(ctx, "force", noise_force=0.05, noise_moment=0.005)
+    sensor.bring_up()
+    ref = np.random.default_rng([5, zlib.crc32(b"force")]).standard_normal((9000, 6))
+    std = np.array([0.05] * 3 + [0.005] * 3)
+    clean = np.array([0.0, 0.0, 9.81 * 0.25, 0.0, 0.0, 0.0])  # the free handle at rest
+    bias = np.array(SimulatedForceSensorBackend.Options().bias)
+    first = sensor.read()
+    kept = first.wrench.copy()
+    for n in (0, 1, 2, 3, 7, 8, 4095, 4096, 4097, 8999):
+        ctx.clock.sleep_until(n * DT)
+        s = sensor.read()
+        assert s.counter == n
+        np.testing.assert_array_equal(s.wrench, clean + bias + std * ref[n])
+    np.testing.assert_array_equal(first.wrench, kept)  # a returned wrench is never reused
 
 
 def test_force_sensor_bias_weight_tare_and_moments():

@@ -158,6 +158,43 @@ def test_rendered_admittance_world_equals_simulate_admittance(kind):
     assert np.abs(x[-1] - x[0]).max() > 0.01  # it moved
 
 
+def test_cached_present_and_step_are_arm_eval_exactly():
+    """The present sample is cached per physics sample and re-evaluated (only its servo
+    part) when the inputs change; both it and the midpoint step equal _arm_eval bit for bit."""
+    w = world(seed=2)
+    p = w.participant
+    p.reach((0.02, 0.03), 0.5)
+    w.advance_to(0.25)  # the reach's delayed feedback is on
+    w.enable_axis(0)
+    w.enable_axis(1)
+    D = [float(v) for v in w.friction + w.Kd]
+    Ma, Mh = w.moving_mass.tolist(), w.M_handle.tolist()
+    dt, h = w.dt, 0.5 * w.dt
+    for n in range(6):
+        w.record_at(w.time)  # evaluated (and cached) with the old inputs
+        w.set_setpoint(0, 0.001 * n, 0.01, t=w.time - 0.001)
+        w.set_setpoint(1, -0.15 + 0.0005 * n, -0.01)
+        if n % 2:
+            w.set_external_force([0.5 * n, -1.0])
+        fe = w.external_force.tolist()
+        k, t = w.step_index, w.time
+        q1, q2, w1, w2 = w._state
+        rec = w.record_at(t)
+        p.prepare(k, q1, q2, w1, w2)  # the same inputs again (idempotent)
+        tau = p.torque(q1, q2, w1, w2, False)
+        qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = w._arm_eval(q1, q2, w1, w2, t, *tau)
+        fh = (Ma[0] * a1 - u1 + D[0] * v1, Ma[1] * a2 - u2 + D[1] * v2)
+        f = (fh[0] + fe[0] - Mh[0] * a1, fh[1] + fe[1] - Mh[1] * a2)
+        assert rec == (t, x1, x2, v1, v2, a1, a2, *f)
+        hq1, hq2, hw1, hw2 = q1 + h * w1, q2 + h * w2, w1 + h * qdd1, w2 + h * qdd2
+        tau_mid = p.torque(hq1, hq2, hw1, hw2, True)
+        m = w._arm_eval(hq1, hq2, hw1, hw2, t + h, *tau_mid)
+        w.advance_to((k + 1) * DT)
+        assert w.step_index == k + 1
+        assert w._state == (q1 + dt * hw1, q2 + dt * hw2, w1 + dt * m[0], w2 + dt * m[1])
+        assert w.record_at(t) == rec  # the ring holds the sample as stepped from
+
+
 def test_sensor_force_is_the_arm_force_of_eq_1():
     """f_sensor = -u_ext + f_ext - M_handle xdd with u_ext = J^-T (M_q qdd + C qd - tau_int)."""
     w = world()

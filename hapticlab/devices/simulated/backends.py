@@ -32,7 +32,10 @@ WORLD_KEY = "simulated_world"
 MARKER_ROLES = ("shoulder", "elbow", "hand")
 """Markers the simulated world can show."""
 
-_DRAW_CHUNK = 4096
+NOISE_BLOCK = 4096
+"""Rows of noise a backend draws from its generator at once (see :class:`NoiseRows`)."""
+
+_tuple_new = tuple.__new__  # builds the readings' NamedTuples without the keyword handling
 
 
 class _Options(BaseModel):
@@ -52,18 +55,62 @@ TARE_SAMPLES = 400
 """Samples a simulated tare averages (0.1 s at 4 kHz)."""
 
 
-def _draw_last(rng: np.random.Generator, count: int, width: int) -> np.ndarray:
-    """Draw ``count`` rows of ``width`` normals in order and return the last one."""
-    last = None
-    while count > 0:
-        n = min(count, _DRAW_CHUNK)
-        last = rng.standard_normal((n, width))[-1]
-        count -= n
-    return last
+class NoiseRows:
+    """Rows of ``width`` standard normals from ``rng``, consumed in order.
 
+    The rows are drawn ``block`` at a time (``rng.standard_normal((block, width))``),
+    which gives the same numbers as drawing them one by one: the stream of a
+    backend does not depend on how it is read.
 
-def _quantise(value: float, resolution: float) -> float:
-    return round(value / resolution) * resolution if resolution > 0 else value
+    Parameters
+    ----------
+    rng : numpy Generator
+    width : int
+    scale : (width,) array, optional
+        Rows are returned multiplied by ``scale`` (elementwise, as numpy would).
+    as_list : bool
+        Rows as lists of floats (else as (width,) array views). The block is
+        kept as one flat list: a list per row would make the garbage collector
+        run (up to tens of ms) whenever a block is drawn.
+    block : int
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        width: int,
+        scale: np.ndarray | None = None,
+        as_list: bool = False,
+        block: int = NOISE_BLOCK,
+    ) -> None:
+        self._rng = rng
+        self._width = int(width)
+        self._scale = scale
+        self._as_list = as_list
+        self._block = int(block)
+        self._rows: list | np.ndarray = []
+        self._pos = 0  # rows of the present block consumed
+        self._len = 0
+
+    def skip_to_last(self, count: int):
+        """Consume ``count`` (>= 1) rows and return the last of them."""
+        pos = self._pos + count
+        while pos > self._len:
+            pos -= self._len
+            if pos > self._block:  # the whole next block is skipped
+                self._rng.standard_normal((self._block, self._width))
+                self._len = self._block
+                continue
+            rows = self._rng.standard_normal((self._block, self._width))
+            if self._scale is not None:
+                rows = self._scale * rows
+            self._rows = rows.ravel().tolist() if self._as_list else rows
+            self._len = self._block
+        self._pos = pos
+        if self._as_list:
+            w = self._width
+            return self._rows[(pos - 1) * w : pos * w]
+        return self._rows[pos - 1]
 
 
 class _SimulatedBackend:
@@ -141,6 +188,9 @@ class SimulatedStageBackend(_SimulatedBackend):
         self.axis = int(options.axis)
         self.offset = float(options.power_on_offset)
         self.homed = False
+        self._latency = float(options.latency_s)
+        self._res_x = float(options.encoder_resolution)
+        self._res_v = float(options.velocity_resolution)
 
     def configure(self) -> dict[str, str]:
         self._now()
@@ -163,19 +213,32 @@ class SimulatedStageBackend(_SimulatedBackend):
         self.world.disable_axis(self.axis)
 
     def write_setpoint(self, position_m: float, velocity_m_s: float) -> None:
-        t = self._now()
-        self.world.set_setpoint(self.axis, float(position_m) - self.offset, velocity_m_s, t)
+        t = self.clock.now()
+        world = self.world
+        world.advance_to(t)
+        world.set_setpoint(self.axis, float(position_m) - self.offset, velocity_m_s, t)
 
     def read(self) -> StageFeedback:
-        t = self._now()
-        r = self.world.record_at(t - self.options.latency_s)
-        o = self.options
-        return StageFeedback(
-            position=_quantise(r[1 + self.axis] + self.offset, o.encoder_resolution),
-            velocity=_quantise(r[3 + self.axis], o.velocity_resolution),
-            enabled=self.world.axis_enabled(self.axis),
-            fault=self.world.stage_fault(self.axis),
-            timestamp=t,
+        t = self.clock.now()
+        world = self.world
+        latency = self._latency
+        if latency:
+            world.advance_to(t)
+            r = world.record_at(t - latency)
+        else:
+            r = world.record_at(t)  # advances to t
+        axis = self.axis
+        # quantised to the resolutions (0: none), with Python floats
+        position = r[1 + axis] + self.offset
+        res = self._res_x
+        if res > 0:
+            position = round(position / res) * res
+        velocity = r[3 + axis]
+        res = self._res_v
+        if res > 0:
+            velocity = round(velocity / res) * res
+        return _tuple_new(
+            StageFeedback, (position, velocity, world._enabled[axis], world._fault[axis], t)
         )
 
     def home(self) -> None:
@@ -255,11 +318,18 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         self._fs = np.array(self.full_scale)
         self._bias = np.array(options.bias, dtype=float)
         self._noise_std = np.array([options.noise_force] * 3 + [options.noise_moment] * 3)
+        self._bias_t = tuple(float(v) for v in self._bias)
         self._weight = GRAVITY * float(world_handle_mass(self.world))
+        self._rate = float(options.rate_hz)
+        self._latency = float(options.latency_s)
+        self._h = float(options.grip_height)
         self._tare = np.zeros(6)
+        self._tare_t = (0.0,) * 6
         self._tick = -1
-        self._raw: np.ndarray | None = None
-        self._noise_now = np.zeros(6)
+        # the noise of a tick: noise_std times a row of 6 normals (as lists of floats)
+        self._noise = NoiseRows(self.rng, 6, scale=self._noise_std, as_list=True)
+        self._raw: list[float] | None = None
+        self._noise_now: list[float] = [0.0] * 6
         self._tare_rng = _rng(self.world, self.device + ":tare")
         self._last: WrenchSample | None = None
         self._stale = False
@@ -277,29 +347,54 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         self._stale = False
 
     def _sample(self, now: float) -> WrenchSample:
-        o = self.options
-        n = max(math.floor((now - o.latency_s) * o.rate_hz + 1e-9), 0)
+        n = math.floor((now - self._latency) * self._rate + 1e-9)
+        if n < 0:
+            n = 0
         if n != self._tick or self._last is None:
-            noise = _draw_last(self.rng, n - self._tick, 6)
+            sn = self._noise.skip_to_last(n - self._tick)  # noise_std * normals
             self._tick = n
-            t_n = n / o.rate_hz
+            t_n = n / self._rate
             r = self.world.record_at(t_n)
-            fx, fy, h = r[7], r[8], o.grip_height
-            clean = np.array([fx, fy, self._weight, -h * fy, h * fx, 0.0])
-            self._noise_now = noise
-            self._raw = clean + self._bias + self._noise_std * noise
+            fx, fy, h = r[7], r[8], self._h
+            b = self._bias_t
+            # clean + bias + noise_std * noise, channel by channel (as numpy would)
+            self._raw = raw = [
+                fx + b[0] + sn[0],
+                fy + b[1] + sn[1],
+                self._weight + b[2] + sn[2],
+                -h * fy + b[3] + sn[3],
+                h * fx + b[4] + sn[4],
+                0.0 + b[5] + sn[5],
+            ]
+            self._noise_now = sn
             self._t_n = t_n
-            self._last = self._make()
+            r0, r1, r2, r3, r4, r5 = raw
+            f0, f1, f2, f3, f4, f5 = self.full_scale
+            if (
+                -f0 < r0 < f0
+                and -f1 < r1 < f1
+                and -f2 < r2 < f2
+                and -f3 < r3 < f3
+                and -f4 < r4 < f4
+                and -f5 < r5 < f5
+            ):  # within full scale: _make without clipping
+                t0, t1, t2, t3, t4, t5 = self._tare_t
+                wrench = np.array([r0 - t0, r1 - t1, r2 - t2, r3 - t3, r4 - t4, r5 - t5])
+                self._last = _tuple_new(WrenchSample, (wrench, n, False, t_n))
+            else:
+                self._last = self._make()
         return self._last
 
     def _make(self) -> WrenchSample:
-        raw = self._raw
+        """The sample from the raw reading: clipped to full scale, tare removed."""
+        raw = np.array(self._raw)
         saturated = bool(np.any(np.abs(raw) >= self._fs))
         clipped = np.clip(raw, -self._fs, self._fs)
-        return WrenchSample(clipped - self._tare, self._tick, saturated, self._t_n)
+        return _tuple_new(WrenchSample, (clipped - self._tare, self._tick, saturated, self._t_n))
 
     def read(self) -> WrenchSample:
-        now = self._now()
+        now = self.clock.now()
+        self.world.advance_to(now)
         if self._stale and self._last is not None:
             return self._last
         return self._sample(now)
@@ -311,9 +406,10 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
             self._sample(now)
         # like a sensor's zeroing, the offset is the average of TARE_SAMPLES
         # samples: the present load plus the noise of that average
-        clean = self._raw - self._noise_std * self._noise_now
+        clean = np.array(self._raw) - np.array(self._noise_now)
         averaged = self._noise_std * self._tare_rng.standard_normal(6) / math.sqrt(TARE_SAMPLES)
         self._tare = np.clip(clean + averaged, -self._fs, self._fs)
+        self._tare_t = tuple(self._tare.tolist())
         self._last = self._make()
 
 
@@ -378,6 +474,7 @@ class SimulatedMotionCaptureBackend(_SimulatedBackend):
         self._last: MocapFrame | None = None
         m = len(self._roles)
         self._width = 3 * m + 3 + m  # marker noise, body noise, dropout draws
+        self._noise = NoiseRows(self.rng, self._width)
         d = options.dropout
         self._threshold = -math.inf if d <= 0 else (math.inf if d >= 1 else float(ndtri(d)))
 
@@ -402,7 +499,7 @@ class SimulatedMotionCaptureBackend(_SimulatedBackend):
         o = self.options
         f = max(math.floor(now * o.rate_hz + 1e-9), 0)
         if f != self._frame or self._last is None:
-            self._last_draw = _draw_last(self.rng, f - self._frame, self._width)
+            self._last_draw = self._noise.skip_to_last(f - self._frame)
             self._frame = f
             self._last = self._build(self._last_draw)
         return self._last

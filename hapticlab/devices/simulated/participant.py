@@ -118,14 +118,16 @@ class NoiseStream:
         self._chunk = max(int(round(chunk_s * sample_rate_hz)), 2)
         self._base = 0
         self._rows = np.full((0 if enabled else 2, channels), self._offset)
-        self._list: list[list[float]] = self._rows.tolist()
+        # the rows flattened, as floats: one list (no list per row, which would
+        # wake the garbage collector when a chunk is made)
+        self._flat: list[float] = self._rows.ravel().tolist()
 
     def _extend(self, i: int) -> None:
         white = self._rng.standard_normal((self.channels, self._chunk))
         y, self._zi = signal.sosfilt(self._sos, self._white_gain * white, axis=-1, zi=self._zi)
         new = self._offset + self._scale * y.T
         self._rows = np.concatenate([self._rows[i:], new])
-        self._list = self._rows.tolist()
+        self._flat = self._rows.ravel().tolist()
         self._base += i
 
     def _index(self, k: int) -> int:
@@ -147,8 +149,16 @@ class NoiseStream:
 
     def values(self, k: int) -> tuple[list[float], list[float]]:
         """Rows ``k`` and ``k + 1`` as lists of floats (for the scalar fast path)."""
-        i = self._index(k)
-        return self._list[i], self._list[i + 1]
+        c = self.channels
+        o = self._index(k) * c
+        return self._flat[o : o + c], self._flat[o + c : o + 2 * c]
+
+    def values2(self, k: int) -> list[float]:
+        """Rows ``k`` and ``k + 1`` of a 2-channel stream as four floats."""
+        o = 2 * (k - self._base)
+        if not (self.enabled and 0 <= o and o + 4 <= len(self._flat)):
+            o = 2 * self._index(k)  # (extends the stream, or raises)
+        return self._flat[o : o + 4]
 
 
 class ArmParticipant:
@@ -226,8 +236,8 @@ class ArmParticipant:
         self.delay_samples = int(self.arm.delay_samples)
         self._zero = np.zeros((1, 2))
         self._hist_len = self.delay_samples + 2
-        self._e_hist = np.zeros((self._hist_len, 2))
-        self._ed_hist = np.zeros((self._hist_len, 2))
+        # reach errors (e1, e2, ed1, ed2) of the last samples, a ring indexed by j % L
+        self._hist: list[tuple] = [(0.0, 0.0, 0.0, 0.0)] * self._hist_len
         # the scalar fast path: exactly LinearArm.internal_torque written out for one arm
         self._fast = kind == "linear" and type(self.arm) is LinearArm
         if self._fast:
@@ -296,13 +306,11 @@ class ArmParticipant:
         self._q_mid = 0.5 * (mv.q + mv.q[nxt])
         self._qd_mid = 0.5 * (mv.qd + mv.qd[nxt])
         self._tau_mid = 0.5 * (mv.tau_ff + mv.tau_ff[nxt])
-        self._mv_list = (
-            mv.q.tolist(),
-            mv.qd.tolist(),
-            mv.tau_ff.tolist(),
-            self._q_mid.tolist(),
-            self._qd_mid.tolist(),
-            self._tau_mid.tolist(),
+        # the movement as flat lists of floats for the scalar fast path
+        # (row i at [2 i], [2 i + 1]; flat: no list per row to wake the garbage collector)
+        self._mv_flat = tuple(
+            np.asarray(v).ravel().tolist()
+            for v in (mv.q, mv.qd, mv.tau_ff, self._q_mid, self._qd_mid, self._tau_mid)
         )
         if isinstance(self.arm, NeuromechanicalArm):
             self.arm.cache_feedforward(mv)
@@ -366,8 +374,45 @@ class ArmParticipant:
         later; records the reach error of sample ``k`` for the delayed feedback."""
         self._prepared = k
         mode = self._mode
-        if self._fast:
-            self._prepare_fast(k, q1, q2, w1, w2, mode)
+        if self._fast:  # the scalar form for the linear arm
+            n00, n01, n10, n11 = self._noise.values2(k)
+            nm0, nm1 = 0.5 * (n00 + n10), 0.5 * (n01 + n11)
+            if mode == "follow":
+                self._fnow = (None, n00, n01)
+                self._fmid = (None, nm0, nm1)
+                return
+            if mode == "hold":
+                qh = self._q_hold
+                h1, h2 = float(qh[0, 0]), float(qh[0, 1])
+                self._fnow = (h1, h2, 0.0, 0.0, n00, n01)
+                self._fmid = (h1, h2, 0.0, 0.0, nm0, nm1)
+                return
+            q_f, qd_f, tau_f, qm_f, qdm_f, taum_f = self._mv_flat
+            j = k - self._k0
+            i = 2 * min(j, self._n_mv - 1)
+            i1 = i + 1
+            qd1, qd2, wd1, wd2 = q_f[i], q_f[i1], qd_f[i], qd_f[i1]
+            L = self._hist_len
+            hist = self._hist
+            hist[j % L] = (q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2)
+            b0, b1 = tau_f[i] + n00, tau_f[i1] + n01
+            bm0, bm1 = taum_f[i] + nm0, taum_f[i1] + nm1
+            d = self.delay_samples
+            if j >= d:
+                g = self._gains
+                e1, e2, ed1, ed2 = hist[(j - d) % L]
+                b0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
+                b1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
+                if d >= 1:
+                    c1, c2, cd1, cd2 = hist[(j + 1 - d) % L]
+                    e1 = 0.5 * (e1 + c1)
+                    e2 = 0.5 * (e2 + c2)
+                    ed1 = 0.5 * (ed1 + cd1)
+                    ed2 = 0.5 * (ed2 + cd2)
+                    bm0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
+                    bm1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
+            self._fnow = (qd1, qd2, wd1, wd2, b0, b1)
+            self._fmid = (qm_f[i], qm_f[i1], qdm_f[i], qdm_f[i1], bm0, bm1)
             return
         n_now, n_mid = self._noise.rows(k)
         self._n_now, self._n_mid = n_now, n_mid
@@ -385,20 +430,23 @@ class ArmParticipant:
         q_d, qd_d = mv.q[i : i + 1], mv.qd[i : i + 1]
         L = self._hist_len
         r = j % L
-        self._e_hist[r, 0] = q1 - q_d[0, 0]
-        self._e_hist[r, 1] = q2 - q_d[0, 1]
-        self._ed_hist[r, 0] = w1 - qd_d[0, 0]
-        self._ed_hist[r, 1] = w2 - qd_d[0, 1]
+        hist = self._hist
+        hist[r] = (
+            float(q1 - q_d[0, 0]),
+            float(q2 - q_d[0, 1]),
+            float(w1 - qd_d[0, 0]),
+            float(w2 - qd_d[0, 1]),
+        )
         d = self.delay_samples
         early = late = None
         if j >= d:
-            a = (j - d) % L
-            early = (self._e_hist[a : a + 1].copy(), self._ed_hist[a : a + 1].copy())
+            ea = hist[(j - d) % L]
+            early = (np.array([ea[:2]]), np.array([ea[2:]]))
             if d >= 1:
-                b = (j + 1 - d) % L
+                eb = hist[(j + 1 - d) % L]
                 late = (
-                    0.5 * (early[0] + self._e_hist[b : b + 1]),
-                    0.5 * (early[1] + self._ed_hist[b : b + 1]),
+                    0.5 * (early[0] + np.array([eb[:2]])),
+                    0.5 * (early[1] + np.array([eb[2:]])),
                 )
         self._now = ArmInputs(q_d, qd_d, mv.tau_ff[i : i + 1], early, n_now, z)
         self._mid = ArmInputs(
@@ -413,8 +461,17 @@ class ArmParticipant:
     def torque(self, q1: float, q2: float, w1: float, w2: float, mid: bool) -> tuple[float, float]:
         """``tau_int`` (N m) for the state ``q``, ``qd`` with the prepared inputs of the
         sample (``mid=False``) or of half a sample later (``mid=True``)."""
-        if self._fast:
-            return self._torque_fast(q1, q2, w1, w2, mid)
+        if self._fast:  # LinearArm.internal_torque written out for one arm
+            c = self._fmid if mid else self._fnow
+            if c[0] is None:  # follow: only the noise
+                return c[1], c[2]
+            qd1, qd2, wd1, wd2, b0, b1 = c
+            e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
+            g = self._gains
+            return (
+                b0 - (g[0] * e1 + g[1] * e2) - (g[4] * ed1 + g[5] * ed2),
+                b1 - (g[2] * e1 + g[3] * e2) - (g[6] * ed1 + g[7] * ed2),
+            )
         q = np.array([[q1, q2]])
         qd = np.array([[w1, w2]])
         inputs = self._mid if mid else self._now
@@ -442,63 +499,3 @@ class ArmParticipant:
             fb = ((e + r * ed) @ (-arm.moment_arms.T)) * arm.feedback_stiffness
             u = np.maximum(u + fb, 0.0)
         return np.maximum(u * self._n_now, 0.0)
-
-    def _prepare_fast(self, k, q1, q2, w1, w2, mode) -> None:
-        n0, n1 = self._noise.values(k)
-        nm0, nm1 = 0.5 * (n0[0] + n1[0]), 0.5 * (n0[1] + n1[1])
-        if mode == "follow":
-            self._fnow = (None, n0[0], n0[1])
-            self._fmid = (None, nm0, nm1)
-            return
-        if mode == "hold":
-            qh = self._q_hold
-            h1, h2 = float(qh[0, 0]), float(qh[0, 1])
-            self._fnow = (h1, h2, 0.0, 0.0, n0[0], n0[1])
-            self._fmid = (h1, h2, 0.0, 0.0, nm0, nm1)
-            return
-        q_l, qd_l, tau_l, qm_l, qdm_l, taum_l = self._mv_list
-        j = k - self._k0
-        i = min(j, self._n_mv - 1)
-        qd_ = q_l[i]
-        wd_ = qd_l[i]
-        L = self._hist_len
-        r = j % L
-        eh, edh = self._e_hist, self._ed_hist
-        eh[r, 0] = q1 - qd_[0]
-        eh[r, 1] = q2 - qd_[1]
-        edh[r, 0] = w1 - wd_[0]
-        edh[r, 1] = w2 - wd_[1]
-        tau = tau_l[i]
-        taum = taum_l[i]
-        b0, b1 = tau[0] + n0[0], tau[1] + n0[1]
-        bm0, bm1 = taum[0] + nm0, taum[1] + nm1
-        d = self.delay_samples
-        if j >= d:
-            g = self._gains
-            a = (j - d) % L
-            e1, e2, ed1, ed2 = float(eh[a, 0]), float(eh[a, 1]), float(edh[a, 0]), float(edh[a, 1])
-            b0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
-            b1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
-            if d >= 1:
-                c = (j + 1 - d) % L
-                e1 = 0.5 * (e1 + float(eh[c, 0]))
-                e2 = 0.5 * (e2 + float(eh[c, 1]))
-                ed1 = 0.5 * (ed1 + float(edh[c, 0]))
-                ed2 = 0.5 * (ed2 + float(edh[c, 1]))
-                bm0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
-                bm1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
-        qm, wm = qm_l[i], qdm_l[i]
-        self._fnow = (qd_[0], qd_[1], wd_[0], wd_[1], b0, b1)
-        self._fmid = (qm[0], qm[1], wm[0], wm[1], bm0, bm1)
-
-    def _torque_fast(self, q1, q2, w1, w2, mid) -> tuple[float, float]:
-        c = self._fmid if mid else self._fnow
-        if c[0] is None:  # follow: only the noise
-            return c[1], c[2]
-        qd1, qd2, wd1, wd2, b0, b1 = c
-        e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
-        g = self._gains
-        return (
-            b0 - (g[0] * e1 + g[1] * e2) - (g[4] * ed1 + g[5] * ed2),
-            b1 - (g[2] * e1 + g[3] * e2) - (g[6] * ed1 + g[7] * ed2),
-        )

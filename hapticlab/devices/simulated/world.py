@@ -169,6 +169,9 @@ class SimulatedWorld:
         """Servo damping per axis, N s/m."""
         self._Ma = (float(m_tot[0]), float(m_tot[1]))
         self._Mh = (float(M_h[0]), float(M_h[1]))
+        self._kp = (float(self.Kp[0]), float(self.Kp[1]))
+        self._kd = (float(self.Kd[0]), float(self.Kd[1]))
+        self._fr = (float(self.friction[0]), float(self.friction[1]))
         self._enabled = [False, False]
         self._fault: list[str | None] = [None, None]
         self._p_set = [0.0, 0.0]
@@ -176,9 +179,12 @@ class SimulatedWorld:
         self._t_set = [0.0, 0.0]
         self._f_ext = [0.0, 0.0]
         self._k = 0
-        self._version = 0
-        self._present_key: tuple[int, int] | None = None
+        self._t_adv = -math.inf  # largest time advanced to
+        # evaluation of the present sample (accelerations..., record), None when stale
         self._present_val: tuple | None = None
+        # its part independent of the servo inputs (arm kinematics, participant torque)
+        self._present_arm: tuple | None = None
+        self._servo: list[tuple] = [(), ()]
         self._ring_len = max(int(math.ceil(BUFFER_S * self.rate_hz)) + 1, 16)
         self._ring: list[tuple | None] = [None] * self._ring_len
         start = np.asarray(sim.start_position, dtype=float)
@@ -194,6 +200,9 @@ class SimulatedWorld:
             self._state = (float(q0[0]), float(q0[1]), 0.0, 0.0)
             self._pi = tuple(float(v) for v in p.segments.pi)
             self._l1, self._l2 = p.l1, p.l2
+            pi0, pi1, pi2 = self._pi
+            # constants of the written-out arm dynamics (_arm_part, _step_arm)
+            self._arm_const = (p.l1, p.l2, pi0 + pi1, pi1, pi2, self._sh1, self._sh2, *self._Ma)
         self._inputs_changed()
 
     @classmethod
@@ -228,13 +237,20 @@ class SimulatedWorld:
         Performs ``floor((t - time) / dt + 1e-9)`` steps, so afterwards
         ``time <= t < time + dt``.
         """
-        target = math.floor(t * self.rate_hz + 1e-9)
-        n = target - self._k
-        if n <= 0:
+        if t <= self._t_adv:  # the target below is monotonic in t: nothing to do
             return
-        step = self._step_arm if self.participant is not None else self._step_free
-        for _ in range(n):
-            step()
+        self._t_adv = t
+        target = math.floor(t * self.rate_hz + 1e-9)
+        if target > self._k:
+            self._advance(target)
+
+    def _advance(self, target: int) -> None:
+        if self.participant is not None:
+            for _ in range(target - self._k):
+                self._step_arm()
+        else:
+            for _ in range(target - self._k):
+                self._step_free()
 
     # ------------------------------------------------------------------ samples
     def record_at(self, t: float) -> tuple[float, ...]:
@@ -245,11 +261,17 @@ class SimulatedWorld:
         the first sample; times more than the buffer (0.5 s) in the past raise
         LookupError.
         """
-        self.advance_to(t)
-        idx = max(math.floor(t * self.rate_hz + 1e-9), 0)
+        idx = math.floor(t * self.rate_hz + 1e-9)  # the step target of advance_to(t)
         k = self._k
         if idx >= k:
-            return self._present()[2]
+            if idx > k:
+                self._advance(idx)
+            v = self._present_val
+            return (v if v is not None else self._present())[2]
+        if idx < 0:
+            idx = 0
+            if k == 0:
+                return self._present()[2]
         if idx < k - self._ring_len:
             raise LookupError(f"physics sample at t={t} s is older than the {BUFFER_S} s buffer")
         return self._ring[idx % self._ring_len]
@@ -286,24 +308,25 @@ class SimulatedWorld:
         self._v_set[axis] = 0.0
         self._t_set[axis] = self.time
         self._enabled[axis] = True
-        self._inputs_changed()
+        self._servo_changed(axis)
 
     def disable_axis(self, axis: int) -> None:
         """Power the axis off: no motor force."""
         self._check_axis(axis)
         self._enabled[axis] = False
-        self._inputs_changed()
+        self._servo_changed(axis)
 
     def set_setpoint(
         self, axis: int, position: float, velocity: float = 0.0, t: float | None = None
     ) -> None:
         """Position setpoint (m, apparatus frame) with velocity feed-forward (m/s), valid
         from time ``t`` (default: the present sample) and extrapolated linearly."""
-        self._check_axis(axis)
+        if axis != 0 and axis != 1:
+            self._check_axis(axis)
         self._p_set[axis] = float(position)
         self._v_set[axis] = float(velocity)
-        self._t_set[axis] = self.time if t is None else float(t)
-        self._inputs_changed()
+        self._t_set[axis] = self._k * self.dt if t is None else float(t)
+        self._servo_changed(axis)
 
     def axis_enabled(self, axis: int) -> bool:
         """Power stage of the axis on."""
@@ -319,20 +342,21 @@ class SimulatedWorld:
         self.sync()
         self._fault[axis] = str(reason)
         self._enabled[axis] = False
-        self._inputs_changed()
+        self._servo_changed(axis)
 
     def clear_stage_fault(self, axis: int) -> None:
         """Clear the axis's fault (it stays disabled)."""
         self._check_axis(axis)
         self._fault[axis] = None
-        self._inputs_changed()
+        self._servo_changed(axis)
 
     def set_external_force(self, force) -> None:
         """External force on the handle (above the sensor), N, apparatus frame."""
         f = np.asarray(force, dtype=float).reshape(2)
         self.sync()
         self._f_ext = [float(f[0]), float(f[1])]
-        self._inputs_changed()
+        self._servo_changed(0)
+        self._servo_changed(1)
 
     @property
     def external_force(self) -> np.ndarray:
@@ -379,56 +403,75 @@ class SimulatedWorld:
             raise ValueError(f"axis must be 0 or 1, got {axis}")
 
     def _inputs_changed(self) -> None:
-        """Recompute the servo constants; the present sample is evaluated again."""
-        self._version += 1
-        c = []
-        for i in range(2):
-            on = self._enabled[i] and self._fault[i] is None
-            kp = float(self.Kp[i]) if on else 0.0
-            kd = float(self.Kd[i]) if on else 0.0
-            c.append(
-                (
-                    kp,
-                    self._p_set[i],
-                    self._v_set[i],
-                    self._t_set[i],
-                    kd * self._v_set[i] + self._f_ext[i],
-                    float(self.friction[i]) + kd,
-                )
-            )
-        self._servo = tuple(c)
+        """All inputs may have changed (servo, external force, the participant's
+        intention): the present sample is evaluated again."""
+        self._servo_changed(0)
+        self._servo_changed(1)
+        self._present_arm = None
+
+    def _servo_changed(self, axis: int) -> None:
+        """Recompute the servo constants of ``axis`` (setpoint, enable, fault, external
+        force); the present sample is evaluated again (its arm part stays valid)."""
+        on = self._enabled[axis] and self._fault[axis] is None
+        kd = self._kd[axis] if on else 0.0
+        v_set = self._v_set[axis]
+        self._servo[axis] = (
+            self._kp[axis] if on else 0.0,
+            self._p_set[axis],
+            v_set,
+            self._t_set[axis],
+            kd * v_set + self._f_ext[axis],
+            self._fr[axis] + kd,
+        )
+        self._present_val = None
 
     def _present(self) -> tuple:
-        """Evaluation of the present sample: (accelerations..., record), cached per inputs."""
-        key = (self._k, self._version)
-        if self._present_key == key:
-            return self._present_val
+        """Evaluation of the present sample: (accelerations..., record), cached until
+        the inputs change or the world steps."""
+        v = self._present_val
+        if v is not None:
+            return v
         k = self._k
         t = k * self.dt
+        Mh1, Mh2 = self._Mh
+        fe1, fe2 = self._f_ext
         if self.participant is not None:
-            q1, q2, w1, w2 = self._state
-            p = self.participant
-            p.prepare(k, q1, q2, w1, w2)
-            tau1, tau2 = p.torque(q1, q2, w1, w2, False)
-            qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = self._arm_eval(
-                q1, q2, w1, w2, t, tau1, tau2
-            )
-            acc = (qdd1, qdd2)
-            D1, D2 = self._servo[0][5], self._servo[1][5]
+            arm = self._present_arm
+            if arm is None:  # independent of the servo inputs: once per sample
+                q1, q2, w1, w2 = self._state
+                p = self.participant
+                p.prepare(k, q1, q2, w1, w2)
+                tau1, tau2 = p.torque(q1, q2, w1, w2, False)
+                arm = self._present_arm = self._arm_part(q1, q2, w1, w2, tau1, tau2)
+            # the rest of _arm_eval, the same operations in the same order
+            (x1, x2, v1, v2, jq1, jq2, mj1, mj2, J11, J12, J21, J22,
+             M11, M12, M21, M22, det, b1, b2) = arm  # fmt: skip
+            (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+            u1 = kp1 * (p1 + vs1 * (t - ts1) - x1) + c1
+            u2 = kp2 * (p2 + vs2 * (t - ts2) - x2) + c2
+            f1 = u1 - mj1 - D1 * v1
+            f2 = u2 - mj2 - D2 * v2
+            r1 = b1 + J11 * f1 + J21 * f2
+            r2 = b2 + J12 * f1 + J22 * f2
+            qdd1 = (M22 * r1 - M12 * r2) / det
+            qdd2 = (M11 * r2 - M21 * r1) / det
+            a1 = J11 * qdd1 + J12 * qdd2 + jq1
+            a2 = J21 * qdd1 + J22 * qdd2 + jq2
             Ma1, Ma2 = self._Ma
             fh1 = Ma1 * a1 - u1 + D1 * v1  # force of the hand on the handle
             fh2 = Ma2 * a2 - u2 + D2 * v2
+            v = (
+                qdd1,
+                qdd2,
+                (t, x1, x2, v1, v2, a1, a2, fh1 + fe1 - Mh1 * a1, fh2 + fe2 - Mh2 * a2),
+            )
         else:
             x1, x2, v1, v2 = self._state
             a1, a2 = self._free_eval(x1, x2, v1, v2, t)
-            acc = (a1, a2)
-            fh1 = fh2 = 0.0
-        Mh1, Mh2 = self._Mh
-        fe1, fe2 = self._f_ext
-        rec = (t, x1, x2, v1, v2, a1, a2, fh1 + fe1 - Mh1 * a1, fh2 + fe2 - Mh2 * a2)
-        self._present_key = key
-        self._present_val = (acc[0], acc[1], rec)
-        return self._present_val
+            fh = 0.0  # no hand (kept as a term: the same rounding and signed zeros)
+            v = (a1, a2, (t, x1, x2, v1, v2, a1, a2, fh + fe1 - Mh1 * a1, fh + fe2 - Mh2 * a2))
+        self._present_val = v
+        return v
 
     def _free_eval(self, x1, x2, v1, v2, t) -> tuple[float, float]:
         """Handle accelerations without an arm: M_a xdd = u - D xd."""
@@ -479,8 +522,58 @@ class SimulatedWorld:
         a2 = J21 * qdd1 + J22 * qdd2 + jq2
         return qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2
 
+    # The hot paths below are _arm_eval written out: the same floating-point
+    # operations in the same order (common products shared where that is exact:
+    # -l1 * s1 == -(l1 * s1)), so the results are bit for bit those of _arm_eval.
+
+    def _arm_part(self, q1, q2, w1, w2, tau1, tau2) -> tuple:
+        """The part of :meth:`_arm_eval` that does not depend on the servo inputs.
+
+        Returns (x1, x2, v1, v2, jq1, jq2, Ma1 jq1, Ma2 jq2, J11, J12, J21, J22,
+        M11, M12, M21, M22, det, b1, b2) with ``b`` the right-hand side without
+        the handle force.
+        """
+        l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
+        q12, w12 = q1 + q2, w1 + w2
+        ls1, lc1 = l1 * math.sin(q1), l1 * math.cos(q1)
+        ls12, lc12 = l2 * math.sin(q12), l2 * math.cos(q12)
+        J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
+        w1s, w12s = w1 * w1, w12 * w12
+        jq1 = -lc1 * w1s - lc12 * w12s
+        jq2 = -ls1 * w1s - ls12 * w12s
+        A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
+        p2c = pi2 * math.cos(q2)
+        pp = pi1 + p2c
+        M11 = pi01 + 2.0 * p2c + J11 * A11 + J21 * A21
+        M12 = pp + J11 * A12 + J21 * A22
+        M21 = pp + J12 * A11 + lc12 * A21
+        M22 = pi1 + J12 * A12 + lc12 * A22
+        h = pi2 * math.sin(q2)
+        return (
+            sh1 + lc1 + lc12,
+            sh2 + ls1 + ls12,
+            J11 * w1 + J12 * w2,
+            J21 * w1 + lc12 * w2,
+            jq1,
+            jq2,
+            Ma1 * jq1,
+            Ma2 * jq2,
+            J11,
+            J12,
+            J21,
+            lc12,
+            M11,
+            M12,
+            M21,
+            M22,
+            M11 * M22 - M12 * M21,
+            tau1 + h * w2 * (w1 + w12),
+            tau2 - h * w1s,
+        )
+
     def _step_arm(self) -> None:
-        qdd1, qdd2, rec = self._present()
+        """One midpoint step of the arm (from the present sample with the inputs as they are)."""
+        qdd1, qdd2, rec = self._present_val or self._present()
         k = self._k
         self._ring[k % self._ring_len] = rec
         dt = self.dt
@@ -489,9 +582,38 @@ class SimulatedWorld:
         hq1, hq2 = q1 + h * w1, q2 + h * w2
         hw1, hw2 = w1 + h * qdd1, w2 + h * qdd2
         tau1, tau2 = self.participant.torque(hq1, hq2, hw1, hw2, True)
-        m = self._arm_eval(hq1, hq2, hw1, hw2, rec[0] + h, tau1, tau2)
-        self._state = (q1 + dt * hw1, q2 + dt * hw2, w1 + dt * m[0], w2 + dt * m[1])
+        # _arm_eval at the midpoint, for the joint accelerations only
+        l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
+        (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+        tm = rec[0] + h
+        q12, w12 = hq1 + hq2, hw1 + hw2
+        ls1, lc1 = l1 * math.sin(hq1), l1 * math.cos(hq1)
+        ls12, lc12 = l2 * math.sin(q12), l2 * math.cos(q12)
+        J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
+        w1s, w12s = hw1 * hw1, w12 * w12
+        u1 = kp1 * (p1 + vs1 * (tm - ts1) - (sh1 + lc1 + lc12)) + c1
+        u2 = kp2 * (p2 + vs2 * (tm - ts2) - (sh2 + ls1 + ls12)) + c2
+        f1 = u1 - Ma1 * (-lc1 * w1s - lc12 * w12s) - D1 * (J11 * hw1 + J12 * hw2)
+        f2 = u2 - Ma2 * (-ls1 * w1s - ls12 * w12s) - D2 * (J21 * hw1 + lc12 * hw2)
+        A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
+        p2c = pi2 * math.cos(hq2)
+        pp = pi1 + p2c
+        M11 = pi01 + 2.0 * p2c + J11 * A11 + J21 * A21
+        M12 = pp + J11 * A12 + J21 * A22
+        M21 = pp + J12 * A11 + lc12 * A21
+        M22 = pi1 + J12 * A12 + lc12 * A22
+        hs = pi2 * math.sin(hq2)
+        r1 = tau1 + hs * hw2 * (hw1 + w12) + J11 * f1 + J21 * f2
+        r2 = tau2 - hs * w1s + J12 * f1 + lc12 * f2
+        det = M11 * M22 - M12 * M21
+        self._state = (
+            q1 + dt * hw1,
+            q2 + dt * hw2,
+            w1 + dt * ((M22 * r1 - M12 * r2) / det),
+            w2 + dt * ((M11 * r2 - M21 * r1) / det),
+        )
         self._k = k + 1
+        self._present_val = self._present_arm = None
 
     def _step_free(self) -> None:
         a1, a2, rec = self._present()
@@ -505,3 +627,4 @@ class SimulatedWorld:
         m1, m2 = self._free_eval(hx1, hx2, hv1, hv2, rec[0] + h)
         self._state = (x1 + dt * hv1, x2 + dt * hv2, v1 + dt * m1, v2 + dt * m2)
         self._k = k + 1
+        self._present_val = None
