@@ -200,3 +200,34 @@ def test_simulated_clock_scenario_is_fast_and_reproducible(tmp_path):
     for name in d1:
         np.testing.assert_array_equal(d1[name], d2[name])
     assert log1.onsets == log2.onsets
+
+
+def test_admittance_holds_during_a_perturbation(tmp_path):
+    """Eq 25 is what the analysis uses: during a 40 N perturbation of the held arm the
+    motion must obey M_adm xdd + D_adm xd = f_sensor + u_pert to a fraction of a newton
+    (the arm's own variational force is a few newtons)."""
+    from scipy.signal import savgol_filter
+
+    from hapticlab.perturbation import direction, force_profile
+
+    b = Bench(make_rig(tmp_path))
+    try:
+        b.m.enable()
+        b.run(0.2)
+        b.m.start_admittance()
+        b.world.participant.hold(b.m.x.copy())
+        b.run(0.3)
+        k0 = b.cycles
+        u, _ = force_profile(0.070, 4000, 5.0, 20.0)
+        b.m.arm_perturbation(40.0 * u[:, None] * direction(np.pi / 3))
+        b.run(0.5)
+        d = b.data()
+    finally:
+        b.close()
+    fs, w = 4000, 101
+    xd = savgol_filter(d["x"], w, 5, deriv=1, delta=1 / fs, axis=0)
+    xdd = savgol_filter(d["x"], w, 5, deriv=2, delta=1 / fs, axis=0)
+    f = savgol_filter(d["wrench"][:, :2], w, 5, axis=0)
+    u_pert = savgol_filter(d["u_pert"], w, 5, axis=0)
+    error = (u_pert + f - xdd @ b.m.M_adm.T - xd @ b.m.D_adm.T)[k0 : k0 + 460]  # 115 ms
+    assert np.sqrt((error**2).mean(axis=0)).max() < 0.4  # N (0.11-0.17 N measured)

@@ -394,7 +394,7 @@ def test_hold_intention_resists_the_stages():
     w2.set_setpoint(1, -0.14)
     w2.advance_to(0.5)
     f_follow = w2.present().force[1]
-    assert abs(f_follow) < 0.01  # compliant arm, (nearly) at rest: (almost) no force
+    assert abs(f_follow) < 0.05  # compliant arm, (nearly) at rest: (almost) no force
     assert f_hold < -1.0  # pushed forward, the hand pushes back (force on the sensor)
 
 

@@ -85,7 +85,7 @@ class SimulationSection(BaseModel):
     start_position: Pair = (0.0, -0.15)
     stage_mass: Pair = (2.0, 2.0)
     friction: Pair = (5.0, 5.0)
-    servo_bandwidth_hz: float = Field(40.0, gt=0)
+    servo_bandwidth_hz: float = Field(200.0, gt=0)
     servo_damping_ratio: float = Field(1.0, gt=0)
     marker_height: float = 0.0
 
