@@ -47,18 +47,21 @@ class Mode(enum.IntEnum):
 
 RECORD_CHANNELS: tuple[Channel, ...] = (
     Channel("t", ()),
-    Channel("x", (2,)),
-    Channel("v", (2,)),
-    Channel("x_cmd", (2,)),
-    Channel("v_cmd", (2,)),
-    Channel("wrench", (6,)),
-    Channel("u_pert", (2,)),
+    Channel("x", (2,), np.float32),
+    Channel("v", (2,), np.float32),
+    Channel("x_cmd", (2,), np.float32),
+    Channel("v_cmd", (2,), np.float32),
+    Channel("wrench", (6,), np.float32),
+    Channel("u_pert", (2,), np.float32),
     Channel("mode", (), np.int8),
     Channel("sensor_counter", (), np.int64),
 )
-"""What :meth:`Manipulandum.step` records every cycle: clock time (s), handle
-position (m) and velocity (m/s), stage setpoints, the sensor's wrench
-(N, N m), the perturbation force (N), the mode and the sensor counter."""
+"""What :meth:`Manipulandum.step` records every cycle: clock time (s, float64),
+handle position (m) and velocity (m/s), stage setpoints, the sensor's wrench
+(N, N m), the perturbation force (N), the mode and the sensor counter. The raw
+stream is float32 (resolution 1.5e-8 m at 0.2 m, 1e-5 N at 100 N, far below
+the 1 um encoders and the sensor noise; decision D25); the trial records the
+analysis reads are float64."""
 
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 
