@@ -610,7 +610,7 @@ class ExperimentRunner:
         left = (self.total - done) * per_trial
         self.operator.progress(
             f"trial {done}/{self.total} done, {self.summary.aborted} aborted, "
-            f"about {left / 60:.1f} min left"
+            f"about {left / 60:.1f} min {'of simulated time ' if self.clock.simulated else ''}left"
         )
 
     # ------------------------------------------------------------------ events
