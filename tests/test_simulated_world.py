@@ -86,10 +86,13 @@ def test_scalar_dynamics_match_admittance_coupled_acceleration():
         q = inverse_kinematics(np.array([0.0, 0.30]), 0.29, 0.34) + rng.normal(0, 0.2, 2)
         qd = rng.normal(0, 1.0, 2)
         tau = rng.normal(0, 2.0, 2)
-        t = rng.uniform(0, 0.1)
+        t = rng.uniform(0.001, 0.1)
         qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = w._arm_eval(*q, *qd, t, *tau)
         x = forward_kinematics(q, 0.29, 0.34) + w.shoulder
-        x_r = np.array([0.01 + 0.05 * t, -0.12 - 0.02 * t])
+        # the drive reaches a setpoint one interpolation period (here dt) after it is
+        # given, then extrapolates with the velocity feed-forward
+        s = t - w.dt
+        x_r = np.array([0.01 + 0.05 * s, -0.12 - 0.02 * s])
         u = w.Kp * (x_r - x) + w.Kd * np.array([0.05, -0.02]) + np.array([3.0, -2.0])
         ref = admittance_coupled_acceleration(q, qd, tau, u, pi, 0.29, 0.34, M_a, D)
         np.testing.assert_allclose([qdd1, qdd2], ref, rtol=1e-10, atol=1e-9)
@@ -296,8 +299,8 @@ def test_stage_tracks_a_ramp_with_velocity_feed_forward():
             t = k * 5e-4
             w.advance_to(t)
             w.set_setpoint(0, v * t, v if ff else 0.0, t)
-            if t >= 0.5:
-                err.append(w.present().position[0] - v * t)
+            if t >= 0.5:  # the drive reaches each setpoint one setpoint period later
+                err.append(w.present().position[0] - v * (t - 5e-4))
         errors[ff] = np.abs(err).max()
     assert errors[True] < 1e-5
     assert errors[False] > 3 * errors[True]
@@ -390,6 +393,7 @@ def test_hold_intention_resists_the_stages():
     w.advance_to(0.5)
     f_hold = w.present().force[1]
     w2 = world(participant_noise=False)
+    w2.enable_axis(0)  # both axes held: the compliant arm cannot drift along x1
     w2.enable_axis(1)
     w2.set_setpoint(1, -0.14)
     w2.advance_to(0.5)

@@ -65,6 +65,9 @@ analysis reads are float64."""
 
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 
+BRAKE_DECELERATION = 1.0
+"""Peak deceleration of the brake when admittance mode ends, m/s^2 (about)."""
+
 MAX_ADMITTANCE_DT = 0.05
 """Longest gap between cycles (s) the admittance integrates as elapsed time."""
 
@@ -184,10 +187,11 @@ class Manipulandum:
         self._hold[:] = self.x if position is None else position
         self.mode = Mode.HOLD
 
-    def follow_path(self, x: np.ndarray, v: np.ndarray) -> None:
+    def follow_path(self, x: np.ndarray, v: np.ndarray, *, speed_check_from: int = 0) -> None:
         """Follow the position path ``x`` (N, 2) m with velocities ``v`` (N, 2) m/s.
 
         One row per cycle from the next cycle on; the last row is held after.
+        Rows from ``speed_check_from`` on must respect the position-mode speed limit.
         """
         self._require_enabled("follow a path")
         x = np.asarray(x, dtype=float)
@@ -198,7 +202,8 @@ class Manipulandum:
         hi = np.array([w[1] for w in self.section.workspace])
         if np.any(x < lo) or np.any(x > hi):
             raise ValueError("the path leaves the workspace")
-        if np.any(np.hypot(v[:, 0], v[:, 1]) > self.safety.speed_limit):
+        w = v[speed_check_from:]
+        if np.any(np.hypot(w[:, 0], w[:, 1]) > self.safety.speed_limit):
             raise ValueError(
                 f"the path is faster than the speed limit {self.safety.speed_limit} m/s"
             )
@@ -213,7 +218,13 @@ class Manipulandum:
         limit (peak speed of a minimum-jerk move: 1.875 distance / duration).
         """
         target = np.asarray(target, dtype=float)
-        start = self.x_cmd.copy() if self.mode is not Mode.DISABLED else self.x.copy()
+        if self.mode is Mode.POSITION:  # after the path in progress (e.g. a brake)
+            rest_x = self._path_x[self._path_i :]
+            rest_v = self._path_v[self._path_i :]
+            start = rest_x[-1].copy()
+        else:
+            rest_x = rest_v = np.zeros((0, 2))
+            start = self.x_cmd.copy() if self.mode is not Mode.DISABLED else self.x.copy()
         distance = float(np.hypot(*(target - start)))
         if duration is None:
             duration = max(0.2, 1.875 * distance / (0.8 * self.safety.speed_limit))
@@ -222,8 +233,12 @@ class Manipulandum:
         shape = 10 * s**3 - 15 * s**4 + 6 * s**5
         dshape = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
         delta = target - start
-        self.follow_path(start + shape[:, None] * delta, dshape[:, None] * delta)
-        return n / self.rate_hz
+        self.follow_path(
+            np.concatenate([rest_x, start + shape[:, None] * delta]),
+            np.concatenate([rest_v, dshape[:, None] * delta]),
+            speed_check_from=rest_x.shape[0],  # a brake in progress only slows down
+        )
+        return (rest_x.shape[0] + n) / self.rate_hz
 
     def start_admittance(self) -> None:
         """Render eq 26 from the next cycle, starting at the measured position and velocity."""
@@ -232,9 +247,26 @@ class Manipulandum:
         self.mode = Mode.ADMITTANCE
 
     def stop_admittance(self) -> None:
-        """Leave admittance mode and hold where the handle is."""
-        if self.mode is Mode.ADMITTANCE:
-            self.hold()
+        """Leave admittance mode: brake smoothly from the present velocity, then hold.
+
+        Holding at once would stop a moving handle within a servo time constant,
+        a force spike of the arm's mass times that deceleration (tens of N at
+        0.05 m/s with a stiff servo). The brake is ``v(s) = v0 (1 - 3 s^2 + 2 s^3)``
+        over ``T = max(0.1 s, 2 |v0| / 1 m/s^2)``, zero acceleration at both ends.
+        """
+        if self.mode is not Mode.ADMITTANCE:
+            return
+        x0 = self.admittance.state[:2].copy()
+        v0 = self.admittance.state[2:].copy()
+        speed = float(np.hypot(v0[0], v0[1]))
+        T = max(0.1, 2.0 * speed / BRAKE_DECELERATION)
+        n = max(1, int(math.ceil(T * self.rate_hz)))
+        s = np.arange(1, n + 1) / n
+        x = x0 + (T * (s - s**3 + 0.5 * s**4))[:, None] * v0
+        v = (1.0 - 3.0 * s**2 + 2.0 * s**3)[:, None] * v0
+        self._path_x, self._path_v, self._path_i = x, v, 0
+        self._hold[:] = x[-1]
+        self.mode = Mode.POSITION
 
     def arm_perturbation(self, force: np.ndarray, trigger: tuple[int, float] | None = None) -> None:
         """Add the force profile ``force`` (P, 2) N to u_pert, one row per cycle.
@@ -406,6 +438,20 @@ class Manipulandum:
             s = self.admittance.step(self.f + self.u_pert, self._dt)
             self.x_cmd[:] = s[:2]
             self.v_cmd[:] = s[2:]
+            x1, x2 = float(s[0]), float(s[1])
+            sup = self.supervisor
+            if not (sup._lo1 <= x1 <= sup._hi1 and sup._lo2 <= x2 <= sup._hi2):
+                # the admittance would take the handle out: trip before commanding it
+                self._trip_now(
+                    SafetyTrip(
+                        "workspace",
+                        f"admittance reference [{x1:+.4f}, {x2:+.4f}] m leaves the workspace",
+                        t,
+                        self.cycle,
+                    )
+                )
+                self.x_cmd[:] = self._hold
+                self.v_cmd[:] = 0.0
         elif mode is Mode.POSITION:
             i = self._path_i
             self.x_cmd[:] = self._path_x[i]

@@ -45,6 +45,10 @@ BUFFER_S = 0.5
 """Length of the ring buffer of physics samples, s (readings may lag up to this)."""
 
 
+MAX_INTERPOLATION_S = 0.01
+"""Longest interpolation between two setpoints (a slower sender is extrapolated after)."""
+
+
 class SimulationSection(BaseModel):
     """The rig file's ``simulation:`` section: the world behind the simulated backends.
 
@@ -177,6 +181,9 @@ class SimulatedWorld:
         self._p_set = [0.0, 0.0]
         self._v_set = [0.0, 0.0]
         self._t_set = [0.0, 0.0]
+        self._segment = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)] * 2
+        """Per axis (t0, T, p0, v0, b, c, p1, v1): the reference is the cubic
+        p0 + v0 s + b s^2 + c s^3 for s = t - t0 < T, then p1 + v1 (s - T)."""
         self._f_ext = [0.0, 0.0]
         self._k = 0
         self._t_adv = -math.inf  # largest time advanced to
@@ -307,6 +314,7 @@ class SimulatedWorld:
         self._p_set[axis] = rec[1 + axis]
         self._v_set[axis] = 0.0
         self._t_set[axis] = self.time
+        self._segment[axis] = (self.time, 0.0, rec[1 + axis], 0.0, 0.0, 0.0, rec[1 + axis], 0.0)
         self._enabled[axis] = True
         self._servo_changed(axis)
 
@@ -323,9 +331,18 @@ class SimulatedWorld:
         from time ``t`` (default: the present sample) and extrapolated linearly."""
         if axis != 0 and axis != 1:
             self._check_axis(axis)
-        self._p_set[axis] = float(position)
-        self._v_set[axis] = float(velocity)
-        self._t_set[axis] = self._k * self.dt if t is None else float(t)
+        t0 = self._k * self.dt if t is None else float(t)
+        p1, v1 = float(position), float(velocity)
+        # the drive interpolates (cubic Hermite) from its present reference to the
+        # new setpoint over one setpoint period, as CSP drives do: the reference
+        # stays continuous in position and velocity, so a stiff servo sees no jumps
+        T = min(max(t0 - self._t_set[axis], self.dt), MAX_INTERPOLATION_S)
+        x0, v0 = self._reference(self._segment[axis], t0)
+        d = p1 - x0
+        b = (3.0 * d - (2.0 * v0 + v1) * T) / (T * T)
+        c = (-2.0 * d + (v0 + v1) * T) / (T * T * T)
+        self._segment[axis] = (t0, T, x0, v0, b, c, p1, v1)
+        self._p_set[axis], self._v_set[axis], self._t_set[axis] = p1, v1, t0
         self._servo_changed(axis)
 
     def axis_enabled(self, axis: int) -> bool:
@@ -414,16 +431,31 @@ class SimulatedWorld:
         force); the present sample is evaluated again (its arm part stays valid)."""
         on = self._enabled[axis] and self._fault[axis] is None
         kd = self._kd[axis] if on else 0.0
-        v_set = self._v_set[axis]
         self._servo[axis] = (
             self._kp[axis] if on else 0.0,
-            self._p_set[axis],
-            v_set,
-            self._t_set[axis],
-            kd * v_set + self._f_ext[axis],
+            kd,
+            self._f_ext[axis],
             self._fr[axis] + kd,
+            self._segment[axis],
         )
         self._present_val = None
+
+    @staticmethod
+    def _reference(segment: tuple, t: float) -> tuple[float, float]:
+        """Servo reference position and velocity at ``t`` (see :meth:`set_setpoint`)."""
+        t0, T, p0, v0, b, c, p1, v1 = segment
+        s = t - t0
+        if s < T:
+            return p0 + s * (v0 + s * (b + s * c)), v0 + s * (2.0 * b + 3.0 * c * s)
+        return p1 + v1 * (s - T), v1
+
+    def _servo_force(self, servo: tuple, t: float, x: float) -> float:
+        """u = Kp (x_r - x) + Kd v_r + f_ext of one axis."""
+        kp, kd, fe, _, segment = servo
+        if kp == 0.0 and kd == 0.0:
+            return fe
+        xr, vr = self._reference(segment, t)
+        return kp * (xr - x) + kd * vr + fe
 
     def _present(self) -> tuple:
         """Evaluation of the present sample: (accelerations..., record), cached until
@@ -446,9 +478,10 @@ class SimulatedWorld:
             # the rest of _arm_eval, the same operations in the same order
             (x1, x2, v1, v2, jq1, jq2, mj1, mj2, J11, J12, J21, J22,
              M11, M12, M21, M22, det, b1, b2) = arm  # fmt: skip
-            (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
-            u1 = kp1 * (p1 + vs1 * (t - ts1) - x1) + c1
-            u2 = kp2 * (p2 + vs2 * (t - ts2) - x2) + c2
+            s1_, s2_ = self._servo
+            D1, D2 = s1_[3], s2_[3]
+            u1 = self._servo_force(s1_, t, x1)
+            u2 = self._servo_force(s2_, t, x2)
             f1 = u1 - mj1 - D1 * v1
             f2 = u2 - mj2 - D2 * v2
             r1 = b1 + J11 * f1 + J21 * f2
@@ -475,11 +508,11 @@ class SimulatedWorld:
 
     def _free_eval(self, x1, x2, v1, v2, t) -> tuple[float, float]:
         """Handle accelerations without an arm: M_a xdd = u - D xd."""
-        (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+        s1_, s2_ = self._servo
         Ma1, Ma2 = self._Ma
-        u1 = kp1 * (p1 + vs1 * (t - ts1) - x1) + c1
-        u2 = kp2 * (p2 + vs2 * (t - ts2) - x2) + c2
-        return (u1 - D1 * v1) / Ma1, (u2 - D2 * v2) / Ma2
+        u1 = self._servo_force(s1_, t, x1)
+        u2 = self._servo_force(s2_, t, x2)
+        return (u1 - s1_[3] * v1) / Ma1, (u2 - s2_[3] * v2) / Ma2
 
     def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
         """Coupled arm + handle at one instant (scalar form of admittance_coupled_acceleration).
@@ -490,7 +523,8 @@ class SimulatedWorld:
         """
         l1, l2 = self._l1, self._l2
         pi0, pi1, pi2 = self._pi
-        (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+        s1_, s2_ = self._servo
+        D1, D2 = s1_[3], s2_[3]
         Ma1, Ma2 = self._Ma
         q12, w12 = q1 + q2, w1 + w2
         s1, co1, s12, co12 = math.sin(q1), math.cos(q1), math.sin(q12), math.cos(q12)
@@ -502,8 +536,8 @@ class SimulatedWorld:
         w1s, w12s = w1 * w1, w12 * w12
         jq1 = -l1 * co1 * w1s - l2 * co12 * w12s  # Jd qd
         jq2 = -l1 * s1 * w1s - l2 * s12 * w12s
-        u1 = kp1 * (p1 + vs1 * (t - ts1) - x1) + c1
-        u2 = kp2 * (p2 + vs2 * (t - ts2) - x2) + c2
+        u1 = self._servo_force(s1_, t, x1)
+        u2 = self._servo_force(s2_, t, x2)
         f1 = u1 - Ma1 * jq1 - D1 * v1
         f2 = u2 - Ma2 * jq2 - D2 * v2
         A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * J22  # M_a J
@@ -584,15 +618,16 @@ class SimulatedWorld:
         tau1, tau2 = self.participant.torque(hq1, hq2, hw1, hw2, True)
         # _arm_eval at the midpoint, for the joint accelerations only
         l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
-        (kp1, p1, vs1, ts1, c1, D1), (kp2, p2, vs2, ts2, c2, D2) = self._servo
+        s1_, s2_ = self._servo
+        D1, D2 = s1_[3], s2_[3]
         tm = rec[0] + h
         q12, w12 = hq1 + hq2, hw1 + hw2
         ls1, lc1 = l1 * math.sin(hq1), l1 * math.cos(hq1)
         ls12, lc12 = l2 * math.sin(q12), l2 * math.cos(q12)
         J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
         w1s, w12s = hw1 * hw1, w12 * w12
-        u1 = kp1 * (p1 + vs1 * (tm - ts1) - (sh1 + lc1 + lc12)) + c1
-        u2 = kp2 * (p2 + vs2 * (tm - ts2) - (sh2 + ls1 + ls12)) + c2
+        u1 = self._servo_force(s1_, tm, sh1 + lc1 + lc12)
+        u2 = self._servo_force(s2_, tm, sh2 + ls1 + ls12)
         f1 = u1 - Ma1 * (-lc1 * w1s - lc12 * w12s) - D1 * (J11 * hw1 + J12 * hw2)
         f2 = u2 - Ma2 * (-ls1 * w1s - ls12 * w12s) - D2 * (J21 * hw1 + lc12 * hw2)
         A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
