@@ -70,6 +70,21 @@ class AdmittanceModel:
         E = expm(aug)
         return E[:4, :4], E[:4, 4:]
 
+    def lead(self, force: np.ndarray) -> np.ndarray:
+        """The state half a period ahead of :attr:`state` with ``force`` still held.
+
+        The zero-order hold lags the continuous admittance by half a period on
+        average; commanding the stages this half period ahead cancels that
+        delay (decision D22), which otherwise shows up as a damping error of
+        a few N s/m in the rendered admittance at the perturbation's frequencies.
+        """
+        if self._half is None:
+            self._half = self.discretise(0.5 * self.period)
+        A_h, B_h = self._half
+        return A_h @ self.state + B_h @ force
+
+    _half: tuple[np.ndarray, np.ndarray] | None = None
+
     def step(self, force: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Advance with ``force`` = f_sensor + u_pert (N) held; returns the state.
 

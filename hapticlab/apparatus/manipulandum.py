@@ -435,7 +435,9 @@ class Manipulandum:
     def _command(self, t: float) -> None:
         mode = self.mode
         if mode is Mode.ADMITTANCE:
-            s = self.admittance.step(self.f + self.u_pert, self._dt)
+            force = self.f + self.u_pert
+            self.admittance.step(force, self._dt)
+            s = self.admittance.lead(force)
             self.x_cmd[:] = s[:2]
             self.v_cmd[:] = s[2:]
             x1, x2 = float(s[0]), float(s[1])
