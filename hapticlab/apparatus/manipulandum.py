@@ -134,6 +134,8 @@ class Manipulandum:
         self._path_x: np.ndarray | None = None
         self._path_v: np.ndarray | None = None
         self._path_i = 0
+        self._path_t0 = 0.0
+        self._pert_t0 = 0.0
         self._pert: np.ndarray | None = None
         self._pert_i = 0
         self._trigger: tuple[int, float] | None = None
@@ -350,7 +352,7 @@ class Manipulandum:
             )
             if trip is not None:
                 self._trip_now(trip)
-        self._perturbation_sample(k)
+        self._perturbation_sample(k, t)
         self._command(t)
         self._record(t)
         return True
@@ -416,7 +418,7 @@ class Manipulandum:
         self._trip_until = trip.time + self.safety.hold_s
         self.mode = Mode.TRIPPED
 
-    def _perturbation_sample(self, k: int) -> None:
+    def _perturbation_sample(self, k: int, t: float) -> None:
         self.u_pert[:] = 0.0
         pert = self._pert
         if pert is None:
@@ -426,9 +428,15 @@ class Manipulandum:
             if trig is not None and self.x[trig[0]] < trig[1]:
                 return
             self._pert_i = 0
+            self._pert_t0 = t
             self.perturbation_onset = k
-        self.u_pert[:] = pert[self._pert_i]
-        self._pert_i += 1
+        # indexed by time, like paths: a late cycle does not stretch the profile
+        i = max(self._pert_i, int(round((t - self._pert_t0) * self.rate_hz)))
+        if i >= pert.shape[0]:
+            self._pert = None
+            return
+        self.u_pert[:] = pert[i]
+        self._pert_i = i + 1
         if self._pert_i >= pert.shape[0]:
             self._pert = None
 
@@ -455,7 +463,11 @@ class Manipulandum:
                 self.x_cmd[:] = self._hold
                 self.v_cmd[:] = 0.0
         elif mode is Mode.POSITION:
-            i = self._path_i
+            # rows are indexed by time, so a late cycle does not slow the path down
+            if self._path_i == 0:
+                self._path_t0 = t
+            i = max(self._path_i, int(round((t - self._path_t0) * self.rate_hz)))
+            i = min(i, self._path_x.shape[0] - 1)
             self.x_cmd[:] = self._path_x[i]
             self.v_cmd[:] = self._path_v[i]
             self._path_i = i + 1
