@@ -446,6 +446,8 @@ class SimulatedWorld:
         t0, T, p0, v0, b, c, p1, v1 = segment
         s = t - t0
         if s < T:
+            if s < 0.0:  # a setpoint given between physics samples starts at its time
+                s = 0.0
             return p0 + s * (v0 + s * (b + s * c)), v0 + s * (2.0 * b + 3.0 * c * s)
         return p1 + v1 * (s - T), v1
 
