@@ -181,9 +181,10 @@ class SimulatedWorld:
         self._p_set = [0.0, 0.0]
         self._v_set = [0.0, 0.0]
         self._t_set = [0.0, 0.0]
-        self._segment = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)] * 2
-        """Per axis (t0, T, p0, v0, b, c, p1, v1): the reference is the cubic
-        p0 + v0 s + b s^2 + c s^3 for s = t - t0 < T, then p1 + v1 (s - T)."""
+        self._segment = [(0.0,) * 11] * 2
+        """Per axis (t0, T, p0, v0, a0/2, c3, c4, c5, p1, v1, a1): the reference is the
+        quintic p0 + v0 s + a0/2 s^2 + c3 s^3 + c4 s^4 + c5 s^5 for s = t - t0 < T,
+        then p1 + v1 (s - T)."""
         self._f_ext = [0.0, 0.0]
         self._k = 0
         self._t_adv = -math.inf  # largest time advanced to
@@ -314,7 +315,8 @@ class SimulatedWorld:
         self._p_set[axis] = rec[1 + axis]
         self._v_set[axis] = 0.0
         self._t_set[axis] = self.time
-        self._segment[axis] = (self.time, 0.0, rec[1 + axis], 0.0, 0.0, 0.0, rec[1 + axis], 0.0)
+        x = rec[1 + axis]
+        self._segment[axis] = (self.time, 0.0, x, 0.0, 0.0, 0.0, 0.0, 0.0, x, 0.0, 0.0)
         self._enabled[axis] = True
         self._servo_changed(axis)
 
@@ -337,11 +339,19 @@ class SimulatedWorld:
         # new setpoint over one setpoint period, as CSP drives do: the reference
         # stays continuous in position and velocity, so a stiff servo sees no jumps
         T = min(max(t0 - self._t_set[axis], self.dt), MAX_INTERPOLATION_S)
-        x0, v0 = self._reference(self._segment[axis], t0)
-        d = p1 - x0
-        b = (3.0 * d - (2.0 * v0 + v1) * T) / (T * T)
-        c = (-2.0 * d + (v0 + v1) * T) / (T * T * T)
-        self._segment[axis] = (t0, T, x0, v0, b, c, p1, v1)
+        seg = self._segment[axis]
+        x0, v0 = self._reference(seg, t0)
+        a0 = self._reference_acceleration(seg, t0)
+        a1 = (v1 - self._v_set[axis]) / T  # the setpoints' own acceleration
+        # quintic from (x0, v0, a0) to (p1, v1, a1): continuous acceleration too
+        d = p1 - (x0 + v0 * T + 0.5 * a0 * T * T)
+        dv = v1 - (v0 + a0 * T)
+        da = a1 - a0
+        T2 = T * T
+        c3 = (20.0 * d - 8.0 * dv * T + da * T2) / (2.0 * T2 * T)
+        c4 = (-30.0 * d + 14.0 * dv * T - 2.0 * da * T2) / (2.0 * T2 * T2)
+        c5 = (12.0 * d - 6.0 * dv * T + da * T2) / (2.0 * T2 * T2 * T)
+        self._segment[axis] = (t0, T, x0, v0, 0.5 * a0, c3, c4, c5, p1, v1, a1)
         self._p_set[axis], self._v_set[axis], self._t_set[axis] = p1, v1, t0
         self._servo_changed(axis)
 
@@ -443,13 +453,24 @@ class SimulatedWorld:
     @staticmethod
     def _reference(segment: tuple, t: float) -> tuple[float, float]:
         """Servo reference position and velocity at ``t`` (see :meth:`set_setpoint`)."""
-        t0, T, p0, v0, b, c, p1, v1 = segment
+        t0, T, p0, v0, h, c3, c4, c5, p1, v1, _ = segment
         s = t - t0
         if s < T:
             if s < 0.0:  # a setpoint given between physics samples starts at its time
                 s = 0.0
-            return p0 + s * (v0 + s * (b + s * c)), v0 + s * (2.0 * b + 3.0 * c * s)
+            x = p0 + s * (v0 + s * (h + s * (c3 + s * (c4 + s * c5))))
+            v = v0 + s * (2.0 * h + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
+            return x, v
         return p1 + v1 * (s - T), v1
+
+    @staticmethod
+    def _reference_acceleration(segment: tuple, t: float) -> float:
+        t0, T, _, _, h, c3, c4, c5, _, _, a1 = segment
+        s = t - t0
+        if s < T:
+            s = max(s, 0.0)
+            return 2.0 * h + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
+        return a1
 
     def _servo_force(self, servo: tuple, t: float, x: float) -> float:
         """u = Kp (x_r - x) + Kd v_r + f_ext of one axis."""
