@@ -128,6 +128,7 @@ class Manipulandum:
         self.v_cmd = np.zeros(2)
         self.u_pert = np.zeros(2)
         self.sensor_counter = -1
+        self._saturated = False
         self._stamps = [0.0, 0.0]
         self._faults: list[str | None] = [None, None]
         self._hold = np.zeros(2)
@@ -320,6 +321,11 @@ class Manipulandum:
         return out
 
     @property
+    def capture_count(self) -> int:
+        """Samples captured since :meth:`capture_begin` (the index of the next one)."""
+        return self._capture_n
+
+    @property
     def capture_full(self) -> bool:
         return self._capture is not None and self._capture_n >= self._capture["t"].shape[0]
 
@@ -406,8 +412,6 @@ class Manipulandum:
         self.sensor_counter = w.counter
         self._saturated = w.saturated
 
-    _saturated = False
-
     def _trip_now(self, trip: SafetyTrip) -> None:
         if self.trip is not None:
             return
@@ -449,8 +453,7 @@ class Manipulandum:
             self.x_cmd[:] = s[:2]
             self.v_cmd[:] = s[2:]
             x1, x2 = float(s[0]), float(s[1])
-            sup = self.supervisor
-            if not (sup._lo1 <= x1 <= sup._hi1 and sup._lo2 <= x2 <= sup._hi2):
+            if not self.supervisor.inside(x1, x2):
                 # the admittance would take the handle out: trip before commanding it
                 self._trip_now(
                     SafetyTrip(

@@ -88,6 +88,10 @@ class SafetySupervisor:
         self._stage_stamp: list[float | None] = [None, None]
         self._stage_since = [0.0, 0.0]
 
+    def inside(self, x1: float, x2: float) -> bool:
+        """True when the position (m, apparatus frame) lies inside the workspace box."""
+        return self._lo1 <= x1 <= self._hi1 and self._lo2 <= x2 <= self._hi2
+
     def reset(self, t: float) -> None:
         """Forget the watchdog history (after a pause or a re-enable), at clock time t."""
         self._counter = None
@@ -133,8 +137,7 @@ class SafetySupervisor:
         for axis, fault in enumerate(stage_faults):
             if fault is not None:
                 return SafetyTrip("stage_fault", f"stage x{axis + 1} fault: {fault}", t, cycle)
-        x1, x2 = float(x[0]), float(x[1])
-        if not (self._lo1 <= x1 <= self._hi1 and self._lo2 <= x2 <= self._hi2):
+        if not self.inside(float(x[0]), float(x[1])):
             return SafetyTrip(
                 "workspace",
                 f"handle at [{x[0]:+.4f}, {x[1]:+.4f}] m left the workspace "

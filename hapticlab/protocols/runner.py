@@ -248,7 +248,6 @@ class ExperimentRunner:
         if st is not None:
             kin = position_profile(st.perturbation.amplitude, st.perturbation.T_p1, fs)
             self._static_pos, self._static_vel = kin.pos, kin.vel
-            self._static_T_pert = kin.t.size / fs
         if dy is not None:
             u, _ = force_profile(dy.perturbation.T_p1, fs, self.m.M_adm[0, 0], self.m.D_adm[0, 0])
             self._dynamic_force = dy.perturbation.amplitude * u
@@ -462,7 +461,7 @@ class ExperimentRunner:
         u = direction(self.entry.angle)
         x = self._posture + self._static_pos[:, None] * u
         v = self._static_vel[:, None] * u
-        self._onset = self.m._capture_n  # the path's first cycle is the next sample
+        self._onset = self.m.capture_count  # the path's first cycle is the next sample
         self._onset_t = self._t + 1.0 / self.rate
         self.m.follow_path(x, v)
 
@@ -542,9 +541,7 @@ class ExperimentRunner:
         except RuntimeError:
             cap = None  # aborted before recording started
         if cap is None or cap["t"].shape[0] < 2:
-            if aborted:
-                self._log("abort", f"design entry {entry.design_index}: {reason} (no samples)")
-            return
+            return  # aborted before anything was recorded (the abort event says why)
         n = cap["t"].shape[0]
         onset = -1
         if entry.task == "static":

@@ -96,7 +96,23 @@ class _Model(BaseModel):
 
 
 # ---------------------------------------------------------------------------- static task
-class StaticPerturbation(_Model):
+class _PulsePair(_Model):
+    """The two raised-cosine parts of eq 27-28: part 2 lasts 1.5 times part 1."""
+
+    T_p1: float
+
+    @property
+    def T_p2(self) -> float:
+        """Duration of part 2, ``1.5 T_p1``, s."""
+        return T_P2_RATIO * self.T_p1
+
+    @property
+    def T_pert(self) -> float:
+        """Total duration ``T_p1 + T_p2``, s (paper: 400 ms static, 175 ms dynamic)."""
+        return self.T_p1 + self.T_p2
+
+
+class StaticPerturbation(_PulsePair):
     """Open-loop position perturbation of the static task (section 2.3.2, eq 27-28).
 
     Attributes
@@ -109,16 +125,6 @@ class StaticPerturbation(_Model):
 
     amplitude: float = Field(STATIC_AMPLITUDE, gt=0, allow_inf_nan=False)
     T_p1: float = Field(STATIC_T_P1, gt=0, allow_inf_nan=False)
-
-    @property
-    def T_p2(self) -> float:
-        """Duration of part 2, ``1.5 T_p1``, s."""
-        return T_P2_RATIO * self.T_p1
-
-    @property
-    def T_pert(self) -> float:
-        """Total duration ``T_p1 + T_p2``, s (paper: 400 ms)."""
-        return self.T_p1 + self.T_p2
 
 
 class StaticTask(_Model):
@@ -182,7 +188,7 @@ class StaticTask(_Model):
 
 
 # ---------------------------------------------------------------------------- dynamic task
-class DynamicPerturbation(_Model):
+class DynamicPerturbation(_PulsePair):
     """Force perturbation of the dynamic task (section 2.2.2, eq 29).
 
     Attributes
@@ -195,16 +201,6 @@ class DynamicPerturbation(_Model):
 
     amplitude: float = Field(DYNAMIC_A_PERT, gt=0, allow_inf_nan=False)
     T_p1: float = Field(DYNAMIC_T_P1, gt=0, allow_inf_nan=False)
-
-    @property
-    def T_p2(self) -> float:
-        """Duration of part 2, ``1.5 T_p1``, s."""
-        return T_P2_RATIO * self.T_p1
-
-    @property
-    def T_pert(self) -> float:
-        """Total duration ``T_p1 + T_p2``, s (paper: 175 ms)."""
-        return self.T_p1 + self.T_p2
 
 
 class DynamicTask(_Model):

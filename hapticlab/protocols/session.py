@@ -34,7 +34,7 @@ from hapticlab.protocols.operator import AutoOperator, Operator, TerminalOperato
 from hapticlab.protocols.outputs import Display, Displays, NullDisplay, SimulatedParticipantDisplay
 from hapticlab.protocols.runner import ExperimentRunner, Interrupts, RunSummary
 from hapticlab.protocols.schema import load_protocol, parse_protocol
-from hapticlab.rig import Rig
+from hapticlab.rig import Rig, default_rig_path
 from hapticlab.session.model import Apparatus
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 
@@ -168,11 +168,7 @@ def run_session(
         if protocol_path is None or participant_id is None:
             raise ValueError("a new session needs a protocol and a participant id")
         loaded = load_protocol(protocol_path)
-        rig = Rig.load(rig_path) if rig_path is not None else None
-        if rig is None:
-            from hapticlab.rig import default_rig_path
-
-            rig = Rig.load(default_rig_path())
+        rig = Rig.load(rig_path if rig_path is not None else default_rig_path())
         check_against_rig(loaded, rig.spec, rig_file=str(rig.path))
         seed = resolve_seed(loaded.spec) if seed is None else int(seed)
         entries = draw_trial_list(loaded.spec, seed)

@@ -178,9 +178,6 @@ class SimulatedWorld:
         self._fr = (float(self.friction[0]), float(self.friction[1]))
         self._enabled = [False, False]
         self._fault: list[str | None] = [None, None]
-        self._p_set = [0.0, 0.0]
-        self._v_set = [0.0, 0.0]
-        self._t_set = [0.0, 0.0]
         self._segment = [(0.0,) * 11] * 2
         """Per axis (t0, T, p0, v0, a0/2, c3, c4, c5, p1, v1, a1): the reference is the
         quintic p0 + v0 s + a0/2 s^2 + c3 s^3 + c4 s^4 + c5 s^5 for s = t - t0 < T,
@@ -312,9 +309,6 @@ class SimulatedWorld:
         if self._fault[axis] is not None:
             raise RuntimeError(f"axis {axis} is in fault: {self._fault[axis]}")
         rec = self._present()[2]
-        self._p_set[axis] = rec[1 + axis]
-        self._v_set[axis] = 0.0
-        self._t_set[axis] = self.time
         x = rec[1 + axis]
         self._segment[axis] = (self.time, 0.0, x, 0.0, 0.0, 0.0, 0.0, 0.0, x, 0.0, 0.0)
         self._enabled[axis] = True
@@ -338,11 +332,11 @@ class SimulatedWorld:
         # the drive interpolates (cubic Hermite) from its present reference to the
         # new setpoint over one setpoint period, as CSP drives do: the reference
         # stays continuous in position and velocity, so a stiff servo sees no jumps
-        T = min(max(t0 - self._t_set[axis], self.dt), MAX_INTERPOLATION_S)
         seg = self._segment[axis]
+        T = min(max(t0 - seg[0], self.dt), MAX_INTERPOLATION_S)
         x0, v0 = self._reference(seg, t0)
         a0 = self._reference_acceleration(seg, t0)
-        a1 = (v1 - self._v_set[axis]) / T  # the setpoints' own acceleration
+        a1 = (v1 - seg[9]) / T  # the setpoints' own acceleration
         # quintic from (x0, v0, a0) to (p1, v1, a1): continuous acceleration too
         d = p1 - (x0 + v0 * T + 0.5 * a0 * T * T)
         dv = v1 - (v0 + a0 * T)
@@ -352,7 +346,6 @@ class SimulatedWorld:
         c4 = (-30.0 * d + 14.0 * dv * T - 2.0 * da * T2) / (2.0 * T2 * T2)
         c5 = (12.0 * d - 6.0 * dv * T + da * T2) / (2.0 * T2 * T2 * T)
         self._segment[axis] = (t0, T, x0, v0, 0.5 * a0, c3, c4, c5, p1, v1, a1)
-        self._p_set[axis], self._v_set[axis], self._t_set[axis] = p1, v1, t0
         self._servo_changed(axis)
 
     def axis_enabled(self, axis: int) -> bool:
