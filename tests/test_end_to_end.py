@@ -4,8 +4,8 @@
 (100 static trials, then 3 dynamic blocks of 60 reaches, 60 of them perturbed)
 with the simulated linear arm as participant, then ``hapticlab analyze`` on the
 file it wrote. The estimates must recover the participant's true pi, D and K. Tolerances,
-measured on this device path (seed 1: pi 0.9/2.1/1.3 %, D 3.6-6.0 %, K11 12 %,
-K12 16 %, K22 43 %): pi 3 %, D 8 %, K11 and K12 25 %, K22 50 %. The direct
+measured on this device path (seed 1: pi 0.9/2.1/1.3 %, D 3.1-5.4 %, K11 12 %,
+K12 12 %, K22 39 %): pi 3 %, D 8 %, K11 and K12 25 %, K22 50 %. The direct
 simulation of the same design meets the validation study's pi 2 % and D 6 %
 (pi 0.1-0.3 %); the simulated servo, the drive's setpoint interpolation and
 the sampled admittance add 1-2 % to pi and D here (docs/decisions.md D30).
