@@ -106,6 +106,11 @@ class RigFile(BaseModel):
     simulation : dict or None
         The simulated world's settings, validated by
         ``hapticlab.devices.simulated.world.SimulationSection`` when present.
+    buses : dict or None
+        CAN buses by name (:class:`hapticlab.devices.can.bus.CanBusSection`).
+    emulators : dict or None
+        Emulators started before the devices
+        (:class:`hapticlab.devices.emulators.EmulatorEntry`).
     devices : dict of str to DeviceEntry
         The devices by name, in file order.
     """
@@ -118,6 +123,8 @@ class RigFile(BaseModel):
     apparatus: ApparatusSection = ApparatusSection()
     safety: SafetySection = SafetySection()
     simulation: dict[str, Any] | None = None
+    buses: dict[str, dict[str, Any]] | None = None
+    emulators: dict[str, dict[str, Any]] | None = None
     devices: dict[str, DeviceEntry]
 
 
@@ -138,6 +145,43 @@ def _simulation_section(spec: RigFile, source: YamlSource) -> BaseModel | None:
             f"cannot check this section: the simulated world is unavailable ({exc})",
         ) from exc
     return validate(SimulationSection, spec.simulation, source, ("simulation",))
+
+
+def _buses_section(spec: RigFile, source: YamlSource) -> dict[str, Any]:
+    from hapticlab.devices.can.bus import CanBusSection
+
+    return {
+        name: validate(CanBusSection, entry, source, ("buses", name))
+        for name, entry in (spec.buses or {}).items()
+    }
+
+
+def _emulators_section(
+    spec: RigFile, source: YamlSource, buses: dict[str, Any]
+) -> dict[str, tuple[type, Any, str | None]]:
+    """Emulator name -> (class, validated options, bus name)."""
+    from hapticlab.devices.emulators import EMULATOR_KINDS, EmulatorEntry, emulator_class
+
+    out: dict[str, tuple[type, Any, str | None]] = {}
+    for name, raw in (spec.emulators or {}).items():
+        path = ("emulators", name)
+        entry = validate(EmulatorEntry, raw, source, path)
+        try:
+            cls = emulator_class(entry.kind)
+        except ValueError:
+            raise source.error(
+                (*path, "kind"), f"unknown emulator kind {entry.kind!r}", sorted(EMULATOR_KINDS)
+            ) from None
+        if entry.bus is not None and entry.bus not in buses:
+            raise source.error(
+                (*path, "bus"),
+                f"no bus {entry.bus!r} in the buses section",
+                list(buses) or ["no bus defined"],
+            )
+        options_cls = getattr(cls, "Options", None) or _NoOptions
+        options = validate(options_cls, entry.options, source, (*path, "options"))
+        out[name] = (cls, options, entry.bus)
+    return out
 
 
 def _check_apparatus(spec: RigFile, source: YamlSource) -> None:
@@ -194,7 +238,9 @@ def _backend(name: str, entry: DeviceEntry, source: YamlSource) -> tuple[type, B
     return cls, options
 
 
-def parse_rig(source: YamlSource) -> tuple[RigFile, dict[str, Any], dict[str, tuple[type, Any]]]:
+def parse_rig(
+    source: YamlSource,
+) -> tuple[RigFile, dict[str, Any], dict[str, tuple[type, Any]], dict[str, tuple]]:
     """Validate a parsed rig file completely, without building anything.
 
     Returns
@@ -205,6 +251,8 @@ def parse_rig(source: YamlSource) -> tuple[RigFile, dict[str, Any], dict[str, tu
         as validated models: the ``sections`` of the backend context.
     backends : dict
         Device name -> (backend class, validated options).
+    emulators : dict
+        Emulator name -> (class, validated options, bus name or None).
 
     Raises
     ------
@@ -215,11 +263,15 @@ def parse_rig(source: YamlSource) -> tuple[RigFile, dict[str, Any], dict[str, tu
     simulation = _simulation_section(spec, source)
     if simulation is not None:
         sections["simulation"] = simulation
+    buses = _buses_section(spec, source)
+    if buses:
+        sections["buses"] = buses
+    emulators = _emulators_section(spec, source, buses)
     for name, entry in spec.devices.items():
         _check_entry(name, entry, source)
     _check_apparatus(spec, source)
     backends = {name: _backend(name, entry, source) for name, entry in spec.devices.items()}
-    return spec, sections, backends
+    return spec, sections, backends, emulators
 
 
 # ---------------------------------------------------------------------------- rig
@@ -251,7 +303,7 @@ class Rig:
     def __init__(
         self, source: YamlSource, clock: Clock | None = None, path: Path | None = None
     ) -> None:
-        spec, sections, backends = parse_rig(source)
+        spec, sections, backends, emulators = parse_rig(source)
         self.path = path
         self.source = source
         self.text = source.text
@@ -259,13 +311,49 @@ class Rig:
         self.clock: Clock = clock if clock is not None else make_clock(spec.clock)
         self.context = BackendContext(self.clock, "", spec.rate_hz, sections, {})
         self.devices: dict[str, Device] = {}
+        self.emulators: dict[str, Any] = {}
+        self.warnings: list[str] = []
+        """Configuration warnings (a bus above 70 % load), for the operator."""
         self._closed = False
         try:
+            for name, (cls, options, bus) in emulators.items():
+                self.emulators[name] = self._start_emulator(name, cls, options, bus)
             for name, (cls, options) in backends.items():
                 self.devices[name] = self._build(name, spec.devices[name], cls, options)
+            self._check_buses()
         except BaseException:
             self.shutdown()  # release what the backends built so far share
             raise
+
+    def _start_emulator(self, name: str, cls: type, options: Any, bus: str | None) -> Any:
+        from hapticlab.devices.emulators import EMULATOR_KEY
+
+        try:
+            emulator = cls(options, self.context.for_device(name), bus)
+            # in shared before start(): a failed start is still closed by shutdown()
+            self.context.shared[(EMULATOR_KEY, name)] = emulator
+            emulator.start()
+        except (ValueError, TypeError, ValidationError) as exc:
+            raise self.source.error(
+                ("emulators", name), f"emulator rejected its options: {exc}"
+            ) from exc
+        except Exception as exc:  # noqa: BLE001 - reported with the emulator name
+            raise DeviceFault(name, f"emulator could not be started: {exc}") from exc
+        return emulator
+
+    def _check_buses(self) -> None:
+        """The bus-load budget (decision D31): refuse above 90 %, warn above 70 %."""
+        if not self.spec.buses:
+            return
+        from hapticlab.devices.can.bus import BusOverloadError, check_load, rig_bus_loads
+
+        for load in rig_bus_loads(self.context):
+            try:
+                message = check_load(load)
+            except BusOverloadError as exc:
+                raise self.source.error(("buses", load.bus), str(exc)) from exc
+            if message is not None:
+                self.warnings.append(message)
 
     @classmethod
     def load(cls, path: str | Path, clock: Clock | None = None) -> Rig:

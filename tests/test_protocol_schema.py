@@ -51,7 +51,7 @@ def _rig(text: str | None = None, **replace: str):
     for field, new in replace.items():
         old = next(line for line in text.splitlines() if line.strip().startswith(f"{field}:"))
         text = text.replace(old, f"  {field}: {new}")
-    spec, _, _ = parse_rig(parse_yaml(text, "lab.yaml"))
+    spec, *_ = parse_rig(parse_yaml(text, "lab.yaml"))
     return spec
 
 

@@ -28,6 +28,7 @@ handle on it: ``f_sensor = f_hand + f_ext - M_handle xdd`` with
 from __future__ import annotations
 
 import math
+import threading
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -183,6 +184,10 @@ class SimulatedWorld:
         quintic p0 + v0 s + a0/2 s^2 + c3 s^3 + c4 s^4 + c5 s^5 for s = t - t0 < T,
         then p1 + v1 (s - T)."""
         self._f_ext = [0.0, 0.0]
+        self.lock = threading.RLock()
+        """Held by code that uses the world from another thread (the emulators behind
+        a CAN bus or a TCP server, :mod:`hapticlab.devices.emulators`); the world
+        itself is not thread-safe."""
         self._k = 0
         self._t_adv = -math.inf  # largest time advanced to
         # evaluation of the present sample (accelerations..., record), None when stale
@@ -232,9 +237,22 @@ class SimulatedWorld:
         return self._k * self.dt
 
     def sync(self) -> None:
-        """Advance to the clock's time (no-op without a clock)."""
+        """Advance to the clock's time (no-op without a clock); holds :attr:`lock`."""
         if self.clock is not None:
-            self.advance_to(self.clock.now())
+            with self.lock:
+                self.advance_to(self.clock.now())
+
+    def latest_record(self) -> tuple[float, ...] | None:
+        """The newest completed physics sample ``(time, x1, x2, v1, v2, a1, a2, f1, f2)``.
+
+        Safe to call from any thread without :attr:`lock`: it reads one entry of
+        the ring buffer (immutable tuples) and never steps or evaluates the
+        world. None before the first step.
+        """
+        k = self._k
+        if k == 0:
+            return None
+        return self._ring[(k - 1) % self._ring_len]
 
     def advance_to(self, t: float) -> None:
         """Step the physics up to time ``t`` (never backwards).
@@ -392,7 +410,15 @@ class SimulatedWorld:
         """
         if t is None:
             self.sync()
-        r = self.record_at(self.time if t is None else t)
+        return self.markers_of(self.record_at(self.time if t is None else t))
+
+    def markers_of(self, record: tuple[float, ...]) -> dict[str, np.ndarray]:
+        """Marker positions (3,) by label of a physics sample (see :meth:`markers`).
+
+        Pure: with :meth:`latest_record` it serves a thread that must not step
+        the world (a motion-capture server).
+        """
+        r = record
         z = self.marker_height
         out = {"hand": np.array([r[1], r[2], z])}
         p = self.participant
