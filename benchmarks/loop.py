@@ -19,6 +19,7 @@ Usage:  python benchmarks/loop.py [--duration 60] [--rates 1000 4000] [--repeats
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import tempfile
 import time
@@ -36,14 +37,24 @@ from hapticlab.rig import Rig
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(clock: str, rate: float, duration: float, participant: str, realtime: bool):
-    spec = yaml.safe_load((ROOT / "devices" / "simulated.yaml").read_text())
+def run(
+    clock: str,
+    rate: float,
+    duration: float,
+    participant: str,
+    realtime: bool,
+    rig_file: Path = ROOT / "devices" / "simulated.yaml",
+    during=None,
+):
+    """One exercise run; ``during(rig)`` is a context manager around the loop (e.g. a
+    bus sniffer), entered once the rig is up."""
+    spec = yaml.safe_load(Path(rig_file).read_text())
     spec.update(clock=clock, rate_hz=rate)
     spec["simulation"]["participant"] = participant
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rig.yaml"
         path.write_text(yaml.safe_dump(spec))
-        with Rig.load(path) as rig:
+        with Rig.load(path) as rig, during(rig) if during else contextlib.nullcontext():
             rig.bring_up()
             recorder = SampleRecorder(MemorySink(), RECORD_CHANNELS)
             m = manipulandum_from_rig(rig, recorder)

@@ -312,6 +312,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_devices_check(args: argparse.Namespace) -> int:
     """Bring every device of the rig up, read it, bring it down; exit 1 if any failed."""
     from hapticlab.config import ConfigError
+    from hapticlab.devices.can.bus import rig_bus_loads
     from hapticlab.devices.check import check_rig, format_table
     from hapticlab.devices.lifecycle import DeviceError
     from hapticlab.rig import Rig, default_rig_path
@@ -330,6 +331,13 @@ def cmd_devices_check(args: argparse.Namespace) -> int:
         rows = check_rig(rig, reads=args.reads)
     print(f"rig {rig.name} ({path}), clock {rig.spec.clock}, {rig.spec.rate_hz:g} Hz")
     print(format_table(rows))
+    loads = rig_bus_loads(rig.context)
+    if loads:
+        print("\nbus load (worst-case bit stuffing; warn above 70 %, refuse above 90 %):")
+        for load in loads:
+            print(f"  {load.describe()}")
+    for warning in rig.warnings:
+        print(f"warning: {warning}")
     failed = [r.device for r in rows if not r.ok]
     if failed:
         print(f"\n{len(failed)} of {len(rows)} device(s) failed: {', '.join(failed)}")

@@ -11,6 +11,7 @@ Times are in seconds from the clock's start.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Protocol, runtime_checkable
 
@@ -92,6 +93,41 @@ class SimulatedClock:
     def sleep(self, duration: float) -> None:
         if duration > 0:
             self._t += float(duration)
+
+
+class GridClock:
+    """A clock as the simulated world sees it: time moves on the control-cycle grid.
+
+    On a simulated clock, the clock itself (``now()`` passes through). On a
+    real-time clock, ``now()`` is rounded down to the grid ``n / rate_hz``, so
+    the simulated world (and the emulators behind it) advance by whole control
+    cycles however late a cycle wakes up, as a SYNC-locked drive samples on
+    its SYNC and not on the scheduler's jitter (decision D32). ``sleep_until``
+    and ``sleep`` are the clock's own.
+
+    Parameters
+    ----------
+    clock : Clock
+    rate_hz : float
+        The control-loop rate of the rig.
+    """
+
+    def __init__(self, clock: Clock, rate_hz: float) -> None:
+        self.clock = clock
+        self.rate_hz = float(rate_hz)
+        self.simulated = bool(getattr(clock, "simulated", False))
+
+    def now(self) -> float:
+        t = self.clock.now()
+        if self.simulated:
+            return t
+        return math.floor(t * self.rate_hz + 1e-6) / self.rate_hz
+
+    def sleep_until(self, t: float) -> None:
+        self.clock.sleep_until(t)
+
+    def sleep(self, duration: float) -> None:
+        self.clock.sleep(duration)
 
 
 def make_clock(kind: str) -> RealTimeClock | SimulatedClock:

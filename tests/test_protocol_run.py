@@ -198,3 +198,57 @@ def test_sigkill_mid_trial_then_resume_runs_every_trial_exactly_once(small, tmp_
     with h5py.File(path) as f:
         assert f.attrs["run_status"] == "completed"
         assert "segment_01" in f["raw"]
+
+
+class HideHandAtFirstGo(NullDisplay):
+    """Hides the hand marker from the motion capture at the first go cue."""
+
+    def __init__(self, rig_holder):
+        self.rig_holder = rig_holder
+        self.gos = 0
+
+    def go(self, target, duration):
+        self.gos += 1
+        if self.gos == 1:
+            self.rig_holder["rig"].motion_capture.backend.inject_missing("hand")
+
+
+class FixTheCameras(AutoOperator):
+    """Shows the hand marker again before clearing a trip, as an operator would."""
+
+    def __init__(self, rig_holder):
+        super().__init__()
+        self.rig_holder = rig_holder
+
+    def confirm(self, question, default=True):
+        if question.startswith("Clear the trip"):
+            self.rig_holder["rig"].motion_capture.backend.clear_missing("hand")
+        return super().confirm(question, default)
+
+
+def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(
+    small, tmp_path, monkeypatch
+):
+    from hapticlab.protocols import session as session_module
+
+    holder = {}
+    original = session_module._display
+
+    def capture(rig, display):
+        holder["rig"] = rig
+        return original(rig, display)
+
+    monkeypatch.setattr(session_module, "_display", capture)
+    result = run_session(
+        small,
+        SIMULATED,
+        "P05",
+        tmp_path,
+        operator=FixTheCameras(holder),
+        display=HideHandAtFirstGo(holder),
+    )
+    assert result.summary.status == "completed"
+    (trip,) = result.summary.trips
+    assert trip == "motion_capture: marker(s) hand lost for more than 0.5 s: check the cameras"
+    assert result.summary.abort_reasons == {"safety trip (motion_capture)": 1}
+    assert completed_design_indices(result.path) == list(range(8))

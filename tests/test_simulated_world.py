@@ -164,7 +164,7 @@ def test_rendered_admittance_world_equals_simulate_admittance(kind):
 def test_cached_present_and_step_are_arm_eval_exactly():
     """The present sample is cached per physics sample and re-evaluated (only its servo
     part) when the inputs change; both it and the midpoint step equal _arm_eval bit for bit."""
-    w = world(seed=2)
+    w = world(seed=2, physics_substeps=1)  # one midpoint step per sample
     p = w.participant
     p.reach((0.02, 0.03), 0.5)
     w.advance_to(0.25)  # the reach's delayed feedback is on
@@ -196,6 +196,50 @@ def test_cached_present_and_step_are_arm_eval_exactly():
         assert w.step_index == k + 1
         assert w._state == (q1 + dt * hw1, q2 + dt * hw2, w1 + dt * m[0], w2 + dt * m[1])
         assert w.record_at(t) == rec  # the ring holds the sample as stepped from
+
+
+def _servo_path_records(substeps):
+    """Records of a held arm moved by the 200 Hz servo along the static perturbation."""
+    from hapticlab.perturbation import direction, position_profile
+
+    w = world(participant_noise=False, physics_substeps=substeps)
+    w.enable_axis(0)
+    w.enable_axis(1)
+    x0 = np.array(w.record_at(0.0)[1:3])
+    kin = position_profile(0.008, 0.160, FS)
+    u = direction(math.radians(45.0))
+    pre, n = 400, kin.pos.shape[0]
+    out = []
+    for k in range(pre + n + 400):
+        t = k * DT
+        out.append(w.record_at(t))
+        i = min(max(k - pre, 0), n - 1)
+        on = pre <= k < pre + n
+        for axis in range(2):
+            pos = x0[axis] + (kin.pos[i] * u[axis] if on else 0.0)
+            w.set_setpoint(axis, pos, kin.vel[i] * u[axis] if on else 0.0, t)
+    return np.array(out), pre, n
+
+
+@pytest.mark.parametrize("substeps", [None, 1])
+def test_sampled_acceleration_is_that_of_the_sampled_positions(substeps):
+    """The acceleration of a sample (and so its sensor force) is the second derivative
+    of the sampled positions while a stiff servo drives the arm. One midpoint step
+    per 250 us sample renders the 200 Hz servo's force 1.3 % off (omega h = 0.31),
+    which the analysis saw as a 2 % smaller pi (docs/decisions.md D34)."""
+    from hapticlab.analysis.conditioning import repeated_integral
+    from hapticlab.analysis.savgol import savgol_filter_batch
+
+    r, pre, n = _servo_path_records(substeps)
+    seg = np.hstack([repeated_integral(r[:, 1:3], 1, DT), repeated_integral(r[:, 5:7], 3, DT)])
+    f = savgol_filter_batch([seg], DT, (3,))[0][0]
+    s = slice(pre, pre + n)
+    xdd, a = f[s, 0:2], f[s, 2:4]
+    ratio = np.einsum("ij,ij->j", a, xdd) / np.einsum("ij,ij->j", xdd, xdd)
+    if substeps is None:
+        np.testing.assert_allclose(ratio, 1.0, atol=1e-3)
+    else:
+        assert np.all(ratio < 0.99)  # the bias this guards against
 
 
 def test_sensor_force_is_the_arm_force_of_eq_1():

@@ -86,6 +86,10 @@ class SafetySection(_Section):
     hold_s : float
         After a trip the stages hold their position this long, then are
         disabled, s.
+    markers_lost_after_s : float
+        During a trial, a motion-capture marker of the apparatus missing for
+        this long, or no new frame for this long, trips the supervisor
+        (``motion_capture``), s (decision D33).
     """
 
     speed_limit: float = Field(0.25, gt=0)
@@ -93,3 +97,4 @@ class SafetySection(_Section):
     force_limit: float = Field(100.0, gt=0)
     stale_after_s: float = Field(0.01, gt=0)
     hold_s: float = Field(0.2, ge=0)
+    markers_lost_after_s: float = Field(0.5, gt=0)

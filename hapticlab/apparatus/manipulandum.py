@@ -28,7 +28,7 @@ import numpy as np
 
 from hapticlab.apparatus.admittance import AdmittanceModel
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
-from hapticlab.apparatus.safety import SafetySupervisor, SafetyTrip
+from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
 from hapticlab.control.recorder import Channel, SampleRecorder
 from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage
@@ -295,6 +295,23 @@ class Manipulandum:
         """Drop an armed or running perturbation (u_pert is zero from the next cycle)."""
         self._pert = None
         self._trigger = None
+
+    def raise_trip(self, code: str, message: str) -> None:
+        """Trip the supervisor from outside the cycle's checks (e.g. motion capture lost).
+
+        The safe stop is the same as for a limit: hold for ``hold_s``, then
+        disable; recording goes on. A second trip before clearing is ignored.
+
+        Parameters
+        ----------
+        code : str
+            One of :data:`hapticlab.apparatus.safety.TRIP_CODES`.
+        message : str
+            Operator-facing explanation.
+        """
+        if code not in TRIP_CODES:
+            raise ValueError(f"unknown trip code {code!r}; known: {', '.join(TRIP_CODES)}")
+        self._trip_now(SafetyTrip(code, message, self.clock.now(), self.cycle))
 
     def emergency_stop(self, message: str = "stop requested by the operator") -> None:
         """Trip now (code ``operator``): hold, then disable."""

@@ -16,6 +16,11 @@ Checks, in order:
 - ``saturation``: the force sensor reports a saturated channel;
 - ``stale_sensor`` / ``stale_stage``: the sensor's sample counter or a
   stage's feedback time has not changed for ``stale_after_s``.
+
+Trips raised from outside the cycle's checks (:meth:`Manipulandum.raise_trip
+<hapticlab.apparatus.manipulandum.Manipulandum.raise_trip>`): ``device_fault`` (a
+device raised), ``motion_capture`` (markers lost or no frames during a trial,
+``markers_lost_after_s``) and ``operator``.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ TRIP_CODES = (
     "saturation",
     "stale_sensor",
     "stale_stage",
+    "motion_capture",
     "operator",
 )
 """Reasons a trip can have (``operator``: an emergency stop asked by a person)."""

@@ -25,6 +25,7 @@ import numpy as np
 from hapticlab.apparatus.manipulandum import Manipulandum, Mode
 from hapticlab.control.loop import ControlLoop
 from hapticlab.devices import LifecycleState
+from hapticlab.devices.lifecycle import DeviceError
 from hapticlab.perturbation import direction, force_profile, position_profile
 from hapticlab.protocols.design import DesignEntry
 from hapticlab.protocols.machine import build_machine
@@ -221,6 +222,8 @@ class ExperimentRunner:
         self._display_every = max(1, int(round(self.rate / DISPLAY_RATE_HZ)))
         self._mocap_every = max(1, int(round(self.rate / 100.0)))
         self._mocap_frame = -1
+        self._mocap_seen_at = self._t  # clock time of the last new frame
+        self._markers_seen_at: dict[str, float] = {}
         self._last_state = "boundary"
         build_machine(self, after_state_change="_on_state_change")
         self._ticks = {
@@ -374,13 +377,45 @@ class ExperimentRunner:
         return self._exit is None
 
     def _record_mocap(self, t: float) -> None:
-        frame = self.rig.motion_capture.read()
+        mocap = self.rig.motion_capture
+        names = mocap.marker_names
+        try:
+            frame = mocap.read()
+        except DeviceError as exc:
+            self._mocap_lost(t, f"motion capture failed: {exc}")
+            return
         if frame.frame != self._mocap_frame:
             self._mocap_frame = frame.frame
-            names = self.rig.motion_capture.marker_names
+            self._mocap_seen_at = t
             pts = np.array([frame.markers.get(n, (np.nan,) * 3) for n in names], dtype=float)
             miss = np.array([n in frame.missing for n in names])
             self.mocap_recorder.write((t, frame.frame, pts, miss))
+            for n in names:
+                if n not in frame.missing:
+                    self._markers_seen_at[n] = t
+        self._watch_markers(t, names)
+
+    def _watch_markers(self, t: float, names: Sequence[str]) -> None:
+        """Trip when, during a trial, frames stop or a marker stays lost (D33)."""
+        if self.state == "boundary":  # between trials nothing depends on the markers
+            self._mocap_seen_at = t
+            self._markers_seen_at = dict.fromkeys(names, t)
+            return
+        limit = self.m.safety.markers_lost_after_s
+        if t - self._mocap_seen_at > limit:
+            self._mocap_lost(
+                t, f"no motion-capture frame for {t - self._mocap_seen_at:.2f} s (limit {limit} s)"
+            )
+            return
+        lost = [n for n in names if t - self._markers_seen_at.get(n, t) > limit]
+        if lost:
+            self._mocap_lost(
+                t, f"marker(s) {', '.join(lost)} lost for more than {limit} s: check the cameras"
+            )
+
+    def _mocap_lost(self, t: float, message: str) -> None:
+        if self.m.trip is None:
+            self.m.raise_trip("motion_capture", message)
 
     # ------------------------------------------------------------------ boundary
     def _tick_boundary(self, t: float) -> None:

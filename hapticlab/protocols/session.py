@@ -174,6 +174,8 @@ def run_session(
         entries = draw_trial_list(loaded.spec, seed)
         todo = entries
     try:
+        for warning in rig.warnings:
+            operator.info(f"warning: {warning}")
         rig.bring_up()
         if recording is None:
             info = _participant_info(rig, operator, participant_id, handedness)

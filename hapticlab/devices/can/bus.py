@@ -39,6 +39,10 @@ WARN_LOAD = 0.70
 REFUSE_LOAD = 0.90
 """Bus load above which the rig refuses to start."""
 
+NOTIFIER_CYCLE_S = 0.05
+"""Receive timeout of canopen's notifier thread, s (canopen's default, 1 s, makes
+every ``disconnect()`` wait up to a second)."""
+
 
 class CanBusSection(BaseModel):
     """One entry of the rig's ``buses:`` section.
@@ -227,6 +231,7 @@ class CanBus:
         self.clock = clock
         self.rate_hz = float(rate_hz)
         self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
         self.network.connect(**section.bus_kwargs())
         self._lock = threading.Lock()
         self._traffic: dict[tuple[str, str], Traffic] = {}
@@ -282,18 +287,37 @@ class CanBus:
     def cycle_sync(self, consumer: str) -> int:
         """The SYNC of the present control cycle for ``consumer``.
 
-        Sends a new SYNC when ``consumer`` has already used the latest one, so
-        the first device on the bus read in a cycle starts the cycle and the
-        others share its SYNC. Returns the SYNC's number (1, 2, ...); the
-        frames a device sends in answer to it belong to that number.
+        The first device on the bus read in a cycle starts the cycle with a new
+        SYNC; the others share it. A SYNC is shared with ``consumer`` only if it
+        was sent after ``consumer``'s previous call and less than half a
+        control period ago; otherwise (its first call, or the latest SYNC
+        belongs to an earlier cycle, e.g. one another drive's state walk sent)
+        a new SYNC is sent, so a device is never given last cycle's data.
+        Returns the SYNC's number (1, 2, ...); the frames a device sends in
+        answer to it belong to that number. See :meth:`forget`.
         """
         with self._lock:
-            if self._consumed.get(consumer, 0) >= self.sync_count:
+            now = self.clock.now()
+            previous = self._consumed.get(consumer)
+            if (
+                previous is None
+                or previous >= self.sync_count
+                or not now - self.sync_time < 0.5 / self.rate_hz  # also true for NaN
+            ):
                 self.sync_count += 1
-                self.sync_time = self.clock.now()
+                self.sync_time = now
                 self.network.send_message(0x80, b"")
             self._consumed[consumer] = self.sync_count
             return self.sync_count
+
+    def forget(self, consumer: str) -> None:
+        """Treat ``consumer``'s next :meth:`cycle_sync` as its first (a new SYNC).
+
+        A backend calls it when its device starts answering SYNC (NMT
+        operational, a sensor started): SYNCs sent before did not reach it.
+        """
+        with self._lock:
+            self._consumed.pop(consumer, None)
 
     def close(self) -> None:
         """Disconnect (idempotent)."""
@@ -347,6 +371,7 @@ class _EmulatorNetwork:
                 f"emulators run on a 'virtual' bus only (in-process), not {section.interface!r}"
             )
         self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
         self.network.connect(**section.bus_kwargs())
 
     def close(self) -> None:

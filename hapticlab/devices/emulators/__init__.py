@@ -16,11 +16,12 @@ listed in :data:`EMULATOR_KINDS`.
 
 from __future__ import annotations
 
-import math
 from importlib import import_module
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from hapticlab.clock import GridClock
 
 EMULATOR_KINDS: dict[str, str] = {
     "cia402_drive": "hapticlab.devices.emulators.cia402:Cia402DriveEmulator",
@@ -65,43 +66,13 @@ def emulator_class(kind: str) -> type:
     return getattr(import_module(module), name)
 
 
-class GridClock:
-    """The rig clock as an emulator sees it: cycle events land on the control-cycle grid.
-
-    On a simulated clock, the clock itself (``now()`` passes through). On a
-    real-time clock, ``now()`` is rounded down to the grid ``n / rate_hz``: a
-    late SYNC still advances the world by whole cycles, as a SYNC-locked drive
-    would, instead of by the scheduler's jitter (the instability of
-    ``docs/devices.md``, "Known limits"). ``sleep_until`` and ``sleep`` are the
-    clock's own.
-
-    Parameters
-    ----------
-    clock : Clock
-    rate_hz : float
-        The control-loop rate of the rig.
-    """
-
-    def __init__(self, clock, rate_hz: float) -> None:
-        self.clock = clock
-        self.rate_hz = float(rate_hz)
-        self.simulated = bool(getattr(clock, "simulated", False))
-
-    def now(self) -> float:
-        t = self.clock.now()
-        if self.simulated:
-            return t
-        return math.floor(t * self.rate_hz + 1e-6) / self.rate_hz
-
-    def sleep_until(self, t: float) -> None:
-        self.clock.sleep_until(t)
-
-    def sleep(self, duration: float) -> None:
-        self.clock.sleep(duration)
-
-
 GRID_CLOCK_KEY = "emulator_grid_clock"
 """``BackendContext.shared`` key of the emulators' :class:`GridClock`."""
+
+
+def grid_clock(context) -> GridClock:
+    """The rig's one :class:`~hapticlab.clock.GridClock` (shared by the world and the emulators)."""
+    return context.get_shared(GRID_CLOCK_KEY, lambda: GridClock(context.clock, context.rate_hz))
 
 
 def emulator_context(context):
@@ -112,8 +83,9 @@ def emulator_context(context):
     """
     from hapticlab.devices.registry import BackendContext
 
-    grid = context.get_shared(GRID_CLOCK_KEY, lambda: GridClock(context.clock, context.rate_hz))
-    return BackendContext(grid, context.device, context.rate_hz, context.sections, context.shared)
+    return BackendContext(
+        grid_clock(context), context.device, context.rate_hz, context.sections, context.shared
+    )
 
 
 __all__ = [
@@ -122,4 +94,5 @@ __all__ = [
     "GridClock",
     "emulator_class",
     "emulator_context",
+    "grid_clock",
 ]

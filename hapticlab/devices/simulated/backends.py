@@ -43,8 +43,18 @@ class _Options(BaseModel):
 
 
 def shared_world(context: BackendContext) -> SimulatedWorld:
-    """The rig's simulated world, created from the context on first use."""
-    return context.get_shared(WORLD_KEY, lambda: SimulatedWorld.from_context(context))
+    """The rig's simulated world, created from the context on first use.
+
+    The world's clock is the rig's :class:`~hapticlab.clock.GridClock`: on a
+    real-time clock the world advances by whole control cycles (decision D32).
+    """
+
+    def build() -> SimulatedWorld:
+        from hapticlab.devices.emulators import emulator_context
+
+        return SimulatedWorld.from_context(emulator_context(context))
+
+    return context.get_shared(WORLD_KEY, build)
 
 
 def _rng(world: SimulatedWorld, device: str) -> np.random.Generator:
@@ -118,9 +128,9 @@ class _SimulatedBackend:
 
     def __init__(self, context: BackendContext) -> None:
         self.context = context
-        self.clock = context.clock
         self.device = context.device
         self.world = shared_world(context)
+        self.clock = self.world.clock  # the grid clock: see shared_world
         self.rng = _rng(self.world, self.device)
 
     def _now(self) -> float:
@@ -191,6 +201,10 @@ class SimulatedStageBackend(_SimulatedBackend):
         self._latency = float(options.latency_s)
         self._res_x = float(options.encoder_resolution)
         self._res_v = float(options.velocity_resolution)
+        # on a real-time clock setpoints arrive with jitter: interpolate over the
+        # control period, as a CSP drive does (D32); on a simulated clock they are
+        # exactly one period apart and the time between them is that period
+        self._interpolation = None if self.clock.simulated else 1.0 / context.rate_hz
 
     def configure(self) -> dict[str, str]:
         self._now()
@@ -216,7 +230,9 @@ class SimulatedStageBackend(_SimulatedBackend):
         t = self.clock.now()
         world = self.world
         world.advance_to(t)
-        world.set_setpoint(self.axis, float(position_m) - self.offset, velocity_m_s, t)
+        world.set_setpoint(
+            self.axis, float(position_m) - self.offset, velocity_m_s, t, self._interpolation
+        )
 
     def read(self) -> StageFeedback:
         t = self.clock.now()

@@ -49,6 +49,18 @@ BUFFER_S = 0.5
 MAX_INTERPOLATION_S = 0.01
 """Longest interpolation between two setpoints (a slower sender is extrapolated after)."""
 
+MAX_SERVO_STEP = 0.08
+"""Largest servo phase ``omega h`` per midpoint step, rad (automatic substeps).
+
+The explicit midpoint rule renders a stiff servo with a relative force error
+of about ``(omega h)^2 / 7`` (measured 0.11-0.17 ``(omega h)^2``): the sampled
+acceleration and sensor force (the ODE evaluated at the sample) then disagree
+with the acceleration of the sampled positions by that fraction of the servo
+force (6.6 % at 400 Hz, 1.3 % at 200 Hz with h = 250 us), which biases every
+inertia estimated from the recorded data. At 0.08 rad the disagreement is
+below 0.1 %.
+"""
+
 
 class SimulationSection(BaseModel):
     """The rig file's ``simulation:`` section: the world behind the simulated backends.
@@ -76,6 +88,11 @@ class SimulationSection(BaseModel):
         Bandwidth of the position servo (tuned for carriage + handle), Hz.
     servo_damping_ratio : float
         Damping ratio of the position servo.
+    physics_substeps : int or None
+        Midpoint steps per physics sample while a servo axis is on (None:
+        the fewest that keep ``omega h <= MAX_SERVO_STEP``, 4 at 200 Hz and
+        4 kHz). With the stages off the handle is slow and one step is exact
+        enough (the direct simulation's rule).
     marker_height : float
         Height of the markers above the apparatus plane, m.
     """
@@ -92,6 +109,7 @@ class SimulationSection(BaseModel):
     friction: Pair = (5.0, 5.0)
     servo_bandwidth_hz: float = Field(200.0, gt=0)
     servo_damping_ratio: float = Field(1.0, gt=0)
+    physics_substeps: int | None = Field(None, ge=1)
     marker_height: float = 0.0
 
     @model_validator(mode="after")
@@ -131,8 +149,10 @@ class SimulatedWorld:
     disabled, the participant following (:meth:`ArmParticipant.follow`).
 
     Integration: explicit midpoint rule (as :meth:`hapticlab.sim.linear_arm.LinearArm.advance`),
-    the inputs evaluated at each sample and half a sample later. The sample
-    at the present instant is evaluated on demand with the inputs as they are
+    the inputs evaluated at each sample and half a sample later; while a servo
+    axis is on, ``substeps`` midpoint steps per sample (see ``MAX_SERVO_STEP``),
+    the participant's inputs interpolated between the sample and its midpoint.
+    The sample at the present instant is evaluated on demand with the inputs as they are
     when read; the step from it uses the inputs as they are when it is taken.
 
     Parameters
@@ -172,6 +192,12 @@ class SimulatedWorld:
         """Servo stiffness per axis, N/m."""
         self.Kd = 2.0 * sim.servo_damping_ratio * m_tot * omega
         """Servo damping per axis, N s/m."""
+        self.substeps = (
+            int(sim.physics_substeps)
+            if sim.physics_substeps is not None
+            else max(1, math.ceil(omega * self.dt / MAX_SERVO_STEP - 1e-9))
+        )
+        """Midpoint steps per physics sample while a servo axis is on."""
         self._Ma = (float(m_tot[0]), float(m_tot[1]))
         self._Mh = (float(M_h[0]), float(M_h[1]))
         self._kp = (float(self.Kp[0]), float(self.Kp[1]))
@@ -339,19 +365,35 @@ class SimulatedWorld:
         self._servo_changed(axis)
 
     def set_setpoint(
-        self, axis: int, position: float, velocity: float = 0.0, t: float | None = None
+        self,
+        axis: int,
+        position: float,
+        velocity: float = 0.0,
+        t: float | None = None,
+        interpolation_s: float | None = None,
     ) -> None:
         """Position setpoint (m, apparatus frame) with velocity feed-forward (m/s), valid
-        from time ``t`` (default: the present sample) and extrapolated linearly."""
+        from time ``t`` (default: the present sample) and extrapolated linearly.
+
+        The drive interpolates from its present reference to the setpoint over
+        ``interpolation_s`` (CiA 402 0x60C2, the interpolation time period; on
+        a real-time clock the control period, decision D32), or, when None,
+        over the time since the previous setpoint (capped at
+        :data:`MAX_INTERPOLATION_S`).
+        """
         if axis != 0 and axis != 1:
             self._check_axis(axis)
         t0 = self._k * self.dt if t is None else float(t)
         p1, v1 = float(position), float(velocity)
-        # the drive interpolates (cubic Hermite) from its present reference to the
-        # new setpoint over one setpoint period, as CSP drives do: the reference
-        # stays continuous in position and velocity, so a stiff servo sees no jumps
+        # the drive interpolates (quintic) from its present reference to the new
+        # setpoint over one setpoint period, as CSP drives do: the reference stays
+        # continuous in position, velocity and acceleration, so a stiff servo
+        # sees no jumps
         seg = self._segment[axis]
-        T = min(max(t0 - seg[0], self.dt), MAX_INTERPOLATION_S)
+        if interpolation_s is None:
+            T = min(max(t0 - seg[0], self.dt), MAX_INTERPOLATION_S)
+        else:
+            T = max(float(interpolation_s), self.dt)
         x0, v0 = self._reference(seg, t0)
         a0 = self._reference_acceleration(seg, t0)
         a1 = (v1 - seg[9]) / T  # the setpoints' own acceleration
@@ -652,6 +694,11 @@ class SimulatedWorld:
         qdd1, qdd2, rec = self._present_val or self._present()
         k = self._k
         self._ring[k % self._ring_len] = rec
+        if self.substeps > 1 and self._servo_on():
+            self._substeps_arm(qdd1, qdd2, rec[0])
+            self._k = k + 1
+            self._present_val = self._present_arm = None
+            return
         dt = self.dt
         h = 0.5 * dt
         q1, q2, w1, w2 = self._state
@@ -692,10 +739,70 @@ class SimulatedWorld:
         self._k = k + 1
         self._present_val = self._present_arm = None
 
+    def _servo_on(self) -> bool:
+        """A servo axis is on (its stiffness acts): the step needs substeps."""
+        return self._servo[0][0] != 0.0 or self._servo[1][0] != 0.0
+
+    def _torque_at(self, q1, q2, w1, w2, lam: float) -> tuple[float, float]:
+        """Participant torque at a fraction ``lam`` of half a sample after the present
+        sample: the prepared inputs of the sample (0) and of its midpoint (1),
+        interpolated linearly in time (extrapolated for lam > 1)."""
+        p = self.participant
+        if lam == 1.0:
+            return p.torque(q1, q2, w1, w2, True)
+        t01, t02 = p.torque(q1, q2, w1, w2, False)
+        if lam == 0.0:
+            return t01, t02
+        t11, t12 = p.torque(q1, q2, w1, w2, True)
+        return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
+
+    def _substeps_arm(self, qdd1: float, qdd2: float, t: float) -> None:
+        """One physics sample of the arm as ``substeps`` midpoint steps (servo on).
+
+        The first stage is the present sample's evaluation (``qdd``); the
+        participant's inputs between the sample and its midpoint follow
+        :meth:`_torque_at`.
+        """
+        n = self.substeps
+        hs = self.dt / n
+        hh = 0.5 * hs
+        scale = 2.0 / self.dt  # time after the sample -> lam
+        q1, q2, w1, w2 = self._state
+        for j in range(n):
+            s = j * hs
+            if j:
+                tau = self._torque_at(q1, q2, w1, w2, s * scale)
+                qdd1, qdd2 = self._arm_eval(q1, q2, w1, w2, t + s, *tau)[:2]
+            hq1, hq2 = q1 + hh * w1, q2 + hh * w2
+            hw1, hw2 = w1 + hh * qdd1, w2 + hh * qdd2
+            tau = self._torque_at(hq1, hq2, hw1, hw2, (s + hh) * scale)
+            m1, m2 = self._arm_eval(hq1, hq2, hw1, hw2, t + s + hh, *tau)[:2]
+            q1, q2 = q1 + hs * hw1, q2 + hs * hw2
+            w1, w2 = w1 + hs * m1, w2 + hs * m2
+        self._state = (q1, q2, w1, w2)
+
     def _step_free(self) -> None:
         a1, a2, rec = self._present()
         k = self._k
         self._ring[k % self._ring_len] = rec
+        if self.substeps > 1 and self._servo_on():
+            n = self.substeps
+            hs = self.dt / n
+            hh = 0.5 * hs
+            t = rec[0]
+            x1, x2, v1, v2 = self._state
+            for j in range(n):
+                s = j * hs
+                if j:
+                    a1, a2 = self._free_eval(x1, x2, v1, v2, t + s)
+                hx1, hx2 = x1 + hh * v1, x2 + hh * v2
+                hv1, hv2 = v1 + hh * a1, v2 + hh * a2
+                m1, m2 = self._free_eval(hx1, hx2, hv1, hv2, t + s + hh)
+                x1, x2, v1, v2 = x1 + hs * hv1, x2 + hs * hv2, v1 + hs * m1, v2 + hs * m2
+            self._state = (x1, x2, v1, v2)
+            self._k = k + 1
+            self._present_val = None
+            return
         dt = self.dt
         h = 0.5 * dt
         x1, x2, v1, v2 = self._state

@@ -1,0 +1,403 @@
+"""The JR3-over-CAN backend against its firmware emulator, through the rig file path.
+
+No hardware: python-can ``virtual`` buses, one channel per test.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from hapticlab.clock import SimulatedClock
+from hapticlab.config import ConfigError
+from hapticlab.devices.can import jr3_frames as jf
+from hapticlab.devices.can.sniffer import BusSniffer
+from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
+from hapticlab.devices.simulated.backends import shared_world
+from hapticlab.rig import Rig
+
+RATE = 1000.0
+
+
+def channel() -> str:
+    return f"jr3-test-{uuid.uuid4().hex}"
+
+
+def rig_text(
+    ch: str,
+    sensor_options: dict | None = None,
+    emulator_options: dict | None = None,
+    emulator: bool = True,
+    backend: str = "jr3_can",
+    sensor_name: str = "force",
+    seed: int = 3,
+) -> str:
+    """A rig: two simulated stages and a force sensor (jr3_can on bus ``ft`` by default)."""
+    spec: dict = {
+        "rig": "jr3-test",
+        "clock": "simulated",
+        "rate_hz": RATE,
+        "apparatus": {
+            "stages": ["stage_x1", "stage_x2"],
+            "force_sensor": sensor_name,
+            "motion_capture": None,
+        },
+        "simulation": {"seed": seed, "physics_rate_hz": 4000, "participant": "none"},
+        "devices": {
+            "stage_x1": {"kind": "stage", "backend": "simulated", "options": {"axis": 0}},
+            "stage_x2": {"kind": "stage", "backend": "simulated", "options": {"axis": 1}},
+            sensor_name: {
+                "kind": "force_sensor",
+                "backend": backend,
+                "options": sensor_options
+                if sensor_options is not None
+                else {"bus": "ft", "node_id": 1},
+            },
+        },
+    }
+    if backend == "jr3_can":
+        spec["buses"] = {"ft": {"interface": "virtual", "channel": ch}}
+    if emulator:
+        spec["emulators"] = {
+            "ft_emu": {
+                "kind": "jr3",
+                "bus": "ft",
+                "options": emulator_options if emulator_options is not None else {"node_id": 1},
+            }
+        }
+    return json.dumps(spec)  # JSON is YAML
+
+
+def open_rig(text: str, clock=None) -> Rig:
+    return Rig.from_text(text, clock=clock if clock is not None else SimulatedClock())
+
+
+def cycle(rig: Rig):
+    rig.clock.sleep(1.0 / RATE)
+    return rig.force_sensor.read()
+
+
+# ---------------------------------------------------------------------- codec
+def test_codec_matches_the_firmware_documentation():
+    # README of jr3-mbed-firmware-can: "cansend can0 201#C80010270000" starts an ASYNC
+    # publisher on ID 1 with a period of 10 ms and a cut-off of 2 Hz
+    assert jf.start_async(1, 2.0, 0.010) == (0x201, bytes.fromhex("C80010270000"))
+    # start sync: cut-off in 0.01 Hz (README: 1025 = 10.25 Hz)
+    assert jf.start_sync(1, 10.25) == (0x181, bytes([0x01, 0x04]))
+    assert jf.parse_cutoff(bytes([0x01, 0x04])) == pytest.approx(10.25)
+    assert jf.parse_period(bytes.fromhex("C80010270000")) == pytest.approx(0.010)
+    assert jf.command(jf.Op.ZERO_OFFS, 0x12) == (0x312, b"")
+    assert jf.split_id(0x685) == (jf.Op.MOMENTS, 5)
+    # acknowledge of a full-scale query: state + 3 x uint16 (N, or N dm for moments)
+    assert jf.ack(3, 0, (115, 111, 185)) == (0x103, bytes.fromhex("00 7300 6f00 b900"))
+    assert jf.parse_ack(bytes.fromhex("00 7300 6f00 b900")) == (0, (115, 111, 185))
+    assert jf.full_scales_from_wire((115, 111, 185), (56, 52, 61)) == pytest.approx(
+        (115, 111, 185, 5.6, 5.2, 6.1)
+    )
+    with pytest.raises(jf.Jr3ProtocolError, match="not representable"):
+        jf.full_scales_to_wire((200, 200, 400, 20.05, 20, 20))
+    with pytest.raises(jf.Jr3ProtocolError, match="655.35"):
+        jf.encode_cutoff(700.0)
+    with pytest.raises(jf.Jr3ProtocolError, match="1..127"):
+        jf.cob_id(jf.Op.STOP, 0)
+
+
+def test_data_frames_by_hand_and_round_trip():
+    fs = (256.0, 256.0, 512.0, 25.6, 25.6, 25.6)  # 64, 64, 32 counts/N; 640 counts/(N m)
+    wrench = (10.0, -5.0, 4.0, 0.5, -0.25, 0.125)
+    force, moment = jf.wrench_frames(7, wrench, fs, counter=0x1234)
+    # by hand: 10 N * 64 = 640 = 0x0280; -5 * 64 = -320 = 0xFEC0; 4 * 32 = 128 = 0x0080;
+    # 0.5 * 640 = 320 = 0x0140; -0.25 * 640 = -160 = 0xFF60; 0.125 * 640 = 80 = 0x0050;
+    # counter 0x1234; int16/uint16 little-endian
+    assert force == (0x607, bytes.fromhex("8002 c0fe 8000 3412"))
+    assert moment == (0x687, bytes.fromhex("4001 60ff 5000 3412"))
+    (f, c1), (m, c2) = jf.parse_data(force.data), jf.parse_data(moment.data)
+    assert c1 == c2 == 0x1234
+    np.testing.assert_allclose(jf.from_counts((*f, *m), fs), wrench, rtol=0, atol=0)
+    # quantisation: at most half a count, full_scale / 32768
+    rng = np.random.default_rng(0)
+    w = rng.uniform(-1, 1, (200, 6)) * np.array(fs)
+    back = np.array([jf.from_counts(jf.to_counts(row, fs), fs) for row in w])
+    assert np.all(np.abs(back - w) <= np.array(fs) / 32768 + 1e-12)
+    assert jf.to_counts((1e6, -1e6, 0, 0, 0, 0), fs)[:2] == [32767, -32768]
+    assert jf.saturated_counts((16384, 0, 0)) and not jf.saturated_counts((16383, -16383, 0))
+    with pytest.raises(jf.Jr3ProtocolError, match="8 bytes"):
+        jf.parse_data(b"\x00" * 6)
+
+
+# ---------------------------------------------------------------------- expected frames
+def test_expected_frames_of_configure_activate_read_tare():
+    ch = channel()
+    sensor = {
+        "noise_force": 0.0,
+        "noise_moment": 0.0,
+        "full_scale": [256, 256, 512, 25.6, 25.6, 25.6],
+        # the handle's weight 9.81 * 0.25 = 2.4525 N loads fz: bias 1.5475 makes fz 4 N
+        "bias": [10.0, -5.0, 1.5475, 0.5, -0.25, 0.125],
+    }
+    text = rig_text(
+        ch,
+        sensor_options={"bus": "ft", "node_id": 5, "filter_cutoff_hz": 10.25},
+        emulator_options={"node_id": 5, "sensor": sensor, "zero_on_start": False},
+    )
+    with BusSniffer(ch) as sniffer, open_rig(text) as rig:
+        for stage in rig.stages:
+            stage.bring_up()
+            stage.enable()  # the handle is held: no load on the sensor but its weight
+        force = rig.force_sensor
+        force.bring_up()
+        assert force.full_scale == pytest.approx((256, 256, 512, 25.6, 25.6, 25.6))
+        s0 = cycle(rig)
+        force.tare()
+        s1 = cycle(rig)
+        force.bring_down()
+        frames = sniffer.frames()
+    ok = bytes([jf.STATE_READY])
+    assert frames == [
+        (0x705, b""),  # bootup of the board (emulator start)
+        (0x405, b""),  # get state (ping)
+        (0x105, ok),
+        (0x285, b""),  # stop
+        (0x105, ok),
+        (0x485, b""),  # get full scales (forces): 256, 256, 512 N
+        (0x105, bytes.fromhex("00 0001 0001 0002")),
+        (0x505, b""),  # get full scales (moments): 256, 256, 256 N dm
+        (0x105, bytes.fromhex("00 0001 0001 0001")),
+        (0x185, bytes.fromhex("0104")),  # start sync, 10.25 Hz = 1025 = 0x0401
+        (0x105, ok),
+        (0x080, b""),  # SYNC of the cycle
+        (0x605, bytes.fromhex("8002 c0fe 8000 0000")),  # 10, -5, 4 N; counter 0
+        (0x685, bytes.fromhex("4001 60ff 5000 0000")),  # 0.5, -0.25, 0.125 N m
+        (0x305, b""),  # zero offsets
+        (0x105, ok),
+        (0x080, b""),
+        (0x605, bytes.fromhex("0000 0000 0000 0100")),  # zeroed; counter 1
+        (0x685, bytes.fromhex("0000 0000 0000 0100")),
+        (0x285, b""),  # stop (deactivate)
+        (0x105, ok),
+    ]
+    np.testing.assert_allclose(s0.wrench, [10.0, -5.0, 4.0, 0.5, -0.25, 0.125], atol=1e-12)
+    assert (s0.counter, s1.counter) == (0, 1)
+    assert s0.timestamp == pytest.approx(1e-3) and s1.timestamp == pytest.approx(2e-3)
+    np.testing.assert_allclose(s1.wrench, 0.0, atol=1e-12)
+    assert force.identity["full_scale_source"] == "sensor"
+
+
+# ---------------------------------------------------------------------- against the simulation
+def test_sync_reading_matches_the_simulated_sensor():
+    """Same seed, same sensor name and options: the JR3 path differs from the simulated
+    sensor only by the int16 quantisation, at most half a count = full_scale / 32768
+    per channel (fs = 200, 200, 400 N, 20 N m: 6.1 mN, 12.2 mN, 0.61 mN m)."""
+    ch = channel()
+    sensor = {"noise_force": 0.2, "noise_moment": 0.02}
+    jr3 = open_rig(
+        rig_text(ch, emulator_options={"node_id": 1, "sensor": sensor, "zero_on_start": False})
+    )
+    ref = open_rig(
+        rig_text(
+            ch,
+            sensor_options=sensor,
+            backend="simulated",
+            emulator=False,
+            sensor_name="ft_emu",  # the emulator's name keys the noise stream
+        )
+    )
+    with jr3, ref:
+        for rig in (jr3, ref):
+            rig.bring_up()
+            for stage in rig.stages:
+                stage.enable()
+            shared_world(rig.context).set_external_force([3.0, -2.0])
+        fs = np.array(jr3.force_sensor.full_scale)
+        bound = fs / 32768
+        worst = np.zeros(6)
+        for k in range(300):
+            a, b = cycle(jr3), cycle(ref)
+            assert a.counter == k
+            assert a.timestamp == pytest.approx(b.timestamp, abs=1e-9)
+            assert a.saturated is False and b.saturated is False
+            err = np.abs(a.wrench - b.wrench)
+            assert np.all(err <= bound + 1e-12), (k, err, bound)
+            worst = np.maximum(worst, err)
+        assert np.all(worst > 0)  # the quantisation is really there
+        assert abs(a.wrench[0] - 3.6) < 1.0  # the external force (plus 0.6 N bias) is seen
+
+
+# ---------------------------------------------------------------------- faults
+def test_counter_gap_faults_the_device():
+    ch = channel()
+    with open_rig(rig_text(ch)) as rig:
+        rig.bring_up()
+        emu = rig.emulators["ft_emu"]
+        for k in range(5):
+            assert cycle(rig).counter == k
+        emu.skip_frames(3)
+        with pytest.raises(
+            DeviceFault, match=r"JR3 counter gap: expected 5, got 8 \(3 frames lost\)"
+        ):
+            cycle(rig)
+        assert rig.force_sensor.state is LifecycleState.FAULT
+
+
+def test_counter_gap_within_tolerance_and_wraparound():
+    ch = channel()
+    text = rig_text(ch, sensor_options={"bus": "ft", "node_id": 1, "max_counter_gap": 3})
+    with open_rig(text) as rig:
+        rig.bring_up()
+        emu = rig.emulators["ft_emu"]
+        emu.counter = 0xFFFD  # the uint16 counter wraps: the unwrapped one goes on
+        assert [cycle(rig).counter for _ in range(5)] == [0, 1, 2, 3, 4]
+        assert emu.counter == 2
+        emu.skip_frames(3)  # tolerated
+        assert cycle(rig).counter == 8
+
+
+def test_saturation_flagged():
+    ch = channel()
+    with open_rig(rig_text(ch)) as rig:
+        rig.bring_up()
+        for stage in rig.stages:
+            stage.enable()
+        world = shared_world(rig.context)
+        assert cycle(rig).saturated is False
+        world.set_external_force([500.0, 0.0])  # beyond the 200 N full scale of fx
+        for _ in range(3):
+            s = cycle(rig)
+        assert s.saturated is True
+        assert s.wrench[0] == pytest.approx(200.0)  # sent at full scale
+        world.set_external_force([0.0, 0.0])
+        for _ in range(3):
+            s = cycle(rig)
+        assert s.saturated is False
+        rig.emulators["ft_emu"].saturate("mz")  # int16 limit
+        s = cycle(rig)
+        assert s.saturated is True and s.wrench[5] == pytest.approx(32767 * 20 / 16384)
+
+
+def test_stale_when_the_emulator_stops():
+    ch = channel()
+    text = rig_text(ch, sensor_options={"bus": "ft", "node_id": 1, "sync_wait_s": 0.01})
+    with open_rig(text) as rig:
+        rig.bring_up()
+        emu = rig.emulators["ft_emu"]
+        last = cycle(rig)
+        emu.stop()
+        for _ in range(3):
+            s = cycle(rig)
+            assert (s.counter, s.timestamp) == (last.counter, last.timestamp)
+        emu.resume()
+        s = cycle(rig)
+        assert s.counter == last.counter + 1 and s.timestamp > last.timestamp
+
+
+def test_corrupt_pair_is_rejected():
+    ch = channel()
+    options = {"bus": "ft", "node_id": 1, "sync_wait_s": 0.01, "max_counter_gap": 1}
+    with open_rig(rig_text(ch, sensor_options=options)) as rig:
+        rig.bring_up()
+        backend = rig.force_sensor.backend
+        last = cycle(rig)
+        rig.emulators["ft_emu"].corrupt_next_frame()
+        s = cycle(rig)  # the pair's counters differ: no new sample
+        assert s.counter == last.counter and backend.rejected_frames == 1
+        assert cycle(rig).counter == last.counter + 2  # that pair is lost: a gap of 1
+
+
+def test_async_mode_streams():
+    ch = channel()
+    text = rig_text(
+        ch,
+        sensor_options={"bus": "ft", "node_id": 1, "mode": "async", "async_period_s": 0.002},
+    )
+    with BusSniffer(ch) as sniffer, open_rig(text) as rig:
+        rig.bring_up()
+        time.sleep(0.05)
+        first = cycle(rig)
+        time.sleep(0.05)
+        second = cycle(rig)
+        assert second.counter > first.counter >= 0
+        assert (0x201, bytes.fromhex("0000 d0070000")) in sniffer.frames([0x201])
+        assert not sniffer.frames([0x080])  # no SYNC in async mode
+        load = rig.force_sensor.backend.bus.load()
+        assert load.frames_per_second == pytest.approx(1000.0)  # 2 frames / 2 ms
+
+
+# ---------------------------------------------------------------------- bad options
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"bus": "ft", "node_id": 0}, "node_id"),
+        ({"bus": "ft", "node_id": 128}, "node_id"),
+        ({"bus": "ft", "node_id": 1, "mode": "poll"}, "mode"),
+        ({"bus": "ft", "node_id": 1, "full_scale": [1, 1, 1, 1, 1, -1]}, "full_scale"),
+        ({"bus": "ft", "node_id": 1, "filter_cutoff_hz": 700}, "filter_cutoff_hz"),
+        ({"bus": "ft", "node_id": 1, "mode": "async", "async_period_s": 1.5e-6}, "whole"),
+        ({"bus": "ft", "node_id": 1, "rate": 5}, "rate"),
+        ({"bus": "nope", "node_id": 1}, "unknown bus 'nope'; the rig defines: ft"),
+        ({"node_id": 1}, "bus"),
+    ],
+)
+def test_bad_backend_options(options, message):
+    with pytest.raises(ConfigError, match=message):
+        open_rig(rig_text(channel(), sensor_options=options, emulator=False))
+
+
+def test_bad_emulator_options():
+    bad_fs = {"node_id": 1, "sensor": {"full_scale": [200, 200, 400, 20.05, 20, 20]}}
+    with pytest.raises(ConfigError, match="not representable"):
+        open_rig(rig_text(channel(), emulator_options=bad_fs))
+    with pytest.raises(ConfigError, match="noise_forse"):
+        open_rig(rig_text(channel(), emulator_options={"node_id": 1, "sensor": {"noise_forse": 1}}))
+
+
+def test_no_answer_and_not_initialized():
+    text = rig_text(
+        channel(),
+        sensor_options={"bus": "ft", "node_id": 1, "response_timeout_s": 0.02},
+        emulator_options={"node_id": 2},  # another board: nobody answers node 1
+    )
+    with open_rig(text) as rig:
+        with pytest.raises(DeviceFault, match="no acknowledge to get state"):
+            rig.force_sensor.bring_up()
+    text = rig_text(channel(), emulator_options={"node_id": 1, "ready": False})
+    with open_rig(text) as rig, pytest.raises(DeviceFault, match="not initialized"):
+        rig.force_sensor.bring_up()
+
+
+def test_full_scale_from_options_skips_the_query_and_rotation():
+    ch = channel()
+    text = rig_text(
+        ch,
+        sensor_options={
+            "bus": "ft",
+            "node_id": 1,
+            "full_scale": [200, 200, 400, 20, 20, 20],
+            "mounting_angle_deg": 90,
+        },
+        emulator_options={
+            "node_id": 1,
+            "zero_on_start": False,
+            "sensor": {"noise_force": 0, "noise_moment": 0, "bias": [1, 0, 0, 0, 0, 0]},
+        },
+    )
+    with BusSniffer(ch) as sniffer, open_rig(text) as rig:
+        rig.bring_up()
+        s = cycle(rig)
+        assert not sniffer.frames([0x481, 0x501])
+    assert rig.force_sensor.identity["full_scale_source"] == "options"
+    # sensor x is apparatus y for a 90 degree mounting
+    np.testing.assert_allclose(s.wrench[:2], [0.0, 1.0], atol=1e-3)
+
+
+def test_node_id_clashing_with_a_canopen_node_is_refused():
+    import canopen
+
+    with open_rig(rig_text(channel())) as rig:
+        network = rig.force_sensor.backend.bus.network
+        network.add_node(canopen.RemoteNode(1, canopen.ObjectDictionary()))
+        with pytest.raises(DeviceFault, match="collide"):
+            rig.force_sensor.bring_up()
