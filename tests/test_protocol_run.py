@@ -226,9 +226,7 @@ class FixTheCameras(AutoOperator):
         return super().confirm(question, default)
 
 
-def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(
-    small, tmp_path, monkeypatch
-):
+def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(small, tmp_path, monkeypatch):
     from hapticlab.protocols import session as session_module
 
     holder = {}
