@@ -11,7 +11,6 @@ Times are in seconds from the clock's start.
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Protocol, runtime_checkable
 
@@ -54,6 +53,14 @@ class RealTimeClock:
     def __init__(self, spin_s: float = 2e-4) -> None:
         self._t0 = time.perf_counter()
         self.spin_s = float(spin_s)
+        self.cycle_time: float | None = None
+        """Scheduled time of the control cycle running now (set by the control loop
+        through :meth:`publish_cycle`), None when no loop runs; read by
+        :class:`GridClock`."""
+
+    def publish_cycle(self, t: float | None) -> None:
+        """The control loop starts the cycle scheduled at ``t`` (s); None: it stopped."""
+        self.cycle_time = t
 
     def now(self) -> float:
         return time.perf_counter() - self._t0
@@ -96,13 +103,17 @@ class SimulatedClock:
 
 
 class GridClock:
-    """A clock as the simulated world sees it: time moves on the control-cycle grid.
+    """A clock as the simulated world sees it: time moves with the control cycles.
 
     On a simulated clock, the clock itself (``now()`` passes through). On a
-    real-time clock, ``now()`` is rounded down to the grid ``n / rate_hz``, so
-    the simulated world (and the emulators behind it) advance by whole control
-    cycles however late a cycle wakes up, as a SYNC-locked drive samples on
-    its SYNC and not on the scheduler's jitter (decision D32). ``sleep_until``
+    real-time clock, ``now()`` is the scheduled time of the control cycle that
+    is running (:attr:`RealTimeClock.cycle_time`, published by the control
+    loop; however long the cycle takes), or the clock's time when no loop
+    runs; either rounded to the nearest multiple of ``quantum_s`` (the physics
+    step). So the simulated world (and the emulators behind it) advance by
+    whole control cycles however late a cycle wakes up, as a SYNC-locked drive
+    samples on its SYNC and not on the scheduler's jitter, and a cycle's reads
+    and setpoints fall on one physics sample (decision D32). ``sleep_until``
     and ``sleep`` are the clock's own.
 
     Parameters
@@ -110,18 +121,24 @@ class GridClock:
     clock : Clock
     rate_hz : float
         The control-loop rate of the rig.
+    quantum_s : float, optional
+        Grid of the returned times, s (default: the control period).
     """
 
-    def __init__(self, clock: Clock, rate_hz: float) -> None:
+    def __init__(self, clock: Clock, rate_hz: float, quantum_s: float | None = None) -> None:
         self.clock = clock
         self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.quantum_s = float(quantum_s) if quantum_s else self.period
+        self._per_quantum = 1.0 / self.quantum_s
         self.simulated = bool(getattr(clock, "simulated", False))
 
     def now(self) -> float:
         t = self.clock.now()
         if self.simulated:
             return t
-        return math.floor(t * self.rate_hz + 1e-6) / self.rate_hz
+        cycle = getattr(self.clock, "cycle_time", None)
+        return round((t if cycle is None else cycle) * self._per_quantum) * self.quantum_s
 
     def sleep_until(self, t: float) -> None:
         self.clock.sleep_until(t)

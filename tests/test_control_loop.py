@@ -175,7 +175,7 @@ def test_exception_propagates_with_timing():
     assert loop.cycle_times()[0].shape == (5,)
 
 
-def test_stall_reanchors_the_grid_and_counts_skipped_deadlines():
+def test_stall_skips_deadlines_and_keeps_the_grid_phase():
     rate = 4.0  # period 0.25 s: binary-exact times, and no real compute can overrun it
     period = 1.0 / rate
     clock = FakeClock()
@@ -184,17 +184,18 @@ def test_stall_reanchors_the_grid_and_counts_skipped_deadlines():
     def step(k, t):
         calls.append((k, t))
         if k == 3:
-            clock.stall(3.5 * period)  # cycle 4 starts at 6.5 periods, deadline was 4
+            clock.stall(3.5 * period)  # cycle 4 starts at 6.5 periods, its deadline was 4
         return k < 7
 
     loop = ControlLoop(clock, rate)
     timing = loop.run(step)
     ks, ts = zip(*calls, strict=True)
     assert list(ks) == list(range(8))  # k still counts executed cycles
-    expected = [0.0, 1.0, 2.0, 3.0, 6.5, 7.5, 8.5, 9.5]
+    # cycle 4 takes deadline 6, the latest passed: the grid keeps its phase
+    expected = [0.0, 1.0, 2.0, 3.0, 6.0, 7.0, 8.0, 9.0]
     assert list(ts) == [x * period for x in expected]
     assert timing.late_starts == 1
-    assert timing.skipped_deadlines == 2  # deadlines 5 and 6 periods never ran
+    assert timing.skipped_deadlines == 2  # deadlines 4 and 5 never ran
     assert timing.overruns >= 1
     assert timing.lateness_us_max == pytest.approx(2.5 * period * 1e6)
     lateness = loop.cycle_lateness()

@@ -134,3 +134,44 @@ def test_sdo_timeout_names_the_operation():
         assert "stage_x1" in str(err.value) and "SDO" in str(err.value)
     finally:
         rig.shutdown()
+
+
+SMALL = """\
+protocol: small
+seed: 11
+tasks: [static, dynamic]
+static:
+  postures: [[0.0, 0.45]]
+  angles_deg: [15, 105]
+dynamic:
+  blocks: 2
+  trials_per_block: 3
+  perturbed_per_block: 1
+  angles_deg: [15, 105]
+"""
+
+
+def test_a_session_runs_unattended_over_the_emulated_buses_and_analyses(tmp_path):
+    """``hapticlab run ... --rig devices/emulated.yaml --yes`` then ``hapticlab analyze``
+    (a short protocol; the full experiment's figures are in docs/emulators.md)."""
+    rig = tmp_path / "emulated.yaml"
+    rig.write_text(emulated_text())
+    protocol = tmp_path / "small.yaml"
+    protocol.write_text(SMALL)
+    cli = [sys.executable, "-m", "hapticlab.cli"]
+    run = subprocess.run(
+        [*cli, "run", str(protocol), "--rig", str(rig), "--participant", "EM", "--yes"]
+        + ["--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert "Session completed: 8 trials completed, 0 attempts aborted" in run.stdout
+    (path,) = tmp_path.glob("EM_small_*.h5")
+    analysed = subprocess.run(
+        [*cli, "analyze", str(path)], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert analysed.returncode == 0, analysed.stderr
+    assert "pi1" in analysed.stdout and "K22" in analysed.stdout

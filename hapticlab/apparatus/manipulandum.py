@@ -68,8 +68,8 @@ CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 BRAKE_DECELERATION = 1.0
 """Peak deceleration of the brake when admittance mode ends, m/s^2 (about)."""
 
-MAX_ADMITTANCE_DT = 0.05
-"""Longest gap between cycles (s) the admittance integrates as elapsed time."""
+STALL_FACTOR = 1.5
+"""A cycle more than this many periods after the previous one is a stall (D35)."""
 
 
 class Manipulandum:
@@ -147,6 +147,7 @@ class Manipulandum:
         self._capture_n = 0
         self._t_prev: float | None = None
         self._dt = self.period
+        self._stall = 0.0
 
     # ------------------------------------------------------------------ commands
     @property
@@ -354,10 +355,12 @@ class Manipulandum:
         in the following cycles and every sample is recorded.
         """
         self.cycle = k
-        # the time since the last cycle: a late cycle integrates what really elapsed
-        # (capped: after a pause between loop runs the admittance restarts anyway)
         dt = t - self._t_prev if self._t_prev is not None else self.period
-        self._dt = dt if 0.0 < dt <= MAX_ADMITTANCE_DT else self.period
+        # a stall (the loop woke more than half a period late, or a pause between
+        # loop runs): the stages were not rendering the admittance meanwhile, they
+        # followed their extrapolated reference; restart from there (D35)
+        self._stall = dt - self.period if dt > STALL_FACTOR * self.period else 0.0
+        self._dt = self.period if self._stall or dt <= 0.0 else dt
         self._t_prev = t
         self._read()
         if self.trip is None:
@@ -463,6 +466,8 @@ class Manipulandum:
 
     def _command(self, t: float) -> None:
         mode = self.mode
+        if self._stall:
+            self._restart_after_stall(self._stall)
         if mode is Mode.ADMITTANCE:
             force = self.f + self.u_pert
             self.admittance.step(force, self._dt)
@@ -512,6 +517,24 @@ class Manipulandum:
                     self._trip_now(
                         SafetyTrip("device_fault", f"stage x{axis + 1}: {exc}", t, self.cycle)
                     )
+
+    def _restart_after_stall(self, stall: float) -> None:
+        """Bumpless restart of the admittance after a cycle ``stall`` s late (D35).
+
+        During the stall the drives followed their last setpoint extrapolated at
+        the commanded velocity, while the participant kept pushing. Integrating
+        the stall's force would put the new setpoint ``a stall^2 / 2`` away from
+        that reference (85 um, hundreds of N through the stiff servo, for a
+        13 ms stall at 1 m/s^2). The admittance restarts on the drives'
+        reference instead: its state is set so that this cycle's setpoint
+        continues the extrapolation, ``x_cmd + v_cmd stall`` one period on,
+        with the commanded velocity. Paths and perturbation profiles stay
+        indexed by time: the drive's extrapolation already followed them.
+        """
+        if self.mode is Mode.ADMITTANCE:
+            self.admittance.reset(
+                self.x_cmd + self.v_cmd * (stall - 0.5 * self.period), self.v_cmd.copy()
+            )
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:

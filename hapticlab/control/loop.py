@@ -67,7 +67,7 @@ class LoopTiming:
         counted once).
     late_starts : int
         Cycles that started more than one period after their deadline (each
-        re-anchors the schedule).
+        skips the deadlines it missed).
     compute_overruns : int
         Cycles whose step took longer than one period (wall time).
     skipped_deadlines : int
@@ -257,9 +257,10 @@ class ControlLoop:
         Cycle ``k`` waits for its deadline ``t_k = t0 + k / rate_hz`` (``t0``
         is ``clock.now()`` at the start), calls ``step(k, t_k)`` and records its
         start and compute time. A cycle that starts more than one period late
-        re-anchors the schedule at its start time ``s`` (it is passed
-        ``t = s``; later deadlines are ``s + j / rate_hz``); the deadlines it
-        missed are counted in ``skipped_deadlines``. The run returns at the
+        takes the latest deadline of the grid that has passed (it is passed
+        that ``t``, at most one period before its start; the grid keeps its
+        phase, so the simulated world's samples stay aligned, D35); the
+        deadlines before it are skipped and counted in ``skipped_deadlines``. The run returns at the
         deadline after its last cycle (not earlier), so a following run's
         ``t0`` continues the grid; a run ended by an exception returns at once.
 
@@ -313,6 +314,8 @@ class ControlLoop:
         limit = sys.maxsize if max_cycles is None else int(max_cycles)
         now = clock.now
         sleep_until = clock.sleep_until
+        # a real-time clock is told which cycle runs (the simulated world's grid, D32)
+        publish = getattr(clock, "publish_cycle", None)
         perf = time.perf_counter
         starts, compute, lateness = self._starts, self._compute, self._lateness
         capacity = starts.size
@@ -333,14 +336,19 @@ class ControlLoop:
                 late = start - deadline
                 t = deadline
                 if late > period:
-                    skipped += int(late // period)
-                    anchor_rel = start - t0
+                    # the grid keeps its phase: this cycle takes the latest deadline
+                    # passed, the ones before it are skipped (D35)
+                    missed = int(late // period)
+                    skipped += missed
+                    anchor_rel = rel + missed * period
                     anchor_k = k
-                    t = start
+                    t = t0 + anchor_rel
                 if k == capacity:
                     self._grow()
                     starts, compute, lateness = self._starts, self._compute, self._lateness
                     capacity = starts.size
+                if publish is not None:
+                    publish(t)
                 p0 = perf()
                 keep_going = step(k, t)
                 p1 = perf()
@@ -373,6 +381,9 @@ class ControlLoop:
         self, status: RealtimeStatus | None, gc_was_enabled: bool, switch_interval: float
     ) -> None:
         """Undo the run's changes to the interpreter and the scheduler."""
+        publish = getattr(self.clock, "publish_cycle", None)
+        if publish is not None:
+            publish(None)  # no cycle runs any more
         sys.setswitchinterval(switch_interval)
         if self.pause_gc and gc_was_enabled:
             gc.enable()

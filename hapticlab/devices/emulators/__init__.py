@@ -72,7 +72,13 @@ GRID_CLOCK_KEY = "emulator_grid_clock"
 
 def grid_clock(context) -> GridClock:
     """The rig's one :class:`~hapticlab.clock.GridClock` (shared by the world and the emulators)."""
-    return context.get_shared(GRID_CLOCK_KEY, lambda: GridClock(context.clock, context.rate_hz))
+
+    def build() -> GridClock:
+        simulation = (context.sections or {}).get("simulation")
+        rate = getattr(simulation, "physics_rate_hz", None)
+        return GridClock(context.clock, context.rate_hz, 1.0 / rate if rate else None)
+
+    return context.get_shared(GRID_CLOCK_KEY, build)
 
 
 def emulator_context(context):
