@@ -175,3 +175,58 @@ def test_a_session_runs_unattended_over_the_emulated_buses_and_analyses(tmp_path
     )
     assert analysed.returncode == 0, analysed.stderr
     assert "pi1" in analysed.stdout and "K22" in analysed.stdout
+
+
+def test_the_lab_template_is_valid_and_within_the_bus_budget():
+    from hapticlab.devices.can.bus import rig_bus_loads
+
+    tag = uuid.uuid4().hex[:8]
+    text = (ROOT / "devices" / "lab.yaml").read_text()
+    # the lab's SocketCAN channels as virtual buses: the rig builds, nothing is opened
+    text = text.replace("interface: socketcan, channel: can0", f"channel: lab0-{tag}")
+    text = text.replace("interface: socketcan, channel: can1", f"channel: lab1-{tag}")
+    with Rig.from_text(text, "lab.yaml") as rig:
+        assert rig.warnings == []
+        loads = {load.bus: round(100 * load.fraction, 1) for load in rig_bus_loads(rig.context)}
+    assert loads == {"motion": 55.6, "ft": 32.5}
+
+
+def test_the_admittance_leads_by_the_drives_setpoint_delay(held):
+    """A synchronous RPDO acts at the next SYNC: the CiA 402 stages declare one period
+    of setpoint delay and the admittance commands that much further ahead (D36)."""
+    rig, m, loop = held
+    period = 1.0 / rig.spec.rate_hz
+    assert [s.setpoint_delay_s for s in rig.stages] == [period, period]
+    assert m.admittance.lead_s == pytest.approx(1.5 * period)
+
+
+def test_eq_25_holds_over_the_buses_during_a_perturbation(held):
+    """What the analysis relies on (eq 25-26), rendered over the emulated buses: during
+    a 40 N perturbation of the held arm, M_adm xdd + D_adm xd = f_sensor + u_pert to a
+    fraction of a newton (measured 0.11 / 0.13 N rms; 0.93 / 1.45 N before D36)."""
+    from scipy.signal import savgol_filter
+
+    from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
+    from hapticlab.control.recorder import MemorySink, SampleRecorder
+    from hapticlab.perturbation import direction, force_profile
+
+    rig, m, loop = held
+    fs = rig.spec.rate_hz
+    sink = MemorySink()
+    m.recorder = SampleRecorder(sink, RECORD_CHANNELS)
+    m.start_admittance()
+    rig.context.shared["simulated_world"].participant.hold(m.x.copy())
+    loop.run(m.step, duration_s=0.3)
+    k0 = int(round(0.3 * fs))
+    u, _ = force_profile(0.070, int(fs), 5.0, 20.0)
+    m.arm_perturbation(40.0 * u[:, None] * direction(np.pi / 3))
+    loop.run(m.step, duration_s=0.5)
+    m.recorder.close({})
+    d = sink.data()
+    w, dt = 25, 1.0 / fs
+    xd = savgol_filter(d["x"], w, 5, deriv=1, delta=dt, axis=0)
+    xdd = savgol_filter(d["x"], w, 5, deriv=2, delta=dt, axis=0)
+    f = savgol_filter(d["wrench"][:, :2], w, 5, axis=0)
+    u_pert = savgol_filter(d["u_pert"], w, 5, axis=0)
+    error = (u_pert + f - xdd @ m.M_adm.T - xd @ m.D_adm.T)[k0 : k0 + int(0.115 * fs)]
+    assert np.sqrt((error**2).mean(axis=0)).max() < 0.4

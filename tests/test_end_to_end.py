@@ -3,13 +3,14 @@
 ``hapticlab run protocols/experiment.yaml --rig devices/simulated.yaml --yes``
 (100 static trials, then 3 dynamic blocks of 60 reaches, 60 of them perturbed)
 with the simulated linear arm as participant, then ``hapticlab analyze`` on the
-file it wrote. The estimates must recover the participant's true pi, D and K. Tolerances,
-measured on this device path (seed 1: pi 0.9/2.1/1.3 %, D 3.1-5.4 %, K11 12 %,
-K12 12 %, K22 39 %): pi 3 %, D 8 %, K11 and K12 25 %, K22 50 %. The direct
-simulation of the same design meets the validation study's pi 2 % and D 6 %
-(pi 0.1-0.3 %); the simulated servo, the drive's setpoint interpolation and
-the sampled admittance add 1-2 % to pi and D here (docs/decisions.md D30).
-This is the slowest test (about 5 minutes: 23 min of experiment at 4 kHz).
+file it wrote. The estimates must recover the participant's true pi, D and K.
+Measured on this device path (seed 1, FJI): pi 0.1 / 0.5 / 0.0 %, D 6.6 / 5.2 /
+6.4 / 7.5 %, K11 9 %, K12 11 %, K22 40 %. Tolerances: pi 2 % (the validation
+study's), D 8 % (the study's is 6 %: the sampled admittance renders eq 25-26
+with a damping-like error of -0.3 N s/m that the analysis, which takes u_ext
+from eq 25-26, reads as arm damping; docs/decisions.md D30, D34), K11 and K12
+25 %, K22 50 %. This is the slowest test (about 7 minutes: 23 min of
+experiment at 4 kHz).
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def test_the_recorded_experiment_analyses_to_the_truth(recorded, tmp_path):
         "D": np.abs(np.asarray(summary["D_q"]) / D_Q_SIM - 1) * 100,
         "K": np.abs(np.asarray(summary["K_q"]) / K_Q_SIM - 1) * 100,
     }
-    assert nae["pi"].max() < 3.0, nae
+    assert nae["pi"].max() < 2.0, nae
     assert nae["D"].max() < 8.0, nae
     K = nae["K"]
     assert K[0, 0] < 25.0 and K[0, 1] < 25.0 and K[1, 1] < 50.0, nae

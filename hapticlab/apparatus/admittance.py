@@ -34,9 +34,16 @@ class AdmittanceModel:
         Admittance damping, N s/m.
     period : float
         Control period T in s.
+    lead_s : float, optional
+        How far ahead :meth:`lead` commands the reference, s: half a period
+        (the zero-order hold's delay, D22) plus the stages' setpoint delay
+        (a CiA 402 drive applies a synchronous RPDO at the next SYNC, D36).
+        Default half a period.
     """
 
-    def __init__(self, M_adm: np.ndarray, D_adm: np.ndarray, period: float) -> None:
+    def __init__(
+        self, M_adm: np.ndarray, D_adm: np.ndarray, period: float, lead_s: float | None = None
+    ) -> None:
         M = np.asarray(M_adm, dtype=float)
         D = np.asarray(D_adm, dtype=float)
         Minv = np.linalg.inv(M)
@@ -50,6 +57,7 @@ class AdmittanceModel:
         self.M_inv = Minv
         self.D = D
         self.period = float(period)
+        self.lead_s = 0.5 * self.period if lead_s is None else float(lead_s)
         self.state = np.zeros(4)
         """Reference ``[x1, x2, xd1, xd2]`` in m and m/s (apparatus frame)."""
 
@@ -71,15 +79,17 @@ class AdmittanceModel:
         return E[:4, :4], E[:4, 4:]
 
     def lead(self, force: np.ndarray) -> np.ndarray:
-        """The state half a period ahead of :attr:`state` with ``force`` still held.
+        """The state :attr:`lead_s` ahead of :attr:`state` with ``force`` still held.
 
         The zero-order hold lags the continuous admittance by half a period on
-        average; commanding the stages this half period ahead cancels that
-        delay (decision D22), which otherwise shows up as a damping error of
-        a few N s/m in the rendered admittance at the perturbation's frequencies.
+        average, and a drive may apply a setpoint a period after it was sent;
+        commanding the stages that far ahead cancels both delays (decisions
+        D22, D36), which otherwise show up as a damping error in the rendered
+        admittance at the perturbation's frequencies (a few N s/m for the half
+        period at 4 kHz, 15 N s/m for a one-period drive delay at 1 kHz).
         """
         if self._half is None:
-            self._half = self.discretise(0.5 * self.period)
+            self._half = self.discretise(self.lead_s)
         A_h, B_h = self._half
         return A_h @ self.state + B_h @ force
 

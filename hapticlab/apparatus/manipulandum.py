@@ -114,7 +114,11 @@ class Manipulandum:
         self.recorder = recorder
         M_adm, D_adm, M_handle = section.matrices()
         self.M_adm, self.D_adm, self.M_handle = M_adm, D_adm, M_handle
-        self.admittance = AdmittanceModel(M_adm, D_adm, self.period)
+        # the drives' setpoint delay is commanded ahead with the hold's half period (D36)
+        self.setpoint_delay_s = max(float(stage.setpoint_delay_s) for stage in self.stages)
+        self.admittance = AdmittanceModel(
+            M_adm, D_adm, self.period, 0.5 * self.period + self.setpoint_delay_s
+        )
         self.supervisor = SafetySupervisor(safety, section.workspace)
         self.mode = Mode.DISABLED
         self.trip: SafetyTrip | None = None
@@ -532,9 +536,8 @@ class Manipulandum:
         indexed by time: the drive's extrapolation already followed them.
         """
         if self.mode is Mode.ADMITTANCE:
-            self.admittance.reset(
-                self.x_cmd + self.v_cmd * (stall - 0.5 * self.period), self.v_cmd.copy()
-            )
+            lead = self.admittance.lead_s
+            self.admittance.reset(self.x_cmd + self.v_cmd * (stall - lead), self.v_cmd.copy())
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:

@@ -29,7 +29,12 @@ class LifecycleBackend(Protocol):
 
 @runtime_checkable
 class StageBackend(LifecycleBackend, Protocol):
-    """One linear servo axis."""
+    """One linear servo axis.
+
+    A backend may also define ``setpoint_delay_s`` (float, s): the time from
+    :meth:`write_setpoint` until the drive acts on the setpoint (a CiA 402
+    drive with synchronous RPDOs: one SYNC period). Missing means 0.
+    """
 
     def enable(self) -> None:
         """Power stage on; the drive holds its current position."""

@@ -51,6 +51,16 @@ class ServoStage(Device):
         self.travel = (float(travel[0]), float(travel[1]))
         self.enabled = False
 
+    @property
+    def setpoint_delay_s(self) -> float:
+        """Time from :meth:`command_position` until the drive starts acting on it, s.
+
+        The backend's ``setpoint_delay_s`` (0 when it has none): a CiA 402
+        drive applies a synchronous RPDO at the next SYNC, one control period
+        after it was sent. The admittance commands that much further ahead (D36).
+        """
+        return float(getattr(self.backend, "setpoint_delay_s", 0.0))
+
     def enable(self) -> None:
         """Power stage on; the stage holds where it is."""
         self._require("enable", _ACTIVE)

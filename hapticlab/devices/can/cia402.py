@@ -216,6 +216,9 @@ class Cia402StageBackend:
         self._offset_mapped = any(co.VELOCITY_OFFSET in p.indices for p in self._rx)
         self._controlword_mapped = any(co.CONTROLWORD in p.indices for p in self._rx)
         self.bus = master_bus(context, options.bus)
+        self.setpoint_delay_s = 1.0 / float(context.rate_hz)
+        """A synchronous RPDO (transmission type 1) is applied at the next SYNC: one
+        control period after :meth:`write_setpoint` (the admittance leads by it, D36)."""
         self._claim_node_id()
         self._declare_traffic()
         self.node = None

@@ -92,8 +92,9 @@ class Jr3ForceSensorBackend:
             Wall time to wait for each acknowledge, s.
         sync_wait_s : float
             Wall time :meth:`read` waits (sync mode) for the pair answering
-            this cycle's SYNC, s; on a real-time clock keep it to a fraction of
-            the control period.
+            this cycle's SYNC, s. On a real-time clock the wait is at most half
+            the control period (``min(sync_wait_s, 0.5 / rate_hz)``), as for the
+            CiA 402 stages: a missing pair must not stall the loop.
         mounting_angle_deg : float
             Rotation of the sensor frame about z relative to the apparatus
             frame, degrees: the reported wrench is ``R_z(angle) w_sensor``.
@@ -135,6 +136,9 @@ class Jr3ForceSensorBackend:
         self.clock = context.clock
         self.node_id = int(options.node_id)
         self.bus = master_bus(context, options.bus)
+        self._wait_s = float(options.sync_wait_s)
+        if not getattr(self.clock, "simulated", False):
+            self._wait_s = min(self._wait_s, 0.5 / float(context.rate_hz))
         if options.mode == "sync":
             self.bus.use_sync(self.device)
             rate = float(context.rate_hz)
@@ -376,7 +380,7 @@ class Jr3ForceSensorBackend:
             with self._cond:
                 return self._take()
         n = self.bus.cycle_sync(self.device)
-        deadline = time.monotonic() + self.options.sync_wait_s
+        deadline = time.monotonic() + self._wait_s
         with self._cond:
             while self._pair_tag < n and self._fault is None:
                 remaining = deadline - time.monotonic()
