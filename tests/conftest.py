@@ -1,4 +1,6 @@
-"""Shared fixtures: simulated sessions are made once per test run."""
+"""Shared fixtures: simulated sessions are made once per test run; a small protocol."""
+
+from pathlib import Path
 
 import pytest
 
@@ -11,4 +13,33 @@ def twin_session_path(tmp_path_factory):
     with twins), seed 0."""
     path = tmp_path_factory.mktemp("sessions") / "twins_seed0.h5"
     simulate_session(path, SimulationConfig(seed=0))
+    return path
+
+
+SMALL_PROTOCOL = """\
+protocol: small
+seed: 11
+tasks: [static, dynamic]
+static:
+  postures: [[0.0, 0.45]]
+  angles_deg: [15, 105]
+dynamic:
+  blocks: 2
+  trials_per_block: 3
+  perturbed_per_block: 1
+  angles_deg: [15, 105]
+"""
+"""A protocol of 8 trials (2 static, 2 blocks of 3 reaches, 2 of them perturbed)."""
+
+
+@pytest.fixture
+def small_protocol_text() -> str:
+    return SMALL_PROTOCOL
+
+
+@pytest.fixture
+def small(tmp_path) -> Path:
+    """The small protocol as a file."""
+    path = tmp_path / "small.yaml"
+    path.write_text(SMALL_PROTOCOL)
     return path

@@ -136,28 +136,12 @@ def test_sdo_timeout_names_the_operation():
         rig.shutdown()
 
 
-SMALL = """\
-protocol: small
-seed: 11
-tasks: [static, dynamic]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105]
-dynamic:
-  blocks: 2
-  trials_per_block: 3
-  perturbed_per_block: 1
-  angles_deg: [15, 105]
-"""
-
-
-def test_a_session_runs_unattended_over_the_emulated_buses_and_analyses(tmp_path):
+def test_a_session_runs_unattended_over_the_emulated_buses_and_analyses(tmp_path, small):
     """``hapticlab run ... --rig devices/emulated.yaml --yes`` then ``hapticlab analyze``
     (a short protocol; the full experiment's figures are in docs/emulators.md)."""
     rig = tmp_path / "emulated.yaml"
     rig.write_text(emulated_text())
-    protocol = tmp_path / "small.yaml"
-    protocol.write_text(SMALL)
+    protocol = small
     cli = [sys.executable, "-m", "hapticlab.cli"]
     run = subprocess.run(
         [*cli, "run", str(protocol), "--rig", str(rig), "--participant", "EM", "--yes"]

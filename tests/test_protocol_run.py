@@ -10,7 +10,6 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import pytest
 
 from hapticlab.cli import main
 from hapticlab.protocols.operator import AutoOperator
@@ -21,45 +20,28 @@ from hapticlab.session import read_session
 ROOT = Path(__file__).resolve().parents[1]
 SIMULATED = ROOT / "devices" / "simulated.yaml"
 
-SMALL = """\
-protocol: small
-seed: 11
-tasks: [static, dynamic]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105]
-dynamic:
-  blocks: 2
-  trials_per_block: 3
-  perturbed_per_block: 1
-  angles_deg: [15, 105]
-"""
-
-
-@pytest.fixture
-def small(tmp_path) -> Path:
-    path = tmp_path / "small.yaml"
-    path.write_text(SMALL)
-    return path
-
 
 def completed_design_indices(path: Path) -> list[int]:
     session = read_session(path, with_truth=False)
     return sorted(t.design_index for task in ("static", "dynamic") for t in session.trials(task))
 
 
-def test_a_bad_protocol_fails_before_any_motion(tmp_path, capsys):
+def test_a_bad_protocol_fails_before_any_motion(tmp_path, capsys, small_protocol_text):
     bad = tmp_path / "bad.yaml"
-    bad.write_text(SMALL.replace("blocks: 2", "blocks: two"))
+    bad.write_text(small_protocol_text.replace("blocks: 2", "blocks: two"))
     assert main(["run", str(bad), "--participant", "P", "--out", str(tmp_path), "--yes"]) == 2
     err = capsys.readouterr().err
     assert "bad.yaml:8: dynamic.blocks" in err
     assert not list(tmp_path.glob("*.h5"))  # nothing recorded, nothing moved
 
 
-def test_a_protocol_beyond_the_rig_limits_fails_before_any_motion(tmp_path, capsys):
+def test_a_protocol_beyond_the_rig_limits_fails_before_any_motion(
+    tmp_path, capsys, small_protocol_text
+):
     far = tmp_path / "far.yaml"
-    far.write_text(SMALL.replace("postures: [[0.0, 0.45]]", "postures: [[0.0, 0.70]]"))
+    far.write_text(
+        small_protocol_text.replace("postures: [[0.0, 0.45]]", "postures: [[0.0, 0.70]]")
+    )
     assert main(["run", str(far), "--participant", "P", "--out", str(tmp_path), "--yes"]) == 2
     err = capsys.readouterr().err
     assert "far.yaml:5: static.postures.0" in err and "workspace" in err
