@@ -332,6 +332,7 @@ class Cia402DriveEmulator:
         self._mode = 0
         self._target = 0
         self._velocity_offset = 0
+        self._written: tuple[int, int, int] | None = None  # the target the stage has
         self._actual = 0
         self._velocity = 0
         self._following = 0
@@ -490,6 +491,9 @@ class Cia402DriveEmulator:
                 self._pending.update(values)  # acted on at the next SYNC
             else:
                 self._apply(values)
+                if co.TARGET_POSITION in values or co.VELOCITY_OFFSET in values:
+                    with self.world.lock:  # event-driven: acted on at once
+                        self._write_target()
 
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
@@ -536,11 +540,8 @@ class Cia402DriveEmulator:
     def _cycle(self) -> None:
         """One SYNC: apply the CSP target, sample the stage, check for faults."""
         sim = self.simulated
-        csp = self._state == "OPERATION ENABLED" and self._mode == co.MODE_CSP
+        csp = self._write_target()
         scaling = self.scaling
-        if csp:
-            position = scaling.to_metres(self._target - self._home_counts)
-            sim.write_setpoint(position, scaling.to_m_s(self._velocity_offset))
         feedback = sim.read()
         self._actual = scaling.to_counts(feedback.position) + self._home_counts
         self._velocity = scaling.to_velocity_units(feedback.velocity)
@@ -554,6 +555,25 @@ class Cia402DriveEmulator:
             text = f"following error {self._following} counts beyond the window {window}"
             self.world.inject_stage_fault(self.axis, text)
             self._enter_fault(EMCY_FOLLOWING_ERROR, text)
+
+    def _write_target(self) -> bool:
+        """In CSP, give a new target to the stage; True when in CSP (holds ``world.lock``).
+
+        A target already given is not given again: between setpoints the stage
+        extrapolates the last one at its velocity, as a CSP drive does (giving
+        it again a period later would stop the reference at it).
+        """
+        csp = self._state == "OPERATION ENABLED" and self._mode == co.MODE_CSP
+        if not csp:
+            self._written = None
+            return False
+        target = (self._target, self._velocity_offset, self._home_counts)
+        if target != self._written:
+            self._written = target
+            scaling = self.scaling
+            position = scaling.to_metres(self._target - self._home_counts)
+            self.simulated.write_setpoint(position, scaling.to_m_s(self._velocity_offset))
+        return True
 
     def _statusword(self) -> int:
         state = self._state
