@@ -231,3 +231,23 @@ def test_admittance_holds_during_a_perturbation(tmp_path):
     u_pert = savgol_filter(d["u_pert"], w, 5, axis=0)
     error = (u_pert + f - xdd @ b.m.M_adm.T - xd @ b.m.D_adm.T)[k0 : k0 + 460]  # 115 ms
     assert np.sqrt((error**2).mean(axis=0)).max() < 0.4  # N (0.11-0.17 N measured)
+
+
+def test_lead_ramp_is_the_first_order_hold_of_the_admittance():
+    """AdmittanceModel.lead_ramp (D38): the state a lead ahead with a ramp force, as an
+    ODE solver integrates it; with no rate it is the held-force lead."""
+    from scipy.integrate import solve_ivp
+
+    from hapticlab.apparatus.admittance import AdmittanceModel
+
+    M, D = np.diag([5.0, 4.0]), np.diag([20.0, 15.0])
+    model = AdmittanceModel(M, D, 1e-3, 1.5e-3)
+    model.state[:] = [0.01, -0.02, 0.1, 0.05]
+    f0, rate = np.array([2.0, -1.0]), np.array([300.0, 100.0])
+
+    def rhs(t, y):
+        return np.concatenate([y[2:], np.linalg.solve(M, f0 + rate * t - D @ y[2:])])
+
+    exact = solve_ivp(rhs, (0.0, 1.5e-3), model.state.copy(), rtol=1e-12, atol=1e-15).y[:, -1]
+    np.testing.assert_allclose(model.lead_ramp(f0, rate), exact, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.lead_ramp(f0, np.zeros(2)), model.lead(f0), atol=1e-15)

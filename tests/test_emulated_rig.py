@@ -214,3 +214,70 @@ def test_eq_25_holds_over_the_buses_during_a_perturbation(held):
     u_pert = savgol_filter(d["u_pert"], w, 5, axis=0)
     error = (u_pert + f - xdd @ m.M_adm.T - xd @ m.D_adm.T)[k0 : k0 + int(0.115 * fs)]
     assert np.sqrt((error**2).mean(axis=0)).max() < 0.4
+
+
+def _quiet(text: str) -> str:
+    """No neural or sensor noise, 10 nm position quantisation: the rigs' own dynamics."""
+    text = text.replace(
+        "  participant: linear", "  participant: linear\n  participant_noise: false", 1
+    )
+    return text
+
+
+def _perturbed_reach(text: str):
+    from hapticlab.apparatus.exercise import ReachingExercise
+    from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
+    from hapticlab.control.recorder import MemorySink, SampleRecorder
+
+    with Rig.from_text(text, "rig.yaml") as rig:
+        rig.bring_up()
+        sink = MemorySink()
+        recorder = SampleRecorder(sink, RECORD_CHANNELS)
+        m = manipulandum_from_rig(rig, recorder)
+        m.tare()
+        m.enable()
+        shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback)
+        exercise = ReachingExercise(
+            m,
+            start=shoulder + [0.0, 0.30],
+            goal=shoulder + [0.0, 0.55],
+            trigger_x2=shoulder[1] + 0.40,
+            participant=rig.context.shared["simulated_world"].participant,
+            duration_s=9.0,
+        )
+        ControlLoop(rig.clock, rig.spec.rate_hz).run(exercise)
+        recorder.close({})
+        (onset,) = exercise.log.onsets
+        return sink.data(), onset
+
+
+def test_a_perturbed_reach_over_the_buses_follows_the_simulated_rig():
+    """The emulated rig against the simulated rig at the same 1 kHz, noise-free: the
+    handle's response to a perturbation agrees within 15 um (measured 8 um of 3 mm; 43 um
+    while the lead held the perturbation force over the drives' delay, D38)."""
+    simulated = (ROOT / "devices" / "simulated.yaml").read_text()
+    simulated = simulated.replace("rate_hz: 4000 ", "rate_hz: 1000 ", 1)
+    simulated = simulated.replace("noise_force: 0.05", "noise_force: 0.0, noise_moment: 0.0")
+    for axis in (0, 1):
+        simulated = simulated.replace(
+            f"{{axis: {axis}, encoder_resolution: 1.0e-6}}",
+            f"{{axis: {axis}, encoder_resolution: 1.0e-8}}",
+        )
+    emulated = emulated_text()
+    emulated = emulated.replace(
+        "    options: {}\n  qtm:",
+        "    options: {sensor: {noise_force: 0.0, noise_moment: 0.0}}\n  qtm:",
+    )
+    for node, axis in ((1, 0), (2, 1)):
+        emulated = emulated.replace(
+            f"{{node_id: {node}, axis: {axis}}}",
+            f"{{node_id: {node}, axis: {axis}, counts_per_metre: 1.0e8}}",
+        )
+    emulated = emulated.replace("counts_per_metre: 1.0e6", "counts_per_metre: 1.0e8")
+    a, onset_a = _perturbed_reach(_quiet(simulated))
+    b, onset_b = _perturbed_reach(_quiet(emulated))
+    assert onset_a == onset_b
+    window = slice(onset_a, onset_a + 60)
+    response = np.abs(a["x"][window] - a["x"][onset_a]).max()
+    assert response > 2e-3  # the perturbation moved the handle by millimetres
+    assert np.abs(a["x"][window] - b["x"][window]).max() < 15e-6

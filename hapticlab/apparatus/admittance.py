@@ -78,6 +78,29 @@ class AdmittanceModel:
         E = expm(aug)
         return E[:4, :4], E[:4, 4:]
 
+    def lead_ramp(self, force: np.ndarray, force_rate: np.ndarray) -> np.ndarray:
+        """The state :attr:`lead_s` ahead with the force ``force + force_rate * s``.
+
+        A first-order hold over the lead: ``x(L) = e^{AL} x + G0 f + G1 df/dt``
+        with ``G0 = int_0^L e^{As} B ds`` and ``G1 = int_0^L e^{A(L-s)} B s ds``
+        (one matrix exponential of the system augmented by the force and its
+        rate). The manipulandum passes the perturbation's rate, which its
+        profile knows in advance, over a lead that includes the drives' delay
+        (D38); with ``force_rate = 0`` this is :meth:`lead`.
+        """
+        if self._ramp is None:
+            L = self.lead_s
+            aug = np.zeros((8, 8))
+            aug[:4, :4] = self._A * L
+            aug[:4, 4:6] = self._B * L
+            aug[4:6, 6:8] = np.eye(2) * L
+            E = expm(aug)
+            self._ramp = (E[:4, :4], E[:4, 4:6], E[:4, 6:8])
+        A_L, G0, G1 = self._ramp
+        return A_L @ self.state + G0 @ force + G1 @ force_rate
+
+    _ramp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
     def lead(self, force: np.ndarray) -> np.ndarray:
         """The state :attr:`lead_s` ahead of :attr:`state` with ``force`` still held.
 

@@ -152,6 +152,7 @@ class Manipulandum:
         self._t_prev: float | None = None
         self._dt = self.period
         self._stall = 0.0
+        self._no_rate = np.zeros(2)
 
     # ------------------------------------------------------------------ commands
     @property
@@ -475,7 +476,11 @@ class Manipulandum:
         if mode is Mode.ADMITTANCE:
             force = self.f + self.u_pert
             self.admittance.step(force, self._dt)
-            s = self.admittance.lead(force)
+            if self.setpoint_delay_s > 0.0:
+                # over the drives' delay the perturbation's own course is known (D38)
+                s = self.admittance.lead_ramp(force, self._perturbation_rate())
+            else:
+                s = self.admittance.lead(force)
             self.x_cmd[:] = s[:2]
             self.v_cmd[:] = s[2:]
             x1, x2 = float(s[0]), float(s[1])
@@ -521,6 +526,15 @@ class Manipulandum:
                     self._trip_now(
                         SafetyTrip("device_fault", f"stage x{axis + 1}: {exc}", t, self.cycle)
                     )
+
+    def _perturbation_rate(self) -> np.ndarray:
+        """Rate of the perturbation force over the next period, N/s (its profile is
+        known; zero when none is running)."""
+        pert = self._pert
+        i = self._pert_i  # the index of the next sample
+        if pert is None or i <= 0 or i >= pert.shape[0]:
+            return self._no_rate
+        return (pert[i] - self.u_pert) * self.rate_hz
 
     def _restart_after_stall(self, stall: float) -> None:
         """Bumpless restart of the admittance after a cycle ``stall`` s late (D35).
