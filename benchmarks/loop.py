@@ -25,7 +25,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 from hapticlab.apparatus.exercise import ReachingExercise
@@ -59,16 +58,7 @@ def run(
             recorder = SampleRecorder(MemorySink(), RECORD_CHANNELS)
             m = manipulandum_from_rig(rig, recorder)
             m.enable()
-            world = rig.context.shared["simulated_world"]
-            shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback)
-            exercise = ReachingExercise(
-                m,
-                start=shoulder + [0.0, 0.30],
-                goal=shoulder + [0.0, 0.55],
-                trigger_x2=shoulder[1] + 0.40,
-                participant=world.participant,
-                duration_s=duration,
-            )
+            exercise = ReachingExercise.on_rig(m, rig, duration)
             loop = ControlLoop(rig.clock, rate, realtime=realtime)
             wall = time.perf_counter()
             timing = loop.run(exercise)

@@ -236,15 +236,7 @@ def _perturbed_reach(text: str):
         m = manipulandum_from_rig(rig, recorder)
         m.tare()
         m.enable()
-        shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback)
-        exercise = ReachingExercise(
-            m,
-            start=shoulder + [0.0, 0.30],
-            goal=shoulder + [0.0, 0.55],
-            trigger_x2=shoulder[1] + 0.40,
-            participant=rig.context.shared["simulated_world"].participant,
-            duration_s=9.0,
-        )
+        exercise = ReachingExercise.on_rig(m, rig, duration_s=9.0)
         ControlLoop(rig.clock, rig.spec.rate_hz).run(exercise)
         recorder.close({})
         (onset,) = exercise.log.onsets

@@ -66,15 +66,7 @@ def reach_with(stalls: dict[int, float], restart: bool = True, monkeypatch=None)
         recorder = SampleRecorder(sink, RECORD_CHANNELS)
         m = manipulandum_from_rig(rig, recorder)
         m.enable()
-        shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback)
-        exercise = ReachingExercise(
-            m,
-            start=shoulder + [0.0, 0.30],
-            goal=shoulder + [0.0, 0.55],
-            trigger_x2=shoulder[1] + 0.40,
-            participant=rig.context.shared["simulated_world"].participant,
-            duration_s=2.5,
-        )
+        exercise = ReachingExercise.on_rig(m, rig, duration_s=2.5)
         timing = ControlLoop(clock, 1000.0).run(exercise)
         recorder.close(timing.as_attrs())
         data = sink.data()

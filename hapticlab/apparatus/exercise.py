@@ -87,6 +87,22 @@ class ReachingExercise:
         self._reaches = 0
         self._t_end: float | None = None
 
+    @classmethod
+    def on_rig(cls, manipulandum: Manipulandum, rig, duration_s: float) -> ReachingExercise:
+        """The standard exercise of a rig: from 0.30 m to 0.55 m in front of the rig's
+        shoulder (``apparatus.shoulder_fallback``), trigger at 0.40 m, with the rig's
+        simulated participant (None when the rig has no simulated world)."""
+        shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback, dtype=float)
+        world = rig.context.shared.get("simulated_world")
+        return cls(
+            manipulandum,
+            start=shoulder + [0.0, 0.30],
+            goal=shoulder + [0.0, 0.55],
+            trigger_x2=shoulder[1] + 0.40,
+            participant=None if world is None else world.participant,
+            duration_s=duration_s,
+        )
+
     def __call__(self, k: int, t: float) -> bool:
         m = self.m
         if self._t_end is None:
