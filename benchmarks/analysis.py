@@ -28,6 +28,18 @@ from hapticlab.session import read_session  # noqa: E402
 from hapticlab.sim.session import SimulationConfig, simulate_session  # noqa: E402
 
 
+def benchmark_session(path: Path | None) -> Path:
+    """``path``, or the paper-sized experiment session simulated once into the temp folder."""
+    if path is not None:
+        return path
+    path = Path(tempfile.gettempdir()) / "hapticlab-bench-experiment-seed0.h5"
+    if not path.exists():
+        t = time.perf_counter()
+        simulate_session(path, SimulationConfig(seed=0, design="experiment"))
+        print(f"simulated {path} in {time.perf_counter() - t:.1f} s")
+    return path
+
+
 def run(path: Path, method: str) -> dict[str, float]:
     t0 = time.perf_counter()
     session = read_session(path, with_truth=False)
@@ -43,13 +55,7 @@ def main() -> None:
     parser.add_argument("--session", type=Path, help="existing session file to analyse")
     parser.add_argument("--method", default="fji")
     args = parser.parse_args()
-    path = args.session
-    if path is None:
-        path = Path(tempfile.gettempdir()) / "hapticlab-bench-experiment-seed0.h5"
-        if not path.exists():
-            t = time.perf_counter()
-            simulate_session(path, SimulationConfig(seed=0, design="experiment"))
-            print(f"simulated {path} in {time.perf_counter() - t:.1f} s")
+    path = benchmark_session(args.session)
     session = read_session(path, with_truth=False)
     n_static = len(session.static)
     n_dyn = len(session.dynamic)

@@ -17,10 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
+from hapticlab.analysis.bootstrap import (
+    DEFAULT_LEVEL,
+    DEFAULT_N_BOOT,
+    DEFAULT_SEED,
+    bootstrap_result,
+)
+from hapticlab.analysis.conditioning import FORCE_SOURCES
 from hapticlab.analysis.isolation import METHODS
 from hapticlab.analysis.metrics import mean_sd
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
-from hapticlab.analysis.summary import json_safe, result_summary
+from hapticlab.analysis.summary import bootstrap_note, json_safe, result_summary
 from hapticlab.session import SessionFormatError, read_session
 
 EXIT_BAD_INPUT = 2
@@ -43,6 +50,19 @@ def _flat(summary: dict, key: str) -> np.ndarray:
     return np.concatenate([np.asarray(src["pi"]), np.ravel(src["D_q"]), np.ravel(src["K_q"])])
 
 
+def _flat_ci(summary: dict) -> np.ndarray | None:
+    """The bootstrap intervals of the 11 parameters as (11, 2) [lower, upper]; None without."""
+    if "pi_ci" not in summary:
+        return None
+    return np.concatenate(
+        [
+            np.asarray(summary["pi_ci"], dtype=float),
+            np.asarray(summary["D_ci"], dtype=float).reshape(4, 2),
+            np.asarray(summary["K_ci"], dtype=float).reshape(4, 2),
+        ]
+    )
+
+
 def _fmt(value: float, digits: int = 4) -> str:
     if value is None or not math.isfinite(value):
         return "-"
@@ -50,7 +70,7 @@ def _fmt(value: float, digits: int = 4) -> str:
 
 
 def format_single(summary: dict) -> str:
-    """Text table of one analysis: estimate, spread, truth and NAE when known."""
+    """Text table of one analysis: estimate, spread, bootstrap interval, truth, NAE if known."""
     lines = [
         f"session      {summary['session']}",
         f"participant  {summary['participant']}",
@@ -67,7 +87,10 @@ def format_single(summary: dict) -> str:
         lines.append(f"cut-offs     f_c,HP = [{cut[0]:.2f}, {cut[1]:.2f}] Hz")
     has_truth = "truth" in summary
     est, sd = _flat(summary, "est"), _flat(summary, "sd")
+    ci = _flat_ci(summary)
     header = f"{'':6}{'estimate':>11}{'SD':>10}"
+    if ci is not None:
+        header += f"  {summary['bootstrap']['level'] * 100:g} % interval".ljust(24)
     if has_truth:
         truth = _flat(summary, "truth")
         nae = np.concatenate(
@@ -77,10 +100,15 @@ def format_single(summary: dict) -> str:
     lines += ["", header + "   unit"]
     for i, name in enumerate(PARAMETERS):
         row = f"{name:6}{_fmt(est[i]):>11}{_fmt(sd[i], 2):>10}"
+        if ci is not None:
+            row += f"  [{_fmt(ci[i, 0])}, {_fmt(ci[i, 1])}]".ljust(24)
         if has_truth:
             row += f"{_fmt(truth[i]):>11}{nae[i]:>8.2f}"
         lines.append(row + f"   {UNITS[name.rstrip('0123456789')]}")
     lines.append("(SD: standard error for pi; SD over sliding windows for D and K)")
+    note = bootstrap_note(summary)
+    if note is not None:
+        lines.append(f"({note})")
     if "nrmse" in summary:
         n = summary["nrmse"]
         lines += [
@@ -131,26 +159,44 @@ def _config(args: argparse.Namespace) -> AnalysisConfig:
         solver=args.solver,
         cutoff_hz=cutoff,
         keep_s=keep,
+        external_force=args.external_force,
     )
 
 
-def _analyze_file(path: str, config: AnalysisConfig, report: Path | None) -> dict:
+def _analyze_file(
+    path: str,
+    config: AnalysisConfig,
+    report: Path | None,
+    n_boot: int = DEFAULT_N_BOOT,
+    ci_level: float = DEFAULT_LEVEL,
+    boot_seed: int = DEFAULT_SEED,
+) -> dict:
     try:
         session = read_session(path, with_truth=False)
         result = analyze_session(session, config)
+        boot = bootstrap_result(result, n_boot, ci_level, boot_seed)
     except SessionFormatError as exc:
         raise InputError(str(exc)) from exc
     except ValueError as exc:
         raise InputError(f"{path}: {exc}") from exc
-    summary = result_summary(result)
+    summary = result_summary(result, n_boot=n_boot, bootstrap=boot)
     if report is not None:
         from hapticlab.analysis.report import write_report
 
-        write_report(result, report)
+        # intervals computed once; n_boot only records a bootstrap skipped for too few trials
+        write_report(result, report, n_boot=n_boot, bootstrap=boot)
     return summary
 
 
+def _check_bootstrap(args: argparse.Namespace) -> None:
+    if args.bootstrap < 0 or args.bootstrap == 1:
+        raise InputError(f"--bootstrap must be 0 (off) or at least 2, got {args.bootstrap}")
+    if not 0.0 < args.ci_level < 1.0:
+        raise InputError(f"--ci-level must be between 0 and 1, got {args.ci_level}")
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
+    _check_bootstrap(args)
     config = _config(args)
     summaries = []
     for i, path in enumerate(args.sessions):
@@ -159,7 +205,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             report = Path(args.report)
             if len(args.sessions) > 1:
                 report = report / f"{i:02d}_{Path(path).stem}"
-        summaries.append(_analyze_file(path, config, report))
+        summaries.append(
+            _analyze_file(path, config, report, args.bootstrap, args.ci_level, args.bootstrap_seed)
+        )
     if len(summaries) == 1:
         print(format_single(summaries[0]))
         payload: dict = summaries[0]
@@ -360,7 +408,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--method",
         choices=METHODS,
         default="fji",
-        help="isolation of the unperturbed movement (default fji; twin: simulation only)",
+        help="isolation of the unperturbed movement (default fji; rfji: FJI on the jerk "
+        "minus the mean unperturbed jerk, docs/residual-jerk-isolation.md; twin: simulation "
+        "only)",
+    )
+    p.add_argument(
+        "--external-force",
+        choices=FORCE_SOURCES,
+        default="sensor",
+        help="measured external force of admittance-mode trials: the force sensor (default) "
+        "or eq 25-26 on the measured kinematics (the paper's; exact only for an exactly "
+        "rendered admittance; docs/decisions.md D39)",
     )
     p.add_argument("--json", metavar="OUT.json", help="write the results as JSON")
     p.add_argument("--report", metavar="DIR", help="write figures and a markdown summary")
@@ -397,6 +455,28 @@ def build_parser() -> argparse.ArgumentParser:
         nargs=2,
         metavar=("F1", "F2"),
         help="fixed FJI high-pass cut-offs in Hz instead of the ESD rule",
+    )
+    p.add_argument(
+        "--bootstrap",
+        type=int,
+        default=DEFAULT_N_BOOT,
+        metavar="N",
+        help="replicates of the bootstrap over trials for the confidence intervals "
+        f"(default {DEFAULT_N_BOOT}; 0 = off)",
+    )
+    p.add_argument(
+        "--ci-level",
+        type=float,
+        default=DEFAULT_LEVEL,
+        metavar="P",
+        help=f"level of the percentile intervals (default {DEFAULT_LEVEL})",
+    )
+    p.add_argument(
+        "--bootstrap-seed",
+        type=int,
+        default=DEFAULT_SEED,
+        metavar="S",
+        help="seed of the bootstrap replicates (default 0: reproducible)",
     )
     p.set_defaults(func=cmd_analyze)
 

@@ -6,6 +6,21 @@ import pytest
 
 from hapticlab.sim.session import SimulationConfig, simulate_session
 
+LONGEST_FIRST = (
+    "test_end_to_end.py",
+    "test_emulated_rig.py",
+    "test_cli.py",
+    "test_validation.py",
+    "test_protocol_run.py",
+)
+"""Test files that take minutes: collected first, so that with two pytest-xdist workers
+(--dist loadfile) one of them does not end the run alone."""
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))
+
 
 @pytest.fixture(scope="session")
 def twin_session_path(tmp_path_factory):

@@ -4,13 +4,14 @@
 (100 static trials, then 3 dynamic blocks of 60 reaches, 60 of them perturbed)
 with the simulated linear arm as participant, then ``hapticlab analyze`` on the
 file it wrote. The estimates must recover the participant's true pi, D and K.
-Measured on this device path (seed 1, FJI): pi 0.1 / 0.5 / 0.0 %, D 6.6 / 5.2 /
-6.4 / 7.5 %, K11 9 %, K12 11 %, K22 40 %. Tolerances: pi 2 % (the validation
-study's), D 8 % (the study's is 6 %: the sampled admittance renders eq 25-26
-with a damping-like error of -0.3 N s/m that the analysis, which takes u_ext
-from eq 25-26, reads as arm damping; docs/decisions.md D30, D34), K11 and K12
-25 %, K22 50 %. This is the slowest test (about 7 minutes: 23 min of
-experiment at 4 kHz).
+Measured on this device path (seed 1, FJI, u_ext from the force sensor, D39):
+pi 0.1 / 0.5 / 0.0 %, D 2.9 / 1.7 / 2.9 / 4.1 %, K11 15 %, K12 16 %, K22 45 %.
+Tolerances: pi 2 % and D 6 %, the validation study's; K11 and K12 25 %, K22 50 %
+(FJI's stiffness bias, as in the direct simulation: K 15 / 4 / 32 %). With
+u_ext from eq 25-26 instead (``external_force="admittance"``) D is 6.6 / 5.2 /
+6.4 / 7.5 %: the sampled admittance renders eq 25-26 with a damping-like error
+of -0.3 N s/m that eq 25-26 cannot see (docs/decisions.md D30, D34, D39). This
+is the slowest test (about 7 minutes: 23 min of experiment at 4 kHz).
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def test_the_recorded_experiment_analyses_to_the_truth(recorded, tmp_path):
         "K": np.abs(np.asarray(summary["K_q"]) / K_Q_SIM - 1) * 100,
     }
     assert nae["pi"].max() < 2.0, nae
-    assert nae["D"].max() < 8.0, nae
+    assert nae["D"].max() < 6.0, nae
     K = nae["K"]
     assert K[0, 0] < 25.0 and K[0, 1] < 25.0 and K[1, 1] < 50.0, nae
     assert summary["n_windows"] == 41  # 60 perturbed reaches, windows of 20

@@ -106,3 +106,19 @@ def test_session_without_unperturbed_trials_needs_fixed_cutoffs(session):
     res = analyze_session(s, AnalysisConfig(cutoff_hz=np.array([2.0, 2.0])))
     assert res.dynamic.isolation.spectra is None
     np.testing.assert_allclose(res.cutoff_hz, [2.0, 2.0])
+
+
+def test_the_measured_force_comes_from_the_sensor_or_from_eq_25(session):
+    """D39: by default u_ext of the perturbed windows is the sensor's force; eq 25-26 on
+    request. The simulated admittance is ideal, so both agree to the sensor noise there."""
+    sensor = analyze_session(session)
+    eq25 = analyze_session(session, AnalysisConfig(external_force="admittance"))
+    assert sensor.config.external_force == "sensor"
+    assert result_summary(sensor)["external_force"] == "sensor"
+    w_s, w_a = sensor.dynamic.conditioned.window, eq25.dynamic.conditioned.window
+    np.testing.assert_array_equal(w_s.x, w_a.x)
+    diff = np.abs(w_s.u_ext - w_a.u_ext).max()
+    assert 0.0 < diff < 0.5  # N: sensor noise and filtering, not a different force
+    np.testing.assert_allclose(sensor.D_q, eq25.D_q, rtol=0.02)
+    with pytest.raises(ValueError, match="unknown force source 'torque'"):
+        analyze_session(session, AnalysisConfig(external_force="torque"))

@@ -71,7 +71,22 @@ def test_short_study_writes_tables_figures_and_report(study):
     assert 0.2 < fji["x"][0] < 10.0  # FJI isolates the variational position within a few %
     assert tables["table1"]["erd"]["original"]["x"][0] > 100.0  # ERD fails for reaching
     assert tables["runs"] == {"original": 2}
-    assert set(tables["table2b"]) == {"fji", "gom"}
+    assert set(tables["table2b"]) == {"fji", "rfji", "gom"}
+    # issue 7: rFJI is compared with min(FJI, GOM) row by row, and the verdict is stated
+    assert "rFJI against min(FJI, GOM), row by row" in report
+    assert "Target met in" in report and "of 1 rows" in report
+    row = tables["comparison"]["original"]
+    assert set(row) == {"x", "u_ext", "met"}
+    assert row["x"]["best"] == "fji"  # FJI beats GOM on Δx by an order of magnitude
+    assert row["met"] == all(
+        row[s]["new"] <= min(row[s]["fji"], row[s]["gom"]) for s in "x u_ext".split()
+    )
+    assert "table2_K" in tables["comparison"]
+    # null trials: FJI and rFJI are unbiased there, GOM by construction
+    for m in ("fji", "rfji", "gom"):
+        null = tables["null"][m]["original"]
+        assert 5e-6 < null["x"]["rms"][0] < 2e-3
+        assert max(null["x"]["bias_z"]) < 4.0
 
 
 def test_finished_runs_are_not_recomputed(study, capsys):
@@ -99,3 +114,42 @@ def test_row_verdicts_name_the_signals_that_differ():
     worse = dict(same, x=(5.0, 1.0))
     text = _row_verdict("fji", "original", worse, ref)
     assert "differs on Δx (5× the paper's)" in text and "higher" in text and "Why" in text
+
+
+def test_method_comparison_says_plainly_where_the_target_is_missed():
+    from hapticlab.validation.report import method_comparison
+    from hapticlab.validation.tables import StudySummary
+
+    def runs(values):
+        return {"x": values, "xd": values, "xdd": values, "u_ext": values}
+
+    per_run = {
+        "fji": {"original": runs([2.0, 2.2, 2.4]), "tmov1": runs([5.0, 5.0, 5.0])},
+        "gom": {"original": runs([30.0, 31.0, 32.0]), "tmov1": runs([6.0, 6.0, 6.0])},
+        "rfji": {"original": runs([2.1, 2.3, 2.5]), "tmov1": runs([3.0, 3.1, 2.9])},
+    }
+    table1 = {
+        m: {c: {s: (float(np.mean(v)), 0.1) for s, v in sig.items()} for c, sig in cfgs.items()}
+        for m, cfgs in per_run.items()
+    }
+    summary = StudySummary(
+        runs={"original": 3, "tmov1": 3},
+        table1=table1,
+        table2a={},
+        table2b={},
+        cutoff_hz=None,
+        esd=None,
+        nrmse_tp={},
+        peak_velocity={},
+        table1_runs=per_run,
+        k_nae_runs={
+            "fji": {"original": [20.0, 22.0, 21.0]},
+            "rfji": {"original": [19.0, 20.0, 21.0]},
+        },
+    )
+    lines, verdict = method_comparison(summary)
+    text = "\n".join(lines)
+    assert verdict["tmov1"]["met"] and not verdict["original"]["met"]
+    assert "Target met in 1 of 2 rows" in text
+    assert "original Δx: rFJI 2.30 % against FJI 2.20 % (paired difference +0.10 ± 0.00 pp" in text
+    assert verdict["table2_K"]["met"] and "target met" in text

@@ -9,8 +9,14 @@ relations between them hold after filtering. Positions are moved to the
 shoulder frame (origin at the shoulder, eq 21-22). The external force on the
 arm is
 
-- admittance mode, eq 25-26: ``u_ext = u_pert - (M_adm + M_handle) xdd - D_adm xd``;
-- position mode: ``u_ext = -(f_sensor + M_handle xdd)``.
+- measured by the force sensor, ``u_ext = -(f_sensor + M_handle xdd)``, in
+  position mode and, by default, in admittance mode (docs/decisions.md D39);
+- or, in admittance mode on request (``force_source="admittance"``, the
+  paper's eq 25-26), ``u_ext = u_pert - (M_adm + M_handle) xdd - D_adm xd``,
+  which assumes the apparatus renders the admittance exactly.
+
+The estimated *unperturbed* force of the isolation methods is eq 25-26 with
+``u_pert = 0`` on the estimated kinematics either way (it cannot be measured).
 
 Only the windows that the estimation needs are kept (from half a filter
 window before the perturbation onset on); jerks are kept for whole records,
@@ -101,6 +107,17 @@ class ConditionedTask:
         every perturbed trial has a twin (simulation).
     sg_window : int
         Savitzky-Golay window used, in samples.
+    trigger_x2 : float
+        Dynamic task: the x2 level (shoulder frame, m) at which the
+        perturbations were triggered, inferred from the records (see
+        :func:`trigger_level`); NaN for the static task.
+    crossing : (n,) array or None
+        Dynamic task: fractional record sample where each perturbed trial's
+        raw x2 first reaches ``trigger_x2`` (see :func:`trigger_crossing`).
+    up_crossing : (m,) array or None
+        The same for each unperturbed trial (NaN if it never reaches it).
+    force_source : str
+        Where ``window.u_ext`` came from (see :data:`FORCE_SOURCES`).
     """
 
     task: str
@@ -120,6 +137,10 @@ class ConditionedTask:
     up_jerk: list
     twin_window: Kinematics | None
     sg_window: int
+    trigger_x2: float = float("nan")
+    crossing: np.ndarray | None = None
+    up_crossing: np.ndarray | None = None
+    force_source: str = "sensor"
 
     @property
     def n_perturbed(self) -> int:
@@ -136,6 +157,13 @@ class ConditionedTask:
         return self.onset - self.lead
 
 
+FORCE_SOURCES = ("admittance", "sensor")
+"""Where the measured external force of admittance-mode trials comes from:
+``sensor`` the force sensor, ``-(f_sensor + M_handle xdd)`` (the default, D39);
+``admittance`` eq 25-26 on the measured kinematics (the paper's), exact only if
+the apparatus renders the admittance exactly."""
+
+
 def external_force(
     mode: str,
     xd: np.ndarray,
@@ -143,12 +171,15 @@ def external_force(
     f_sensor: np.ndarray,
     u_pert: np.ndarray,
     apparatus: Apparatus,
+    source: str = "sensor",
 ) -> np.ndarray:
     """External force on the arm's endpoint in N.
 
     Admittance mode, eq 25-26: ``u_ext = u_pert - u_adm - M_handle xdd`` with
-    ``u_adm = M_adm xdd + D_adm xd``. Position mode (handle moved by the
-    stages): ``u_ext = -(f_sensor + M_handle xdd)``.
+    ``u_adm = M_adm xdd + D_adm xd``; this assumes the apparatus renders the
+    admittance exactly. Position mode (handle moved by the stages), and
+    admittance mode with ``source="sensor"``: ``u_ext = -(f_sensor + M_handle
+    xdd)``, the force the sensor measured, whatever the rendering.
 
     Parameters
     ----------
@@ -157,11 +188,15 @@ def external_force(
         Velocity (m/s), acceleration (m/s^2), sensor force (N), perturbation
         force (N).
     apparatus : Apparatus
+    source : {"admittance", "sensor"}
+        See :data:`FORCE_SOURCES` (admittance mode only).
     """
-    if mode == "admittance":
+    if source not in FORCE_SOURCES:
+        raise ValueError(f"unknown force source {source!r}; known: {', '.join(FORCE_SOURCES)}")
+    if mode == "admittance" and source == "admittance":
         M = apparatus.M_adm + apparatus.M_handle
         return u_pert - xdd @ M.T - xd @ apparatus.D_adm.T
-    if mode == "position":
+    if mode in ("position", "admittance"):
         return -(f_sensor + xdd @ apparatus.M_handle.T)
     raise ValueError(f"unknown interaction mode {mode!r}")
 
@@ -201,7 +236,12 @@ def repeated_integral(signal: np.ndarray, times: int, dt: float) -> np.ndarray:
 
 
 def _window_kinematics(
-    trials: list[Trial], session: Session, starts: np.ndarray, n: int, sg_window: int
+    trials: list[Trial],
+    session: Session,
+    starts: np.ndarray,
+    n: int,
+    sg_window: int,
+    force_source: str = "sensor",
 ) -> tuple[Kinematics, np.ndarray]:
     """Smoothed kinematics and forces over the windows ``[start, start + n)``.
 
@@ -249,12 +289,53 @@ def _window_kinematics(
         for i, (d, o) in enumerate(zip(filtered, offsets[chunk], strict=True), start):
             w = d[0][o : o + n]
             x[i], xd[i], xdd[i], f[i], up[i] = (w[:, 2 * k : 2 * k + 2] for k in range(5))
-    u_ext = external_force(modes.pop(), xd, xdd, f, up, session.apparatus)
+    u_ext = external_force(modes.pop(), xd, xdd, f, up, session.apparatus, force_source)
     return Kinematics(x, xd, xdd, u_ext), up
 
 
+def trigger_crossing(x2: np.ndarray, level: float) -> float:
+    """Fractional sample where ``x2`` first reaches ``level`` (linear interpolation).
+
+    Returns NaN if it never does, 0 if it starts there. A trigger on sampled
+    positions fires at ``ceil`` of this value.
+    """
+    above = np.flatnonzero(x2 >= level)
+    if above.size == 0:
+        return float("nan")
+    k = int(above[0])
+    if k == 0:
+        return 0.0
+    a, b = x2[k - 1], x2[k]
+    return k - 1 + float((level - a) / (b - a))
+
+
+def trigger_level(x2_before: np.ndarray, x2_at: np.ndarray) -> float:
+    """The trigger's x2 level (m) from the perturbed trials' positions around onset.
+
+    A trigger that fires at the first sample with ``x2 >= level`` puts the
+    level in ``(x2[onset - 1], x2[onset]]`` for every trial: the midpoint of
+    the intersection of these intervals is returned. If they do not
+    intersect (a trigger on delayed or differently filtered positions), the
+    median of the trials' midpoints. The analysis thereby needs neither the
+    protocol nor the rig, only the recorded positions.
+
+    Parameters
+    ----------
+    x2_before, x2_at : (n,) arrays
+        Raw x2 (shoulder frame, m) one sample before and at each onset.
+    """
+    lo, hi = float(np.max(x2_before)), float(np.min(x2_at))
+    if lo < hi:
+        return 0.5 * (lo + hi)
+    return float(np.median(0.5 * (x2_before + x2_at)))
+
+
 def condition_task(
-    session: Session, task: str, window_s: float, sg_window: int | None = None
+    session: Session,
+    task: str,
+    window_s: float,
+    sg_window: int | None = None,
+    force_source: str = "sensor",
 ) -> ConditionedTask:
     """Smooth one task's trials and cut the estimation windows.
 
@@ -298,7 +379,9 @@ def condition_task(
         )
     onset = np.array([t.onset for t in pert])
     starts = onset - lead
-    window, u_pert = _window_kinematics(pert, session, starts, lead + n_win, sg_window)
+    window, u_pert = _window_kinematics(
+        pert, session, starts, lead + n_win, sg_window, force_source
+    )
     need_jerk = task == "dynamic"
     jerk = _jerks(pert, session, sg_window) if need_jerk else []
     up_jerk = _jerks(unpert, session, sg_window) if need_jerk else []
@@ -311,9 +394,20 @@ def condition_task(
         if missing:
             raise ValueError(f"{session.path}: twin trial {missing[0]} is not an unperturbed trial")
         twin_window, _ = _window_kinematics(
-            [by_index[int(i)] for i in twin], session, starts, lead + n_win, sg_window
+            [by_index[int(i)] for i in twin], session, starts, lead + n_win, sg_window, force_source
         )
     shoulder = session.arm.shoulder
+    level, crossing, up_crossing = float("nan"), None, None
+    if need_jerk:
+        level = trigger_level(
+            np.array([t.x[t.onset - 1, 1] for t in pert]) - shoulder[1],
+            np.array([t.x[t.onset, 1] for t in pert]) - shoulder[1],
+        )
+        crossing = np.array(
+            [trigger_crossing(t.x[: t.onset + 1, 1] - shoulder[1], level) for t in pert]
+        )
+        crossing = np.where(np.isnan(crossing), onset.astype(float), crossing)
+        up_crossing = np.array([trigger_crossing(t.x[:, 1] - shoulder[1], level) for t in unpert])
     posture = np.array(
         [t.posture - shoulder if t.posture is not None else [np.nan, np.nan] for t in pert]
     )
@@ -335,4 +429,8 @@ def condition_task(
         up_jerk=up_jerk,
         twin_window=twin_window,
         sg_window=sg_window,
+        trigger_x2=level,
+        crossing=crossing,
+        up_crossing=up_crossing,
+        force_source=force_source,
     )

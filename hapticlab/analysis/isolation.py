@@ -22,6 +22,10 @@ fji
     filtered jerk is the feedback jerk ``-Delta x'''``, integrated from the
     onset with zero initial conditions to the variational acceleration,
     velocity and position.
+rfji
+    Residual feedback jerk isolation (hapticlab's, issue 7): FJI on the jerks
+    minus the mean unperturbed jerk aligned at the trigger crossing
+    (:mod:`hapticlab.analysis.residual_jerk`, docs/residual-jerk-isolation.md).
 gom
     Gomi & Kawato (1997): the averaged unbiased dynamics of all perturbed
     trials (each minus its onset value, aligned at onset) plus the trial's
@@ -34,7 +38,7 @@ twin
     others are measured against).
 
 In admittance mode the unperturbed force is eq 25-26 applied to the estimated
-unperturbed kinematics (u_pert = 0), for fji, gom and twin; erd keeps the
+unperturbed kinematics (u_pert = 0), for fji, rfji, gom and twin; erd keeps the
 force at onset, as its authors do.
 """
 
@@ -56,7 +60,7 @@ HP_ORDER = 10
 PAD_S = 1.0
 """Edge extension of records before the forward-backward high-pass, in s."""
 
-METHODS = ("fji", "gom", "erd", "twin")
+METHODS = ("fji", "rfji", "gom", "erd", "twin")
 
 
 @dataclass
@@ -167,14 +171,34 @@ def feedback_jerk_isolation(
             )
         spectra = jerk_spectra(ct.up_jerk, ct.jerk, ct.dt)
         cutoff_hz = spectra.cutoff_hz
-    hp = highpass_filtfilt(ct.jerk, np.asarray(cutoff_hz), 1.0 / ct.dt)
+    iso = unperturbed_from_feedback_jerk(ct, ct.jerk, cutoff_hz, apparatus)
+    return Isolation("fji", iso, spectra, np.asarray(cutoff_hz, dtype=float))
+
+
+def unperturbed_from_feedback_jerk(
+    ct: ConditionedTask, jerks: list[np.ndarray], cutoff_hz: np.ndarray, apparatus: Apparatus
+) -> Kinematics:
+    """Steps 4-6 of FJI (section 2.2.1) on whole jerk records.
+
+    The zero-phase high-pass of each record at the per-axis cut-offs is the
+    feedback jerk, perturbed minus unperturbed = -Delta jerk; integrated from
+    window sample 0 with zero initial conditions it gives the variational
+    acceleration, velocity and position, and ``x* = x + Delta x`` etc.; the
+    unperturbed force by eq 25-26 (:func:`_with_force`).
+
+    Parameters
+    ----------
+    jerks : list of (N_i, 2) arrays
+        Whole-record jerks of the perturbed trials (m/s^3): the measured ones
+        (FJI) or residuals (rFJI).
+    cutoff_hz : (2,) array
+    """
+    hp = highpass_filtfilt(jerks, np.asarray(cutoff_hz), 1.0 / ct.dt)
     n = ct.n_window
     jerk_fb = np.stack([h[o : o + n] for h, o in zip(hp, ct.window_start, strict=True)])
-    # high-passed jerk = perturbed - unperturbed = -Delta jerk
     d_xdd, d_xd, d_x = integrate_from_onset(-jerk_fb, ct.dt)
     w = ct.window
-    iso = _with_force(ct, w.x + d_x, w.xd + d_xd, w.xdd + d_xdd, apparatus)
-    return Isolation("fji", iso, spectra, np.asarray(cutoff_hz, dtype=float))
+    return _with_force(ct, w.x + d_x, w.xd + d_xd, w.xdd + d_xdd, apparatus)
 
 
 def averaged_unbiased_dynamics(ct: ConditionedTask, apparatus: Apparatus) -> Isolation:
@@ -221,6 +245,10 @@ def isolate(
     """Run isolation ``method`` (one of :data:`METHODS`) on a conditioned task."""
     if method == "fji":
         return feedback_jerk_isolation(ct, apparatus, cutoff_hz)
+    if method == "rfji":
+        from hapticlab.analysis.residual_jerk import residual_jerk_isolation
+
+        return residual_jerk_isolation(ct, apparatus, cutoff_hz)
     if method == "gom":
         return averaged_unbiased_dynamics(ct, apparatus)
     if method == "erd":

@@ -66,6 +66,13 @@ class AnalysisConfig:
         ``T_est_static + static_drift_after_s`` after onset, so the samples
         after the perturbation (where the variational state is zero again)
         anchor the drift.
+    external_force : {"sensor", "admittance"}
+        Measured external force of admittance-mode (dynamic) trials: the force
+        sensor (default; docs/decisions.md D39) or eq 25-26 on the measured
+        kinematics (the paper's, exact only for an exactly rendered
+        admittance); :data:`hapticlab.analysis.conditioning.FORCE_SOURCES`.
+        The estimated unperturbed force is eq 25-26 on the estimated
+        kinematics either way.
     """
 
     method: str = "fji"
@@ -78,6 +85,7 @@ class AnalysisConfig:
     static_reference: str = "onset"
     static_drift_order: int | None = 3
     static_drift_after_s: float = 0.2
+    external_force: str = "sensor"
 
 
 @dataclass
@@ -146,7 +154,7 @@ def analyze_task(session: Session, task: str, method: str, config: AnalysisConfi
     if task == "static" and config.static_drift_order is not None:
         T_est += config.static_drift_after_s
     keep = T_est if config.keep_s is None else max(config.keep_s, T_est)
-    ct = condition_task(session, task, keep)
+    ct = condition_task(session, task, keep, force_source=config.external_force)
     if task == "static":
         iso = twin_reference(ct) if method == "twin" else onset_reference(ct, "onset")
     else:

@@ -7,7 +7,7 @@
 - ``variational.png``: estimated (and, with twins, true) variational signals
   over the estimation interval;
 - ``ellipses.png``: endpoint inertia, damping and stiffness ellipses at the
-  onset posture (Figure 11);
+  onset posture (Figure 11), with those of bootstrap replicates behind them;
 - ``t_est_sweep.png``: estimates against the estimation interval (Figure 12);
 - ``summary.md`` and ``summary.json``.
 
@@ -25,6 +25,14 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from hapticlab.analysis.bootstrap import (
+    DEFAULT_LEVEL,
+    DEFAULT_N_BOOT,
+    DEFAULT_SEED,
+    BootstrapIntervals,
+    bootstrap_result,
+    endpoint_replicates,
+)
 from hapticlab.analysis.isolation import twin_reference
 from hapticlab.analysis.kinematics import endpoint_impedance
 from hapticlab.analysis.pipeline import AnalysisResult, samples
@@ -32,6 +40,7 @@ from hapticlab.analysis.rigid_body import inertia_matrix
 from hapticlab.analysis.spectra import JerkSpectra
 from hapticlab.analysis.summary import (
     IntervalSweep,
+    bootstrap_note,
     ellipse,
     endpoint_impedance_at_onset,
     json_safe,
@@ -45,6 +54,8 @@ TRUE_COLORS = ("navy", "saddlebrown")
 """Darker shades of :data:`AXIS_COLORS` for true signals."""
 TRUE_STYLE = (0, (4, 3))
 ESD_MAX_HZ = 20.0
+REPLICATES_SHOWN = 50
+"""Bootstrap replicates whose ellipses are drawn behind the estimate."""
 DPI = 120
 
 _VARIATIONAL = (
@@ -191,15 +202,28 @@ def figure_variational(result: AnalysisResult, summary: dict | None = None) -> F
     return fig
 
 
-def figure_ellipses(result: AnalysisResult, summary: dict | None = None) -> Figure:
+def figure_ellipses(
+    result: AnalysisResult,
+    summary: dict | None = None,
+    bootstrap: BootstrapIntervals | None = None,
+    n_shown: int = REPLICATES_SHOWN,
+) -> Figure:
     """Endpoint inertia, damping and stiffness ellipses at the onset posture (Figure 11).
 
     The ellipse of a 2x2 matrix A is ``{A_sym u : |u| = 1}`` (symmetric
     part), drawn in the matrix's units along the shoulder-frame axes; the
-    true ellipse dashed when the session has truth.
+    true ellipse dashed when the session has truth. With a bootstrap, the
+    ellipses of its first ``n_shown`` replicates (M_x from the replicate's pi,
+    D_x and K_x from its means over windows, at the same posture) are drawn
+    thin and translucent behind the estimate: their scatter is the sampling
+    uncertainty over trials (the isolation held fixed).
     """
     summary = result_summary(result) if summary is None else summary
     ep = endpoint_impedance_at_onset(result)
+    replicates: list[np.ndarray | None] = [None, None, None]
+    if bootstrap is not None and n_shown > 0:
+        er = endpoint_replicates(bootstrap, ep.q, result.session.arm.l1, result.session.arm.l2)
+        replicates = [er.M_x[:n_shown], er.D_x[:n_shown], er.K_x[:n_shown]]
     arm = result.session.arm
     q = ep.q
     truth: list[np.ndarray | None] = [None, None, None]
@@ -215,7 +239,19 @@ def figure_ellipses(result: AnalysisResult, summary: dict | None = None) -> Figu
     )
     fig = Figure(figsize=(12, 4.4), layout="constrained")
     axes = fig.subplots(1, 3)
-    for ax, (name, matrix, unit), true in zip(axes, panels, truth, strict=True):
+    for ax, (name, matrix, unit), true, reps in zip(axes, panels, truth, replicates, strict=True):
+        if reps is not None:
+            for rep in reps:
+                rp = ellipse(rep)
+                ax.plot(rp[:, 0], rp[:, 1], color="tab:blue", linewidth=0.5, alpha=0.15)
+            ax.plot(  # legend entry, drawn more visibly than the thin lines themselves
+                [],
+                [],
+                color="tab:blue",
+                linewidth=1.0,
+                alpha=0.4,
+                label=f"bootstrap replicates ({reps.shape[0]} of {bootstrap.n_boot})",
+            )
         pts = ellipse(matrix)
         ax.plot(pts[:, 0], pts[:, 1], color="tab:blue", label="estimated")
         if true is not None:
@@ -226,10 +262,16 @@ def figure_ellipses(result: AnalysisResult, summary: dict | None = None) -> Figu
         ax.set_aspect("equal", adjustable="datalim")
         _style(ax, f"$x_1$ ({unit})", f"$x_2$ ({unit})", name)
         ax.legend(fontsize="small", loc="upper right")
-    fig.suptitle(
+    title = (
         "Endpoint ellipses at the onset position "
         f"x = [{ep.x[0] + 0.0:.3f}, {ep.x[1] + 0.0:.3f}] m (shoulder frame)"
     )
+    if bootstrap is not None and n_shown > 0:
+        title += (
+            "\nthin: ellipses of bootstrap replicates over trials (resampled static and "
+            "dynamic trials, isolation held fixed)"
+        )
+    fig.suptitle(title)
     return fig
 
 
@@ -300,15 +342,24 @@ def _mean_sd(mean, sd, fmt: str) -> str:
     return f"{_fmt(mean, fmt)} ({_fmt(sd, fmt)})"
 
 
+def _interval(bounds, fmt: str) -> str:
+    return f"[{_fmt(bounds[0], fmt)}, {_fmt(bounds[1], fmt)}]"
+
+
 def parameter_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the parameter table of ``summary.md``.
 
     pi with 4 decimals and its standard error; D (3 decimals) and K (2
-    decimals) as mean (SD) over windows; truth and NAE (%) columns when the
+    decimals) as mean (SD) over windows; the bootstrap interval
+    ``[lower, upper]`` next to the estimate when the summary has one
+    (``pi_ci``, ``D_ci``, ``K_ci``); truth and NAE (%) columns when the
     summary has truth.
     """
     truth, err = summary.get("truth"), summary.get("nae")
+    has_ci = "pi_ci" in summary
     header = ["parameter", "unit", "estimate"]
+    if has_ci:
+        header.append(f"{summary['bootstrap']['level'] * 100:g} % interval")
     if truth is not None:
         header += ["truth", "NAE (%)"]
     rows = []
@@ -318,6 +369,8 @@ def parameter_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
             "kg m²",
             f"{_fmt(summary['pi'][k], '.4f')} (SE {_fmt(summary['pi_se'][k], '.1e')})",
         ]
+        if has_ci:
+            row.append(_interval(summary["pi_ci"][k], ".4f"))
         if truth is not None:
             row += [_fmt(truth["pi"][k], ".4f"), _fmt(err["pi"][k], ".2f")]
         rows.append(row)
@@ -332,6 +385,8 @@ def parameter_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
                 unit,
                 _mean_sd(summary[key][i][j], summary[f"{key}_sd"][i][j], fmt),
             ]
+            if has_ci:
+                row.append(_interval(summary[f"{name}_ci"][i][j], fmt))
             if truth is not None:
                 row += [
                     _fmt(truth[key][i][j], fmt),
@@ -340,6 +395,7 @@ def parameter_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
             rows.append(row)
     for a, fc in enumerate(summary["cutoff_hz"]):
         row = [f"f_c,HP,{a + 1}", "Hz", _fmt(fc, ".2f")]
+        row += ["–"] if has_ci else []
         rows.append(row + (["–", "–"] if truth is not None else []))
     return header, rows
 
@@ -362,8 +418,11 @@ _FIGURE_NOTES = {
 - **ellipses.png**: endpoint inertia, damping and stiffness at the mean onset
   position as ellipses (axes = eigenvectors, radii = |eigenvalues| of the
   symmetric part) along the shoulder-frame axes; true ellipses dashed when
-  the session has truth. A flat (line-like) stiffness ellipse means the
-  positive semi-definite constraint on K is active (rank-one K).""",
+  the session has truth. With bootstrap intervals, the thin translucent
+  ellipses behind the estimate are bootstrap replicates (trials resampled,
+  isolation held fixed): their scatter shows the sampling uncertainty. A flat
+  (line-like) stiffness ellipse means the positive semi-definite constraint
+  on K is active (rank-one K).""",
     "t_est_sweep.png": """\
 - **t_est_sweep.png**: how π̂ (static task), D̂ and K̂ (dynamic task; error bars:
   SD over the sliding windows) change with the estimation interval T_est.
@@ -371,8 +430,15 @@ _FIGURE_NOTES = {
 }
 
 
-def _how_to_read(figures: list[str], T_est_dynamic_s: float) -> list[str]:
+def _how_to_read(figures: list[str], T_est_dynamic_s: float, intervals: bool = False) -> list[str]:
     notes = [_FIGURE_NOTES[name] for name in figures if name in _FIGURE_NOTES]
+    on_intervals = [
+        "The bootstrap intervals resample trials with the isolation of the unperturbed "
+        "movement held fixed: they show how much the estimate varies with the sample of "
+        "trials, not the isolation's bias (for FJI mainly a low stiffness), so the truth "
+        "can lie outside them when the estimator is biased.",
+        "",
+    ]
     return [
         "## How to read this",
         "",
@@ -384,6 +450,7 @@ def _how_to_read(figures: list[str], T_est_dynamic_s: float) -> list[str]:
         "(SD), its T_est dependence and the fit matter as much as its mean: a large SD "
         "or a K̂ that still drifts at T_est means the stiffness is uncertain.",
         "",
+        *(on_intervals if intervals else []),
     ]
 
 
@@ -402,6 +469,9 @@ def summary_markdown(result: AnalysisResult, summary: dict, figures: list[str]) 
         "",
     ]
     lines += _table(*parameter_rows(s))
+    note = bootstrap_note(s)
+    if note is not None:
+        lines += ["", note + "."]
     if "nrmse" in s:
         lines += [
             "",
@@ -453,7 +523,7 @@ def summary_markdown(result: AnalysisResult, summary: dict, figures: list[str]) 
         "",
         *[f"- [{name}]({name})" for name in figures],
         "",
-        *_how_to_read(figures, s["T_est_dynamic_s"]),
+        *_how_to_read(figures, s["T_est_dynamic_s"], "pi_ci" in s),
     ]
     return "\n".join(lines)
 
@@ -461,7 +531,15 @@ def summary_markdown(result: AnalysisResult, summary: dict, figures: list[str]) 
 # ----------------------------------------------------------------------------- entry
 
 
-def write_report(result: AnalysisResult, out_dir: str | Path) -> Path:
+def write_report(
+    result: AnalysisResult,
+    out_dir: str | Path,
+    *,
+    n_boot: int = DEFAULT_N_BOOT,
+    ci_level: float = DEFAULT_LEVEL,
+    boot_seed: int = DEFAULT_SEED,
+    bootstrap: BootstrapIntervals | None = None,
+) -> Path:
     """Write the figures, ``summary.md`` and ``summary.json`` of one analysis.
 
     Parameters
@@ -469,6 +547,14 @@ def write_report(result: AnalysisResult, out_dir: str | Path) -> Path:
     result : AnalysisResult
     out_dir : str or Path
         Created if needed; existing files of the same names are overwritten.
+    n_boot : int
+        Bootstrap replicates for the intervals (default 1000); 0 leaves them out.
+    ci_level : float
+        Confidence level of the percentile intervals (default 0.95).
+    boot_seed : int
+        Seed of the replicates.
+    bootstrap : BootstrapIntervals, optional
+        Intervals already computed for this result; overrides the three above.
 
     Returns
     -------
@@ -477,13 +563,15 @@ def write_report(result: AnalysisResult, out_dir: str | Path) -> Path:
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = result_summary(result)
+    if bootstrap is None and n_boot:
+        bootstrap = bootstrap_result(result, n_boot, ci_level, boot_seed)
+    summary = result_summary(result, n_boot=n_boot, bootstrap=bootstrap)
     figures = []
     spectra = result.dynamic.isolation.spectra
     if _has_spectra(spectra):
         figures.append(_save(figure_esd(spectra), out / "esd.png").name)
     figures.append(_save(figure_variational(result, summary), out / "variational.png").name)
-    figures.append(_save(figure_ellipses(result, summary), out / "ellipses.png").name)
+    figures.append(_save(figure_ellipses(result, summary, bootstrap), out / "ellipses.png").name)
     figures.append(_save(figure_t_est_sweep(result), out / "t_est_sweep.png").name)
     (out / "summary.json").write_text(
         json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n"

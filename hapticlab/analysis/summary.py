@@ -6,6 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.analysis.bootstrap import (
+    DEFAULT_LEVEL,
+    DEFAULT_SEED,
+    BootstrapIntervals,
+    bootstrap_result,
+    interval_note,
+    skip_reason,
+)
 from hapticlab.analysis.estimation import (
     N_DYNAMIC_PARAMS,
     estimate_dynamic,
@@ -225,21 +233,91 @@ def _list(a) -> list:
     return np.asarray(a, dtype=float).tolist()
 
 
-def result_summary(result: AnalysisResult) -> dict:
+def bootstrap_summary(boot: BootstrapIntervals) -> dict:
+    """The ``*_ci`` keys and the ``bootstrap`` block of :func:`result_summary`.
+
+    ``pi_ci`` (3 x [lower, upper], kg m^2), ``D_ci`` (2 x 2 x [lower, upper],
+    N m s/rad), ``K_ci`` (N m/rad); ``bootstrap``: ``n_boot``, ``level``,
+    ``seed``, ``method`` (one line), the bootstrap standard errors ``pi_se``,
+    ``D_q_se``, ``K_q_se`` and the resampled trial counts.
+    """
+    return {
+        "pi_ci": _list(boot.pi_ci),
+        "D_ci": _list(boot.D_ci),
+        "K_ci": _list(boot.K_ci),
+        "bootstrap": {
+            "n_boot": boot.n_boot,
+            "level": boot.level,
+            "seed": boot.seed,
+            "method": "percentile bootstrap over trials (multinomial weights on the per-trial "
+            "normal equations, static and dynamic task; each replicate's own pi in eq 37), "
+            "isolation held fixed",
+            "pi_se": _list(boot.pi_se),
+            "D_q_se": _list(boot.D_se),
+            "K_q_se": _list(boot.K_se),
+            "n_static_trials": boot.n_static_trials,
+            "n_dynamic_trials": boot.n_dynamic_trials,
+        },
+    }
+
+
+def bootstrap_note(summary: dict) -> str | None:
+    """One line saying what the ``*_ci`` intervals of a summary are, or why there are none.
+
+    None if no bootstrap was asked for.
+    """
+    b = summary.get("bootstrap")
+    if b is None:
+        return None
+    if "skipped" in b:
+        return f"no bootstrap intervals: {b['skipped']}"
+    return interval_note(b["level"], b["n_boot"], b["seed"])
+
+
+def result_summary(
+    result: AnalysisResult,
+    *,
+    n_boot: int = 0,
+    ci_level: float = DEFAULT_LEVEL,
+    boot_seed: int = DEFAULT_SEED,
+    bootstrap: BootstrapIntervals | None = None,
+) -> dict:
     """JSON-ready summary of one analysis.
 
     Keys: ``pi`` (3), ``D_q``, ``K_q`` (2x2 means over windows), ``D_q_sd``,
     ``K_q_sd``, ``cutoff_hz`` (2; NaN -> null for methods without cut-off),
     ``n_windows``; and ``pi_se``, ``method``, ``solver``, settings, ``fit``;
     with truth in the file also ``truth`` and ``nae`` (NAE in %, mean and SD
-    over windows), with twins ``nrmse`` (%, mean and SD over trials).
+    over windows), with twins ``nrmse`` (%, mean and SD over trials); with a
+    bootstrap ``pi_ci``, ``D_ci``, ``K_ci`` and ``bootstrap`` (see
+    :func:`bootstrap_summary`).
+
+    Parameters
+    ----------
+    result : AnalysisResult
+    n_boot : int
+        Bootstrap replicates (:func:`hapticlab.analysis.bootstrap.bootstrap_result`);
+        0 (the default, as the summary is also a building block of studies)
+        leaves the intervals out.
+    ci_level : float
+        Confidence level of the percentile intervals.
+    boot_seed : int
+        Seed of the replicates.
+    bootstrap : BootstrapIntervals, optional
+        Intervals already computed for this result; overrides the three above.
+
+    With ``n_boot`` > 0 but too few trials for a bootstrap, ``bootstrap`` is
+    ``{"n_boot": 0, "skipped": reason}`` and the ``*_ci`` keys are missing.
     """
+    if bootstrap is None and n_boot:
+        bootstrap = bootstrap_result(result, n_boot, ci_level, boot_seed)
     dy = result.dynamic_estimate
     cut = [None if not np.isfinite(c) else float(c) for c in result.cutoff_hz]
     out: dict = {
         "session": result.session.path,
         "participant": result.session.participant_id,
         "method": result.config.method,
+        "external_force": result.config.external_force,
         "solver": dy.solver,
         "pi": _list(result.pi),
         "pi_se": _list(result.static_estimate.pi_se),
@@ -257,6 +335,10 @@ def result_summary(result: AnalysisResult) -> dict:
         "solver_cross_check": dy.cross_check_error,
         "fit": fit_criteria(result),
     }
+    if bootstrap is not None:
+        out.update(bootstrap_summary(bootstrap))
+    elif n_boot and skip_reason(result) is not None:
+        out["bootstrap"] = {"n_boot": 0, "skipped": skip_reason(result)}
     truth = impedance_truth(result)
     if result.session.pi_truth is not None and truth is not None:
         D_true, K_true = truth

@@ -10,10 +10,26 @@ from matplotlib.figure import Figure
 
 from hapticlab.validation import paper_values as paper
 from hapticlab.validation.configurations import CONFIGURATIONS, TABLE_VARIABLE
-from hapticlab.validation.tables import PARAMETERS, SIGNALS, StudySummary, fmt
+from hapticlab.validation.tables import (
+    PARAMETERS,
+    SIGNALS,
+    StudySummary,
+    fmt,
+    ordered_configs,
+)
 
 SIGNAL_LABEL = {"x": "Δx", "xd": "Δẋ", "xdd": "Δẍ", "u_ext": "Δu_ext"}
-METHOD_LABEL = {"fji": "FJI", "gom": "GOM", "erd": "ERD"}
+METHOD_LABEL = {
+    "fji": "FJI",
+    "rfji": "rFJI",
+    "gom": "GOM",
+    "erd": "ERD",
+    "twin": "twin (exact isolation)",
+}
+NEW_METHOD = "rfji"
+"""hapticlab's isolation method (issue 7), compared with min(FJI, GOM) row by row."""
+TARGET_SIGNALS = ("x", "u_ext")
+"""Signals of the issue-7 target: no worse than min(FJI, GOM) on Δx and Δu_ext."""
 DPI = 110
 
 # Why a row may differ from the paper, by method and direction (ours higher or lower).
@@ -106,7 +122,9 @@ def figure_9(summary: StudySummary) -> Figure:
         names = [n for n in names if n in summary.runs]
         names.sort(key=lambda n: getattr(CONFIGURATIONS[n], attr))
         xs = [getattr(CONFIGURATIONS[n], attr) for n in names]
-        for method, color in (("fji", "tab:blue"), ("gom", "tab:orange")):
+        for method, color in (("fji", "tab:blue"), ("gom", "tab:orange"), ("rfji", "tab:green")):
+            if method not in summary.table1:
+                continue
             for s, marker in (("x", "o"), ("u_ext", "s")):
                 ours = [summary.table1[method][n][s][0] for n in names]
                 ax.plot(
@@ -116,6 +134,8 @@ def figure_9(summary: StudySummary) -> Figure:
                     color=color,
                     label=f"{METHOD_LABEL[method]} {SIGNAL_LABEL[s]}",
                 )
+                if method not in paper.TABLE_1:
+                    continue
                 ref = [paper.TABLE_1[method][n][s][0] for n in names]
                 ax.plot(
                     xs,
@@ -147,7 +167,7 @@ def table_1_part(summary: StudySummary, part: str) -> list[str]:
         for c in CONFIGURATIONS.values()
         if (c.table == part or (part != "A" and c.table == "A")) and c.name in summary.runs
     ]
-    methods = ("fji", "gom", "erd") if part == "A" else ("fji", "gom")
+    methods = ("fji", "gom", "erd", "rfji") if part == "A" else ("fji", "gom", "rfji")
     head = (
         "| method | configuration | "
         + " | ".join(f"{SIGNAL_LABEL[s]} ours | {SIGNAL_LABEL[s]} paper" for s in SIGNALS)
@@ -286,25 +306,143 @@ def paper_claims(summary: StudySummary) -> list[str]:
 
 
 def table_2(summary: StudySummary) -> list[str]:
-    lines = ["| parameter | FJI ours | FJI paper | GOM ours | GOM paper |", "|---|---|---|---|---|"]
+    head = "| parameter | FJI ours | FJI paper | GOM ours | GOM paper | rFJI ours |"
+    lines = [head, "|---|---|---|---|---|---|"]
     for p in PARAMETERS:
         row = [p]
         for m in ("fji", "gom"):
             ours = summary.table2a.get(m, {}).get(p)
             ref = paper.TABLE_2A[m][p]
             row += [fmt(ours) if ours else "-", fmt(ref)]
+        ours = summary.table2a.get(NEW_METHOD, {}).get(p)
+        row.append(fmt(ours) if ours else "-")
         lines.append("| " + " | ".join(row) + " |")
     lines += [
         "",
-        "| criterion | FJI ours | FJI paper | GOM ours | GOM paper |",
-        "|---|---|---|---|---|",
+        "| criterion | FJI ours | FJI paper | GOM ours | GOM paper | rFJI ours |",
+        "|---|---|---|---|---|---|",
     ]
     for k, label, digits in (("rss", "RSS (N² m²)", 2), ("aic", "AIC", 0), ("bic", "BIC", 0)):
         row = [label]
         for m in ("fji", "gom"):
             ours = summary.table2b.get(m, {}).get(k)
             row += [fmt(ours, digits) if ours else "-", fmt(paper.TABLE_2B[m][k], digits)]
+        ours = summary.table2b.get(NEW_METHOD, {}).get(k)
+        row.append(fmt(ours, digits) if ours else "-")
         lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _paired(a: list[float], b: list[float]) -> tuple[float, float]:
+    """Mean and standard error of the paired differences ``a - b`` over runs."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
+    return float(d.mean()), se
+
+
+def method_comparison(summary: StudySummary, new: str = NEW_METHOD) -> tuple[list[str], dict]:
+    """Issue 7's target, row by row: ``new`` against min(FJI, GOM) on Δx and Δu_ext.
+
+    A row meets the target when the new method's mean NRMSE over runs is no
+    larger than the smaller of FJI's and GOM's on both signals. The paired
+    difference over runs (same simulated data) and its standard error say
+    whether a miss is beyond the runs' noise. Table 2's criterion: the new
+    method's mean K NAE (K11, K12, K22) below FJI's in the original
+    configuration.
+
+    Returns the markdown lines and a JSON-ready verdict per row.
+    """
+    t1, runs = summary.table1, summary.table1_runs
+    if new not in t1 or "fji" not in t1 or "gom" not in t1:
+        return [], {}
+    head = "| configuration | " + " | ".join(
+        f"{SIGNAL_LABEL[s]} FJI | {SIGNAL_LABEL[s]} GOM | {SIGNAL_LABEL[s]} {METHOD_LABEL[new]} "
+        f"| new − best (paired SE)"
+        for s in TARGET_SIGNALS
+    )
+    lines = [head + " | target |", "|---|" + "---|" * (4 * len(TARGET_SIGNALS) + 1)]
+    verdict: dict = {}
+    misses = []
+    for cfg in ordered_configs(summary):
+        if cfg not in t1[new]:
+            continue
+        cells, ok = [], True
+        row: dict = {}
+        for s in TARGET_SIGNALS:
+            f, g, n = (t1[m][cfg][s][0] for m in ("fji", "gom", new))
+            best = "fji" if f <= g else "gom"
+            d, se = _paired(runs[new][cfg][s], runs[best][cfg][s])
+            met = n <= min(f, g)
+            ok &= met
+            cells += [f"{f:.2f}", f"{g:.2f}", f"**{n:.2f}**" if met else f"{n:.2f}"]
+            cells.append(f"{d:+.2f} ({se:.2f}) vs {METHOD_LABEL[best]}")
+            row[s] = {"new": n, "fji": f, "gom": g, "best": best, "diff": d, "diff_se": se}
+            if not met:
+                misses.append(
+                    f"{cfg} {SIGNAL_LABEL[s]}: {METHOD_LABEL[new]} {n:.2f} % against "
+                    f"{METHOD_LABEL[best]} {min(f, g):.2f} % (paired difference {d:+.2f} ± "
+                    f"{se:.2f} pp; {'within' if abs(d) <= 2 * se else 'beyond'} 2 SE)"
+                )
+        row["met"] = ok
+        verdict[cfg] = row
+        lines.append(f"| {cfg} | " + " | ".join(cells) + f" | {'met' if ok else '**missed**'} |")
+    n_met = sum(v["met"] for v in verdict.values())
+    lines += ["", f"Target met in {n_met} of {len(verdict)} rows."]
+    if misses:
+        lines += ["", "Where the target is missed:", ""] + [f"- {m}" for m in misses]
+    k_runs = summary.k_nae_runs
+    if "original" in k_runs.get(new, {}) and "original" in k_runs.get("fji", {}):
+        kn, kf = (float(np.mean(k_runs[m]["original"])) for m in (new, "fji"))
+        d, se = _paired(k_runs[new]["original"], k_runs["fji"]["original"])
+        met = kn < kf
+        verdict["table2_K"] = {"new": kn, "fji": kf, "diff": d, "diff_se": se, "met": met}
+        lines += [
+            "",
+            f"Table 2 (original): mean K NAE (K11, K12, K22) {METHOD_LABEL[new]} {kn:.1f} % "
+            f"against FJI {kf:.1f} % (paired difference {d:+.1f} ± {se:.1f} pp): "
+            + ("target met." if met else "**target missed**."),
+        ]
+    return lines, verdict
+
+
+def null_table(summary: StudySummary) -> list[str]:
+    """Each method's error on null trials (true Δ = 0), per configuration."""
+    if not summary.null:
+        return []
+    lines = [
+        "| configuration | method | Δx RMS µm (x1, x2) | Δu_ext RMS N (x1, x2) | "
+        "mean |bias|/SE Δx, Δu_ext |",
+        "|---|---|---|---|---|",
+    ]
+    for cfg in ordered_configs(summary):
+        for m in ("fji", "rfji", "gom"):
+            e = summary.null.get(m, {}).get(cfg)
+            if e is None:
+                continue
+            x = ", ".join(f"{v * 1e6:.1f}" for v in e["x"]["rms"])
+            u = ", ".join(f"{v:.3f}" for v in e["u_ext"]["rms"])
+            z = f"{np.mean(e['x']['bias_z']):.2f}, {np.mean(e['u_ext']['bias_z']):.2f}"
+            lines.append(f"| {cfg} | {METHOD_LABEL[m]} | {x} | {u} | {z} |")
+    return lines
+
+
+def coverage_lines(summary: StudySummary) -> list[str]:
+    """Measured coverage of the bootstrap intervals of π, D, K over all runs."""
+    if not summary.coverage:
+        return []
+    lines = [
+        "| method | π | D | K |",
+        "|---|---|---|---|",
+    ]
+    for m in ("fji", "rfji", "gom", "erd", "twin"):
+        cov = summary.coverage.get(m)
+        if not cov:
+            continue
+        cells = []
+        for g in ("pi", "D", "K"):
+            c = cov.get(g)
+            cells.append(f"{c[0]}/{c[1]} ({100 * c[0] / c[1]:.0f} %)" if c and c[1] else "-")
+        lines.append(f"| {METHOD_LABEL[m]} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -325,7 +463,8 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
         "",
         f"Arm model: **{summary.arm}**. Runs per configuration: {runs}. Every run is one "
         "simulation-design session (100 static trials; 60 perturbed reaches, each with its "
-        "unperturbed twin); FJI, GOM and ERD are applied to the same data with "
+        "unperturbed twin); FJI, GOM, ERD and hapticlab's rFJI (residual FJI, "
+        "docs/residual-jerk-isolation.md) are applied to the same data with "
         "T_est = 115 ms. Values are cross-simulation mean (SD): the mean of the "
         "within-simulation means and the mean of the within-simulation SDs (section 3).",
         "",
@@ -360,6 +499,42 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
             "",
         ]
         lines += table_2(summary)
+    comparison, verdict = method_comparison(summary)
+    if comparison:
+        lines += [
+            "",
+            f"## {METHOD_LABEL[NEW_METHOD]} against min(FJI, GOM), row by row (issue 7)",
+            "",
+            "NRMSE (%) mean over runs; bold where the new method is no worse than the better "
+            "of FJI and GOM. The paired difference is over runs on the same simulated data.",
+            "",
+        ] + comparison
+    nulls = null_table(summary)
+    if nulls:
+        lines += [
+            "",
+            "## Isolation error on null trials",
+            "",
+            "Each session's unperturbed reaches with a pseudo-onset at their trigger crossing "
+            "(true Δ = 0), the perturbed trials' cut-offs; RMS over trials and the 115 ms "
+            "interval, mean over runs. A lower bound for FJI and rFJI (null trials cannot "
+            "show how the high-pass distorts a real feedback response).",
+            "",
+        ] + nulls
+    cover = coverage_lines(summary)
+    if cover:
+        lines += [
+            "",
+            "## Coverage of the bootstrap intervals",
+            "",
+            "Share of the 95 % bootstrap intervals (over trials, isolation held fixed) that "
+            "contain the simulated truth, over all runs and configurations and the elements "
+            "π1-3, D11, D12, D21, D22, K11, K12, K22. The interval covers sampling "
+            "variation only: an estimator's bias (FJI's and GOM's on K) lowers coverage. "
+            "The twin row isolates with the simulated unperturbed twin itself, so what is "
+            "left is sampling variation and the arm's departure from the impedance model.",
+            "",
+        ] + cover
     peak = ", ".join(f"{c} {v[0]:.3f} ({v[1]:.3f})" for c, v in summary.peak_velocity.items())
     lines += [
         "",
@@ -380,6 +555,9 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
                 "table2b": summary.table2b,
                 "arm": summary.arm,
                 "cutoff_hz": None if summary.cutoff_hz is None else summary.cutoff_hz.tolist(),
+                "comparison": verdict,
+                "null": summary.null,
+                "coverage": summary.coverage,
             },
             indent=1,
         )

@@ -28,10 +28,14 @@ import numpy as np
 
 from hapticlab.validation.configurations import CONFIGURATIONS
 
-METHODS = ("fji", "gom", "erd")
-"""Methods compared on the same data (section 3.1.3)."""
-FIT_METHODS = ("fji", "gom")
+METHODS = ("fji", "rfji", "gom", "erd")
+"""Methods compared on the same data (section 3.1.3; rfji is hapticlab's, issue 7)."""
+NULL_METHODS = ("fji", "rfji", "gom")
+"""Methods whose error is measured on null trials (ERD's is the movement itself)."""
+FIT_METHODS = ("fji", "rfji", "gom")
 """Methods of Table 2 (the estimated model is simulated back for these)."""
+BOOTSTRAP_REPLICATES = 1000
+"""Replicates of the bootstrap intervals whose coverage of the truth is measured."""
 ESD_MAX_HZ = 20.0
 TP_STEP = 4
 """Keep every 4th sample of the NRMSE(t_p) curves (1 ms at 4 kHz)."""
@@ -83,10 +87,12 @@ def analyse_session(path: Path, with_fit: bool) -> dict:
     from hapticlab.session import read_session
 
     session = read_session(path, with_truth=False)
-    out: dict = {"nrmse": {}, "nrmse_tp": {}, "nae": {}, "fit": {}}
+    from hapticlab.analysis.null_trials import null_calibration
+
+    out: dict = {"nrmse": {}, "nrmse_tp": {}, "nae": {}, "fit": {}, "null": {}, "coverage": {}}
     for method in METHODS:
         result = analyze_session(session, AnalysisConfig(method=method))
-        summary = result_summary(result)
+        summary = result_summary(result, n_boot=BOOTSTRAP_REPLICATES)
         ct = result.dynamic.conditioned
         sl = slice(ct.lead, ct.lead + samples(result.config.T_est_dynamic, session.sample_rate_hz))
         truth = twin_reference(ct).unperturbed[:, sl]
@@ -121,15 +127,51 @@ def analyse_session(path: Path, with_fit: bool) -> dict:
                 "cutoff_hz": sp.cutoff_hz.tolist(),
             }
             out["t_p_ms"] = (np.arange(sl.stop - sl.start)[::TP_STEP] * ct.dt * 1e3).tolist()
+        if method in NULL_METHODS:
+            n_est = sl.stop - sl.start
+            ne = null_calibration(session, ct, session.apparatus, method, result.cutoff_hz, n_est)
+            out["null"][method] = {
+                k: {
+                    "rms": ne.rms[k].tolist(),
+                    "bias_z": (
+                        ne.bias[k] / np.where(ne.bias_se[k] > 0, ne.bias_se[k], np.inf)
+                    ).tolist(),
+                }
+                for k in ("x", "xd", "xdd", "u_ext")
+            }
+        out["coverage"][method] = _coverage(summary)
         if with_fit and method in FIT_METHODS:
             fit = simulated_fit(result)
             out["fit"][method] = {k: _mean_sd(getattr(fit, k)) for k in ("rss", "aic", "bic")}
+    # the bootstrap's coverage with the exact unperturbed movement (the twin): what is left
+    # is sampling variation and the arm's departure from the impedance model
+    twin = analyze_session(session, AnalysisConfig(method="twin"))
+    out["coverage"]["twin"] = _coverage(result_summary(twin, n_boot=BOOTSTRAP_REPLICATES))
     peak = [
         np.linalg.norm(t.x[1:] - t.x[:-1], axis=1).max() * session.sample_rate_hz
         for t in session.dynamic
         if not t.perturbed
     ]
     out["peak_velocity"] = _mean_sd(peak)
+    return out
+
+
+def _coverage(summary: dict) -> dict:
+    """Whether each bootstrap interval covers the simulated truth, per element."""
+    out = {}
+    truth = summary.get("truth")
+    if truth is None:
+        return out
+    for group, key in (("pi", "pi"), ("D", "D_q"), ("K", "K_q")):
+        ci = summary.get(f"{group}_ci")
+        if ci is None:
+            continue
+        ci = np.asarray(ci, dtype=float)  # (..., 2): lower, upper
+        lo, hi = ci[..., 0], ci[..., 1]
+        t = np.asarray(truth[key], dtype=float)
+        keep = [0, 1, 3] if group == "K" else slice(None)  # K is symmetric: K12 = K21
+        lo, hi, t = (np.ravel(a)[keep] for a in (lo, hi, t))
+        out[group] = ((lo <= t) & (t <= hi)).tolist()
     return out
 
 

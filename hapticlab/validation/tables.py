@@ -41,6 +41,17 @@ class StudySummary:
     peak_velocity : dict
         configuration -> (mean, SD) m/s.
     arm : str
+    table1_runs : dict
+        method -> configuration -> signal -> per-run mean NRMSE %, in run
+        order (for paired comparisons between methods on the same data).
+    k_nae_runs : dict
+        method -> configuration -> per-run mean NAE % of K11, K12, K22.
+    null : dict
+        method -> configuration -> signal -> axis RMS error on null trials
+        (mean over runs; SI units) and ``bias_z`` (mean |bias| / SE).
+    coverage : dict
+        method -> parameter group (pi, D, K) -> (covered, total) of the
+        bootstrap intervals over all runs and elements.
     """
 
     runs: dict
@@ -53,6 +64,10 @@ class StudySummary:
     peak_velocity: dict
     arm: str = ""
     extra: dict = field(default_factory=dict)
+    table1_runs: dict = field(default_factory=dict)
+    k_nae_runs: dict = field(default_factory=dict)
+    null: dict = field(default_factory=dict)
+    coverage: dict = field(default_factory=dict)
 
 
 def _cross(values: list[list[float]]) -> tuple[float, float]:
@@ -67,11 +82,38 @@ def summarise(results: list[dict]) -> StudySummary:
     for r in results:
         by_config[r["configuration"]].append(r)
     table1: dict = defaultdict(dict)
+    table1_runs: dict = defaultdict(dict)
+    k_nae_runs: dict = defaultdict(dict)
+    null: dict = defaultdict(dict)
+    coverage: dict = defaultdict(lambda: defaultdict(lambda: [0, 0]))
     for cfg, runs in by_config.items():
+        runs = sorted(runs, key=lambda r: r["run"])
         for method in runs[0]["nrmse"]:
             table1[method][cfg] = {
                 s: _cross([r["nrmse"][method][s] for r in runs]) for s in SIGNALS
             }
+            table1_runs[method][cfg] = {
+                s: [r["nrmse"][method][s][0] for r in runs] for s in SIGNALS
+            }
+            k_nae_runs[method][cfg] = [
+                float(np.mean(np.asarray(r["nae"][method]["K"])[[0, 1, 3]])) for r in runs
+            ]
+        for method in runs[0].get("null", {}):
+            null[method][cfg] = {
+                s: {
+                    "rms": np.mean([r["null"][method][s]["rms"] for r in runs], axis=0).tolist(),
+                    "bias_z": np.mean(
+                        [np.abs(r["null"][method][s]["bias_z"]) for r in runs], axis=0
+                    ).tolist(),
+                }
+                for s in SIGNALS
+            }
+        for r in runs:
+            for method, groups in r.get("coverage", {}).items():
+                for group, flags in groups.items():
+                    cell = coverage[method][group]
+                    cell[0] += int(np.sum(flags))
+                    cell[1] += int(np.size(flags))
     original = by_config.get("original", [])
     table2a: dict = {}
     table2b: dict = {}
@@ -122,6 +164,10 @@ def summarise(results: list[dict]) -> StudySummary:
         nrmse_tp=nrmse_tp,
         peak_velocity=peak,
         arm=results[0]["arm"] if results else "",
+        table1_runs=dict(table1_runs),
+        k_nae_runs=dict(k_nae_runs),
+        null=dict(null),
+        coverage={m: {g: tuple(c) for g, c in v.items()} for m, v in coverage.items()},
     )
 
 

@@ -48,29 +48,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from hapticlab import design
-from hapticlab.analysis.conditioning import ConditionedTask, Kinematics, _window_kinematics
+from hapticlab.analysis.conditioning import (  # trigger_crossing: now in the package
+    ConditionedTask,
+    Kinematics,
+    _window_kinematics,
+    trigger_crossing,
+)
 from hapticlab.analysis.isolation import Isolation, _with_force
 from hapticlab.session.model import Apparatus, Session
 
 SOURCES = ("unperturbed", "perturbed")
 MARGIN = 2
 """Extra grid samples on each side of the aligned unperturbed windows."""
-
-
-def trigger_crossing(x2: np.ndarray, trigger: float) -> float:
-    """Fractional sample where ``x2`` first reaches ``trigger`` (linear interpolation).
-
-    Returns NaN if it never does. The integer onset of the simulator (and of
-    a trigger on sampled positions) is ``ceil`` of this value.
-    """
-    above = np.nonzero(x2 >= trigger)[0]
-    if above.size == 0:
-        return float("nan")
-    k = int(above[0])
-    if k == 0:
-        return 0.0
-    a, b = x2[k - 1], x2[k]
-    return k - 1 + float((trigger - a) / (b - a))
 
 
 @dataclass
