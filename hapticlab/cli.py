@@ -409,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=METHODS,
         default="fji",
         help="isolation of the unperturbed movement (default fji; rfji: FJI on the jerk "
-        "minus the mean unperturbed jerk, docs/residual-jerk-isolation.md; twin: simulation "
+        "minus the mean unperturbed jerk; afji: FJI, or rfji on the axes where null trials "
+        "show FJI leaking the movement, docs/residual-jerk-isolation.md; twin: simulation "
         "only)",
     )
     p.add_argument(

@@ -71,17 +71,21 @@ def test_short_study_writes_tables_figures_and_report(study):
     assert 0.2 < fji["x"][0] < 10.0  # FJI isolates the variational position within a few %
     assert tables["table1"]["erd"]["original"]["x"][0] > 100.0  # ERD fails for reaching
     assert tables["runs"] == {"original": 2}
-    assert set(tables["table2b"]) == {"fji", "rfji", "gom"}
+    assert set(tables["table2b"]) == {"fji", "rfji", "afji", "gom"}
     # issue 7: rFJI is compared with min(FJI, GOM) row by row, and the verdict is stated
     assert "rFJI against min(FJI, GOM), row by row" in report
+    assert "aFJI against min(FJI, GOM), row by row" in report
     assert "Target met in" in report and "of 1 rows" in report
-    row = tables["comparison"]["original"]
+    row = tables["comparison"]["rfji"]["original"]
     assert set(row) == {"x", "u_ext", "met"}
     assert row["x"]["best"] == "fji"  # FJI beats GOM on Δx by an order of magnitude
     assert row["met"] == all(
         row[s]["new"] <= min(row[s]["fji"], row[s]["gom"]) for s in "x u_ext".split()
     )
-    assert "table2_K" in tables["comparison"]
+    assert "table2_K" in tables["comparison"]["rfji"]
+    # without leakage aFJI is FJI: the same NRMSE, so the row is met by equality
+    afji = tables["comparison"]["afji"]["original"]
+    assert afji["x"]["new"] == pytest.approx(afji["x"]["fji"]) and afji["met"]
     # null trials: FJI and rFJI are unbiased there, GOM by construction
     for m in ("fji", "rfji", "gom"):
         null = tables["null"][m]["original"]
@@ -147,7 +151,7 @@ def test_method_comparison_says_plainly_where_the_target_is_missed():
             "rfji": {"original": [19.0, 20.0, 21.0]},
         },
     )
-    lines, verdict = method_comparison(summary)
+    lines, verdict = method_comparison(summary, "rfji")
     text = "\n".join(lines)
     assert verdict["tmov1"]["met"] and not verdict["original"]["met"]
     assert "Target met in 1 of 2 rows" in text

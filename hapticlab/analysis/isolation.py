@@ -26,6 +26,10 @@ rfji
     Residual feedback jerk isolation (hapticlab's, issue 7): FJI on the jerks
     minus the mean unperturbed jerk aligned at the trigger crossing
     (:mod:`hapticlab.analysis.residual_jerk`, docs/residual-jerk-isolation.md).
+afji
+    Adaptive FJI (hapticlab's, issue 7): FJI, with rfji on the axes where the
+    session's null trials show FJI leaking the movement's jerk
+    (:mod:`hapticlab.analysis.adaptive`).
 gom
     Gomi & Kawato (1997): the averaged unbiased dynamics of all perturbed
     trials (each minus its onset value, aligned at onset) plus the trial's
@@ -52,7 +56,7 @@ from scipy.integrate import cumulative_trapezoid
 
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics, unperturbed_force
 from hapticlab.analysis.spectra import JerkSpectra, jerk_spectra
-from hapticlab.session.model import Apparatus
+from hapticlab.session.model import Apparatus, Session
 
 HP_ORDER = 10
 """Order of the Butterworth high-pass filter (section 2.2.1)."""
@@ -60,7 +64,7 @@ HP_ORDER = 10
 PAD_S = 1.0
 """Edge extension of records before the forward-backward high-pass, in s."""
 
-METHODS = ("fji", "rfji", "gom", "erd", "twin")
+METHODS = ("fji", "rfji", "afji", "gom", "erd", "twin")
 
 
 @dataclass
@@ -75,13 +79,18 @@ class Isolation:
     spectra : JerkSpectra or None
         ESDs behind the cut-offs (fji with the ESD rule only).
     cutoff_hz : (2,) array
-        High-pass cut-offs per axis in Hz (fji); NaN for the other methods.
+        High-pass cut-offs per axis in Hz (fji, rfji, afji); NaN for the other
+        methods.
+    details : dict
+        Method-specific facts for the summary (afji: ``leakage_z``,
+        ``residual_axes``).
     """
 
     method: str
     unperturbed: Kinematics
     spectra: JerkSpectra | None = None
     cutoff_hz: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    details: dict = field(default_factory=dict)
 
 
 def highpass_sos(cutoff_hz: float, sample_rate_hz: float, order: int = HP_ORDER) -> np.ndarray:
@@ -240,9 +249,26 @@ def twin_reference(ct: ConditionedTask) -> Isolation:
 
 
 def isolate(
-    ct: ConditionedTask, method: str, apparatus: Apparatus, cutoff_hz: np.ndarray | None = None
+    ct: ConditionedTask,
+    method: str,
+    apparatus: Apparatus,
+    cutoff_hz: np.ndarray | None = None,
+    session: Session | None = None,
+    n_est: int | None = None,
 ) -> Isolation:
-    """Run isolation ``method`` (one of :data:`METHODS`) on a conditioned task."""
+    """Run isolation ``method`` (one of :data:`METHODS`) on a conditioned task.
+
+    ``afji`` also needs the ``session`` (for its null trials) and ``n_est``,
+    the samples of the estimation interval; it takes no fixed cut-offs.
+    """
+    if method == "afji":
+        if session is None or n_est is None:
+            raise ValueError("adaptive FJI needs the session and the estimation interval")
+        if cutoff_hz is not None:
+            raise ValueError("adaptive FJI chooses its cut-offs; fixed cut-offs need fji")
+        from hapticlab.analysis.adaptive import adaptive_feedback_jerk_isolation
+
+        return adaptive_feedback_jerk_isolation(ct, apparatus, session, n_est)
     if method == "fji":
         return feedback_jerk_isolation(ct, apparatus, cutoff_hz)
     if method == "rfji":

@@ -41,7 +41,7 @@ class AnalysisConfig:
 
     Attributes
     ----------
-    method : {"fji", "gom", "erd", "twin"}
+    method : {"fji", "rfji", "afji", "gom", "erd", "twin"}
         Isolation of the unperturbed movement in the dynamic task.
     T_est_static, T_est_dynamic : float
         Estimation intervals in s (400 ms and 115 ms).
@@ -158,7 +158,8 @@ def analyze_task(session: Session, task: str, method: str, config: AnalysisConfi
     if task == "static":
         iso = twin_reference(ct) if method == "twin" else onset_reference(ct, "onset")
     else:
-        iso = isolate(ct, method, session.apparatus, config.cutoff_hz)
+        n_est = samples(config.T_est_dynamic, session.sample_rate_hz)
+        iso = isolate(ct, method, session.apparatus, config.cutoff_hz, session, n_est)
     vd = variational_dynamics(ct.window, iso.unperturbed, session.arm.l1, session.arm.l2)
     return TaskAnalysis(ct, iso, vd)
 

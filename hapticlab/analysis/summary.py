@@ -326,6 +326,7 @@ def result_summary(
         "D_q_sd": _list(result.D_q_sd),
         "K_q_sd": _list(result.K_q_sd),
         "cutoff_hz": cut,
+        "isolation": json_safe(result.dynamic.isolation.details),
         "n_windows": dy.n_windows,
         "window_trials": int(dy.windows[0, 1] - dy.windows[0, 0]),
         "n_static_trials": result.static.conditioned.n_perturbed,

@@ -22,12 +22,19 @@ SIGNAL_LABEL = {"x": "Δx", "xd": "Δẋ", "xdd": "Δẍ", "u_ext": "Δu_ext"}
 METHOD_LABEL = {
     "fji": "FJI",
     "rfji": "rFJI",
+    "afji": "aFJI",
     "gom": "GOM",
     "erd": "ERD",
     "twin": "twin (exact isolation)",
 }
-NEW_METHOD = "rfji"
-"""hapticlab's isolation method (issue 7), compared with min(FJI, GOM) row by row."""
+NEW_METHODS = ("afji", "rfji")
+"""hapticlab's isolation methods (issue 7), each compared with min(FJI, GOM) row by row."""
+NEW_METHOD_NOTE = {
+    "afji": "aFJI is FJI on every axis where the session's null trials show no leakage of "
+    "the movement through FJI's high-pass (|mean Δx error| ≤ 4 SE), and rFJI where they do "
+    "(docs/residual-jerk-isolation.md); where nothing leaks it equals FJI.",
+    "rfji": "rFJI subtracts the mean unperturbed jerk on both axes of every session.",
+}
 TARGET_SIGNALS = ("x", "u_ext")
 """Signals of the issue-7 target: no worse than min(FJI, GOM) on Δx and Δu_ext."""
 DPI = 110
@@ -122,7 +129,12 @@ def figure_9(summary: StudySummary) -> Figure:
         names = [n for n in names if n in summary.runs]
         names.sort(key=lambda n: getattr(CONFIGURATIONS[n], attr))
         xs = [getattr(CONFIGURATIONS[n], attr) for n in names]
-        for method, color in (("fji", "tab:blue"), ("gom", "tab:orange"), ("rfji", "tab:green")):
+        for method, color in (
+            ("fji", "tab:blue"),
+            ("gom", "tab:orange"),
+            ("rfji", "tab:green"),
+            ("afji", "tab:purple"),
+        ):
             if method not in summary.table1:
                 continue
             for s, marker in (("x", "o"), ("u_ext", "s")):
@@ -167,7 +179,7 @@ def table_1_part(summary: StudySummary, part: str) -> list[str]:
         for c in CONFIGURATIONS.values()
         if (c.table == part or (part != "A" and c.table == "A")) and c.name in summary.runs
     ]
-    methods = ("fji", "gom", "erd", "rfji") if part == "A" else ("fji", "gom", "rfji")
+    methods = ("fji", "gom", "erd", *NEW_METHODS) if part == "A" else ("fji", "gom", *NEW_METHODS)
     head = (
         "| method | configuration | "
         + " | ".join(f"{SIGNAL_LABEL[s]} ours | {SIGNAL_LABEL[s]} paper" for s in SIGNALS)
@@ -306,29 +318,33 @@ def paper_claims(summary: StudySummary) -> list[str]:
 
 
 def table_2(summary: StudySummary) -> list[str]:
-    head = "| parameter | FJI ours | FJI paper | GOM ours | GOM paper | rFJI ours |"
-    lines = [head, "|---|---|---|---|---|---|"]
+    new = [m for m in NEW_METHODS if m in summary.table2a]
+    extra = "".join(f" {METHOD_LABEL[m]} ours |" for m in new)
+    head = "| parameter | FJI ours | FJI paper | GOM ours | GOM paper |" + extra
+    lines = [head, "|---|---|---|---|---|" + "---|" * len(new)]
     for p in PARAMETERS:
         row = [p]
         for m in ("fji", "gom"):
             ours = summary.table2a.get(m, {}).get(p)
             ref = paper.TABLE_2A[m][p]
             row += [fmt(ours) if ours else "-", fmt(ref)]
-        ours = summary.table2a.get(NEW_METHOD, {}).get(p)
-        row.append(fmt(ours) if ours else "-")
+        for m in new:
+            ours = summary.table2a[m].get(p)
+            row.append(fmt(ours) if ours else "-")
         lines.append("| " + " | ".join(row) + " |")
     lines += [
         "",
-        "| criterion | FJI ours | FJI paper | GOM ours | GOM paper | rFJI ours |",
-        "|---|---|---|---|---|---|",
+        "| criterion | FJI ours | FJI paper | GOM ours | GOM paper |" + extra,
+        "|---|---|---|---|---|" + "---|" * len(new),
     ]
     for k, label, digits in (("rss", "RSS (N² m²)", 2), ("aic", "AIC", 0), ("bic", "BIC", 0)):
         row = [label]
         for m in ("fji", "gom"):
             ours = summary.table2b.get(m, {}).get(k)
             row += [fmt(ours, digits) if ours else "-", fmt(paper.TABLE_2B[m][k], digits)]
-        ours = summary.table2b.get(NEW_METHOD, {}).get(k)
-        row.append(fmt(ours, digits) if ours else "-")
+        for m in new:
+            ours = summary.table2b.get(m, {}).get(k)
+            row.append(fmt(ours, digits) if ours else "-")
         lines.append("| " + " | ".join(row) + " |")
     return lines
 
@@ -340,7 +356,7 @@ def _paired(a: list[float], b: list[float]) -> tuple[float, float]:
     return float(d.mean()), se
 
 
-def method_comparison(summary: StudySummary, new: str = NEW_METHOD) -> tuple[list[str], dict]:
+def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[str], dict]:
     """Issue 7's target, row by row: ``new`` against min(FJI, GOM) on Δx and Δu_ext.
 
     A row meets the target when the new method's mean NRMSE over runs is no
@@ -434,7 +450,7 @@ def coverage_lines(summary: StudySummary) -> list[str]:
         "| method | π | D | K |",
         "|---|---|---|---|",
     ]
-    for m in ("fji", "rfji", "gom", "erd", "twin"):
+    for m in ("fji", "rfji", "afji", "gom", "erd", "twin"):
         cov = summary.coverage.get(m)
         if not cov:
             continue
@@ -463,8 +479,8 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
         "",
         f"Arm model: **{summary.arm}**. Runs per configuration: {runs}. Every run is one "
         "simulation-design session (100 static trials; 60 perturbed reaches, each with its "
-        "unperturbed twin); FJI, GOM, ERD and hapticlab's rFJI (residual FJI, "
-        "docs/residual-jerk-isolation.md) are applied to the same data with "
+        "unperturbed twin); FJI, GOM, ERD and hapticlab's rFJI (residual FJI) and aFJI "
+        "(adaptive FJI; docs/residual-jerk-isolation.md) are applied to the same data with "
         "T_est = 115 ms. Values are cross-simulation mean (SD): the mean of the "
         "within-simulation means and the mean of the within-simulation SDs (section 3).",
         "",
@@ -499,16 +515,19 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
             "",
         ]
         lines += table_2(summary)
-    comparison, verdict = method_comparison(summary)
-    if comparison:
-        lines += [
-            "",
-            f"## {METHOD_LABEL[NEW_METHOD]} against min(FJI, GOM), row by row (issue 7)",
-            "",
-            "NRMSE (%) mean over runs; bold where the new method is no worse than the better "
-            "of FJI and GOM. The paired difference is over runs on the same simulated data.",
-            "",
-        ] + comparison
+    verdict = {}
+    for new in NEW_METHODS:
+        comparison, verdict[new] = method_comparison(summary, new)
+        if comparison:
+            lines += [
+                "",
+                f"## {METHOD_LABEL[new]} against min(FJI, GOM), row by row (issue 7)",
+                "",
+                "NRMSE (%) mean over runs; bold where the new method is no worse than the "
+                "better of FJI and GOM. The paired difference is over runs on the same "
+                "simulated data. " + NEW_METHOD_NOTE[new],
+                "",
+            ] + comparison
     nulls = null_table(summary)
     if nulls:
         lines += [

@@ -1,0 +1,106 @@
+"""Adaptive FJI (afji): FJI, or residual FJI on the axes where null trials show FJI leaking.
+
+FJI (section 2.2.1) fails in one known way: when the voluntary movement's
+jerk reaches above the eq-24 cut-off (fast reaches, T_mov = 1 s), the
+high-pass keeps part of the movement and calls it feedback. That part is the
+same in every reach, so on null trials (the task's unperturbed reaches with a
+pseudo-onset at the trigger crossing, whose true Δ is 0;
+:mod:`hapticlab.analysis.null_trials`) it shows as a *mean* error: FJI's
+Δx bias over the null trials is many standard errors from zero. Residual FJI
+(:mod:`hapticlab.analysis.residual_jerk`) removes the mean movement's jerk
+first and fixes exactly that case, but where FJI does not leak, subtracting a
+mean of m trials only adds its 1/m share of the trial-to-trial variation and
+moves the cut-off (measured: docs/decisions.md D40).
+
+afji therefore decides per axis from the session's own null trials:
+
+1. FJI on the perturbed trials (eq 24 cut-offs);
+2. FJI on the null trials with those cut-offs; per axis the leakage statistic
+   ``z_a = |mean Δx error| / its standard error`` over the T_est interval;
+3. axes with ``z_a > LEAKAGE_Z`` take residual FJI's jerk and cut-off, the
+   others keep FJI's; the unperturbed kinematics follow as in FJI (steps 4-6).
+
+Without detected leakage afji *is* FJI. The threshold 4 keeps the chance that
+a leak-free axis switches below 1e-4 for a normal statistic; measured on the
+validation study (neuromechanical arm, 7 configurations x 10 runs), FJI's
+largest z over both axes was 0.1-3.0 in every run of six configurations and
+10.9-18.1 in every run at T_mov = 1 s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hapticlab.analysis.conditioning import ConditionedTask
+from hapticlab.analysis.isolation import (
+    Isolation,
+    feedback_jerk_isolation,
+    unperturbed_from_feedback_jerk,
+)
+from hapticlab.analysis.null_trials import null_error, null_task
+from hapticlab.analysis.residual_jerk import residual_jerks
+from hapticlab.analysis.spectra import jerk_spectra
+from hapticlab.session.model import Apparatus, Session
+
+LEAKAGE_Z = 4.0
+"""Null-trial |bias| / SE of FJI's Δx above which an axis switches to residual FJI."""
+
+
+def leakage_statistic(
+    session: Session, ct: ConditionedTask, apparatus: Apparatus, cutoff_hz: np.ndarray, n_est: int
+) -> np.ndarray:
+    """Per axis ``|mean Δx error| / SE`` of FJI on the session's null trials (step 2).
+
+    Parameters
+    ----------
+    cutoff_hz : (2,) array
+        FJI's cut-offs on the perturbed trials, Hz.
+    n_est : int
+        Samples of the estimation interval from the onset.
+    """
+    null = null_task(session, ct)
+    err = null_error(null, feedback_jerk_isolation(null, apparatus, cutoff_hz), n_est)
+    se = np.where(err.bias_se["x"] > 0, err.bias_se["x"], np.inf)
+    return np.abs(err.bias["x"]) / se
+
+
+def adaptive_feedback_jerk_isolation(
+    ct: ConditionedTask,
+    apparatus: Apparatus,
+    session: Session,
+    n_est: int,
+    z_max: float = LEAKAGE_Z,
+) -> Isolation:
+    """afji (module docstring): FJI, with residual FJI on the axes where FJI leaks.
+
+    Parameters
+    ----------
+    ct : ConditionedTask
+        A dynamic task with unperturbed trials.
+    apparatus : Apparatus
+    session : Session
+        The session of ``ct`` (its unperturbed records make the null trials).
+    n_est : int
+        Samples of the estimation interval (T_est = 115 ms) from the onset.
+    z_max : float
+        Leakage threshold (:data:`LEAKAGE_Z`).
+
+    Returns
+    -------
+    Isolation
+        ``details`` holds ``leakage_z`` (2,) and ``residual_axes`` (2,) bool.
+    """
+    if not ct.up_jerk:
+        raise ValueError(f"adaptive FJI needs unperturbed {ct.task} trials (ESDs and null trials)")
+    fji = feedback_jerk_isolation(ct, apparatus)
+    z = leakage_statistic(session, ct, apparatus, fji.cutoff_hz, n_est)
+    switch = z > z_max
+    details = {"leakage_z": z.tolist(), "residual_axes": switch.tolist()}
+    if not switch.any():
+        return Isolation("afji", fji.unperturbed, fji.spectra, fji.cutoff_hz, details)
+    residual = residual_jerks(ct)
+    cut_r = jerk_spectra(residual.unperturbed, residual.perturbed, ct.dt).cutoff_hz
+    cutoff = np.where(switch, cut_r, fji.cutoff_hz)
+    jerks = [np.where(switch, r, j) for r, j in zip(residual.perturbed, ct.jerk, strict=True)]
+    iso = unperturbed_from_feedback_jerk(ct, jerks, cutoff, apparatus)
+    return Isolation("afji", iso, fji.spectra, cutoff, details)
