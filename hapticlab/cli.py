@@ -410,8 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="fji",
         help="isolation of the unperturbed movement (default fji; rfji: FJI on the jerk "
         "minus the mean unperturbed jerk; afji: FJI, or rfji on the axes where null trials "
-        "show FJI leaking the movement, docs/residual-jerk-isolation.md; twin: simulation "
-        "only)",
+        "show FJI leaking the movement; mfji: afji with the high-pass distortion of the "
+        "estimated model's response removed, docs/residual-jerk-isolation.md; twin: "
+        "simulation only)",
     )
     p.add_argument(
         "--external-force",

@@ -71,7 +71,7 @@ def test_short_study_writes_tables_figures_and_report(study):
     assert 0.2 < fji["x"][0] < 10.0  # FJI isolates the variational position within a few %
     assert tables["table1"]["erd"]["original"]["x"][0] > 100.0  # ERD fails for reaching
     assert tables["runs"] == {"original": 2}
-    assert set(tables["table2b"]) == {"fji", "rfji", "afji", "gom"}
+    assert set(tables["table2b"]) == {"fji", "rfji", "afji", "mfji", "gom"}
     # issue 7: rFJI is compared with min(FJI, GOM) row by row, and the verdict is stated
     assert "rFJI against min(FJI, GOM), row by row" in report
     assert "aFJI against min(FJI, GOM), row by row" in report

@@ -30,6 +30,12 @@ afji
     Adaptive FJI (hapticlab's, issue 7): FJI, with rfji on the axes where the
     session's null trials show FJI leaking the movement's jerk
     (:mod:`hapticlab.analysis.adaptive`).
+mfji
+    Model-corrected FJI (hapticlab's, issue 7): aFJI with the high-pass
+    distortion of the estimated model's response removed, iterated with the
+    estimate; it needs pi and the estimation, so it runs in
+    :func:`hapticlab.analysis.pipeline.analyze_session`
+    (:mod:`hapticlab.analysis.model_corrected`).
 gom
     Gomi & Kawato (1997): the averaged unbiased dynamics of all perturbed
     trials (each minus its onset value, aligned at onset) plus the trial's
@@ -64,7 +70,7 @@ HP_ORDER = 10
 PAD_S = 1.0
 """Edge extension of records before the forward-backward high-pass, in s."""
 
-METHODS = ("fji", "rfji", "afji", "gom", "erd", "twin")
+METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin")
 
 
 @dataclass
@@ -269,6 +275,11 @@ def isolate(
         from hapticlab.analysis.adaptive import adaptive_feedback_jerk_isolation
 
         return adaptive_feedback_jerk_isolation(ct, apparatus, session, n_est)
+    if method == "mfji":
+        raise ValueError(
+            "model-corrected FJI iterates with the estimation: "
+            "use hapticlab.analysis.pipeline.analyze_session"
+        )
     if method == "fji":
         return feedback_jerk_isolation(ct, apparatus, cutoff_hz)
     if method == "rfji":

@@ -21,15 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.analysis.coupled_model import simulate_coupled_model
 from hapticlab.analysis.isolation import twin_reference
-from hapticlab.analysis.kinematics import external_torque, jacobian, jacobian_dot, joint_kinematics
+from hapticlab.analysis.kinematics import external_torque, joint_kinematics
 from hapticlab.analysis.metrics import information_criteria, rss
 from hapticlab.analysis.pipeline import AnalysisResult, samples
-from hapticlab.analysis.rigid_body import (
-    admittance_coupled_acceleration,
-    coriolis_matrix,
-    inertia_matrix,
-)
 
 N_MODEL_PARAMS = 10
 """pi (3), D (4), symmetric K (3)."""
@@ -57,40 +53,15 @@ def simulate_variational_torque(
     ct = result.dynamic.conditioned
     session = result.session
     l1, l2 = session.arm.l1, session.arm.l2
-    app = session.apparatus
-    M_a = app.M_adm + app.M_handle
-    pi = result.pi
     n_est = samples(result.config.T_est_dynamic, session.sample_rate_hz)
     stop = ct.lead + n_est
     twin = twin_reference(ct).unperturbed[trials, :stop]
-    qs, qds, qdds = joint_kinematics(twin.x, twin.xd, twin.xdd, l1, l2)
+    sim = simulate_coupled_model(
+        twin, ct.u_pert[trials, :stop], result.pi, D, K, l1, l2, session.apparatus, ct.dt
+    )
+    qs = joint_kinematics(twin.x, twin.xd, twin.xdd, l1, l2)[0]
     tau_s = external_torque(qs, twin.u_ext, l1, l2)
-    tau_int_s = (
-        np.einsum("...ij,...j->...i", inertia_matrix(qs, pi), qdds)
-        + np.einsum("...ij,...j->...i", coriolis_matrix(qs, qds, pi), qds)
-        - tau_s
-    )
-    u_pert = ct.u_pert[trials, :stop]
-    dt = ct.dt
-    q, qd = qs[:, 0].copy(), qds[:, 0].copy()
-    q_rec = np.empty_like(qs)
-    qd_rec = np.empty_like(qs)
-    qdd_rec = np.empty_like(qs)
-    for k in range(stop):
-        tau_int = tau_int_s[:, k] - (q - qs[:, k]) @ K.T - (qd - qds[:, k]) @ D.T
-        qdd = admittance_coupled_acceleration(
-            q, qd, tau_int, u_pert[:, k], pi, l1, l2, M_a, app.D_adm
-        )
-        q_rec[:, k], qd_rec[:, k], qdd_rec[:, k] = q, qd, qdd
-        qd = qd + qdd * dt
-        q = q + qd * dt
-    J = jacobian(q_rec, l1, l2)
-    xd = np.einsum("...ij,...j->...i", J, qd_rec)
-    xdd = np.einsum("...ij,...j->...i", J, qdd_rec) + np.einsum(
-        "...ij,...j->...i", jacobian_dot(q_rec, qd_rec, l1, l2), qd_rec
-    )
-    u_model = u_pert - xdd @ M_a.T - xd @ app.D_adm.T  # eq 25-26
-    model = tau_s - external_torque(q_rec, u_model, l1, l2)
+    model = tau_s - external_torque(sim.q, sim.kinematics.u_ext, l1, l2)
     meas = ct.window[trials, :stop]
     q_m = joint_kinematics(meas.x, meas.xd, meas.xdd, l1, l2)[0]
     real = tau_s - external_torque(q_m, meas.u_ext, l1, l2)

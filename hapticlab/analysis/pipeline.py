@@ -10,7 +10,8 @@
 3. Dynamic task: isolate the unperturbed movement with the chosen method
    (FJI, GOM, ERD; the twin in simulation); variational dynamics (eq 19-23);
    D and K = L L^T (eq 36-38) over sliding windows of 20 perturbed trials
-   with T_est = 115 ms.
+   with T_est = 115 ms. mfji then repeats isolation and estimation with the
+   high-pass distortion of the estimated model's response removed.
 
 The analysis reads only the session (it knows nothing of devices).
 """
@@ -32,6 +33,12 @@ from hapticlab.analysis.estimation import (
     variational_dynamics,
 )
 from hapticlab.analysis.isolation import Isolation, isolate, onset_reference, twin_reference
+from hapticlab.analysis.model_corrected import (
+    HORIZON_S,
+    MAX_ITERATIONS,
+    converged,
+    corrected_isolation,
+)
 from hapticlab.session.model import Session
 
 
@@ -41,8 +48,10 @@ class AnalysisConfig:
 
     Attributes
     ----------
-    method : {"fji", "rfji", "afji", "gom", "erd", "twin"}
-        Isolation of the unperturbed movement in the dynamic task.
+    method : {"fji", "rfji", "afji", "mfji", "gom", "erd", "twin"}
+        Isolation of the unperturbed movement in the dynamic task (mfji:
+        aFJI corrected with the estimated model, iterated with the estimate;
+        :mod:`hapticlab.analysis.model_corrected`).
     T_est_static, T_est_dynamic : float
         Estimation intervals in s (400 ms and 115 ms).
     window_trials : int
@@ -154,12 +163,17 @@ def analyze_task(session: Session, task: str, method: str, config: AnalysisConfi
     if task == "static" and config.static_drift_order is not None:
         T_est += config.static_drift_after_s
     keep = T_est if config.keep_s is None else max(config.keep_s, T_est)
+    if method == "mfji":  # the model's response past T_est (model_corrected.HORIZON_S)
+        keep = max(keep, T_est + HORIZON_S)
     ct = condition_task(session, task, keep, force_source=config.external_force)
     if task == "static":
         iso = twin_reference(ct) if method == "twin" else onset_reference(ct, "onset")
     else:
         n_est = samples(config.T_est_dynamic, session.sample_rate_hz)
-        iso = isolate(ct, method, session.apparatus, config.cutoff_hz, session, n_est)
+        base = method
+        if method == "mfji":  # corrected in analyze_session; fixed cut-offs: FJI's
+            base = "afji" if config.cutoff_hz is None else "fji"
+        iso = isolate(ct, base, session.apparatus, config.cutoff_hz, session, n_est)
     vd = variational_dynamics(ct.window, iso.unperturbed, session.arm.l1, session.arm.l2)
     return TaskAnalysis(ct, iso, vd)
 
@@ -187,12 +201,52 @@ def analyze_session(session: Session, config: AnalysisConfig | None = None) -> A
     )
     st = static_estimate(static, cfg, fs)
     dynamic = analyze_task(session, "dynamic", cfg.method, cfg)
-    dy = estimate_dynamic(
+    dy = dynamic_estimate(dynamic, st.pi, cfg, fs)
+    if cfg.method == "mfji":
+        dynamic, dy = model_corrected_estimate(session, dynamic, dy, st.pi, cfg)
+    return AnalysisResult(session, cfg, static, dynamic, st, dy)
+
+
+def dynamic_estimate(
+    dynamic: TaskAnalysis, pi: np.ndarray, cfg: AnalysisConfig, fs: float
+) -> DynamicEstimate:
+    """D and K from the dynamic task: eq 36-38 over sliding windows of trials."""
+    return estimate_dynamic(
         dynamic.variational,
-        st.pi,
+        pi,
         samples(cfg.T_est_dynamic, fs),
         cfg.window_trials,
         cfg.solver,
         dynamic.conditioned.lead,
     )
-    return AnalysisResult(session, cfg, static, dynamic, st, dy)
+
+
+def model_corrected_estimate(
+    session: Session,
+    dynamic: TaskAnalysis,
+    estimate: DynamicEstimate,
+    pi: np.ndarray,
+    cfg: AnalysisConfig,
+) -> tuple[TaskAnalysis, DynamicEstimate]:
+    """mfji's iteration (:mod:`hapticlab.analysis.model_corrected`, steps 2-4).
+
+    ``dynamic`` holds the base isolation (aFJI) and ``estimate`` its D, K. The
+    model is simulated with the mean D, K over windows; the isolation's
+    ``details`` record the iterations run and whether they converged.
+    """
+    ct, base = dynamic.conditioned, dynamic.isolation
+    current = base.unperturbed
+    arm, fs = session.arm, session.sample_rate_hz
+    done = False
+    it = 0
+    while it < MAX_ITERATIONS and not done:
+        it += 1
+        D, K = estimate.D.mean(axis=0), estimate.K.mean(axis=0)
+        iso = corrected_isolation(ct, base, current, pi, D, K, arm, session.apparatus)
+        vd = variational_dynamics(ct.window, iso.unperturbed, arm.l1, arm.l2)
+        dynamic = TaskAnalysis(ct, iso, vd)
+        estimate = dynamic_estimate(dynamic, pi, cfg, fs)
+        current = iso.unperturbed
+        done = converged(K, estimate.K.mean(axis=0))
+    iso.details.update({"model_iterations": it, "model_converged": done})
+    return dynamic, estimate

@@ -23,13 +23,17 @@ METHOD_LABEL = {
     "fji": "FJI",
     "rfji": "rFJI",
     "afji": "aFJI",
+    "mfji": "mFJI",
     "gom": "GOM",
     "erd": "ERD",
     "twin": "twin (exact isolation)",
 }
-NEW_METHODS = ("afji", "rfji")
+NEW_METHODS = ("mfji", "afji", "rfji")
 """hapticlab's isolation methods (issue 7), each compared with min(FJI, GOM) row by row."""
 NEW_METHOD_NOTE = {
+    "mfji": "mFJI is aFJI with the high-pass distortion of the estimated model's response "
+    "removed, iterated with the estimate (docs/residual-jerk-isolation.md); it changes "
+    "the feedback FJI's high-pass loses, not what it lets through of the movement.",
     "afji": "aFJI is FJI on every axis where the session's null trials show no leakage of "
     "the movement through FJI's high-pass (|mean Δx error| ≤ 4 SE), and rFJI where they do "
     "(docs/residual-jerk-isolation.md); where nothing leaks it equals FJI.",
@@ -134,6 +138,7 @@ def figure_9(summary: StudySummary) -> Figure:
             ("gom", "tab:orange"),
             ("rfji", "tab:green"),
             ("afji", "tab:purple"),
+            ("mfji", "tab:red"),
         ):
             if method not in summary.table1:
                 continue
@@ -450,7 +455,7 @@ def coverage_lines(summary: StudySummary) -> list[str]:
         "| method | π | D | K |",
         "|---|---|---|---|",
     ]
-    for m in ("fji", "rfji", "afji", "gom", "erd", "twin"):
+    for m in ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin"):
         cov = summary.coverage.get(m)
         if not cov:
             continue

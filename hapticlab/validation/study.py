@@ -28,11 +28,11 @@ import numpy as np
 
 from hapticlab.validation.configurations import CONFIGURATIONS
 
-METHODS = ("fji", "rfji", "afji", "gom", "erd")
-"""Methods compared on the same data (section 3.1.3; rfji is hapticlab's, issue 7)."""
+METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd")
+"""Methods compared on the same data (section 3.1.3; rfji, afji, mfji are hapticlab's, issue 7)."""
 NULL_METHODS = ("fji", "rfji", "gom")
 """Methods whose error is measured on null trials (ERD's is the movement itself)."""
-FIT_METHODS = ("fji", "rfji", "afji", "gom")
+FIT_METHODS = ("fji", "rfji", "afji", "mfji", "gom")
 """Methods of Table 2 (the estimated model is simulated back for these)."""
 BOOTSTRAP_REPLICATES = 1000
 """Replicates of the bootstrap intervals whose coverage of the truth is measured."""
