@@ -198,6 +198,57 @@ def test_cached_present_and_step_are_arm_eval_exactly():
         assert w.record_at(t) == rec  # the ring holds the sample as stepped from
 
 
+def _torque_at_reference(p, q1, q2, w1, w2, lam):
+    """ArmParticipant.torque_at as the interpolation of torque() it stands for."""
+    if lam == 1.0:
+        return p.torque(q1, q2, w1, w2, True)
+    t01, t02 = p.torque(q1, q2, w1, w2, False)
+    if lam == 0.0:
+        return t01, t02
+    t11, t12 = p.torque(q1, q2, w1, w2, True)
+    return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
+
+
+@pytest.mark.parametrize("mode", ["follow", "reach", "neuromechanical"])
+def test_substeps_are_arm_eval_exactly(mode):
+    """The substeps of a sample with a servo on (the written-out _substeps_arm, its
+    plan, servo references and the participant's torque_at) equal the midpoint steps
+    of _arm_eval bit for bit, one servo axis on or both."""
+    w = world(seed=4, participant="neuromechanical" if mode == "neuromechanical" else "linear")
+    p = w.participant
+    if mode != "follow":
+        p.reach((0.02, 0.03), 0.5)
+    w.advance_to(0.2)  # the reach's delayed feedback is on
+    w.enable_axis(0)
+    n, dt = w.substeps, w.dt
+    assert n == 4
+    hs, hh, scale = dt / n, 0.5 * dt / n, 2.0 / dt
+    for j in range(8):
+        if j == 4:
+            w.enable_axis(1)
+        w.set_setpoint(0, 0.001 * j, 0.01, t=w.time - 0.0005)
+        w.set_setpoint(1, -0.15 + 0.0005 * j, -0.01)
+        k, t = w.step_index, w.time
+        w.record_at(t)  # the present sample, prepared and cached
+        qdd1, qdd2, _ = w._present()
+        q1, q2, w1, w2 = w._state
+        for i in range(n):  # the substeps before the written-out form (_arm_eval)
+            s = i * hs
+            if i:
+                tau = _torque_at_reference(p, q1, q2, w1, w2, s * scale)
+                assert p.torque_at(q1, q2, w1, w2, s * scale) == tau
+                qdd1, qdd2 = w._arm_eval(q1, q2, w1, w2, t + s, *tau)[:2]
+            hq1, hq2 = q1 + hh * w1, q2 + hh * w2
+            hw1, hw2 = w1 + hh * qdd1, w2 + hh * qdd2
+            tau = _torque_at_reference(p, hq1, hq2, hw1, hw2, (s + hh) * scale)
+            m1, m2 = w._arm_eval(hq1, hq2, hw1, hw2, t + s + hh, *tau)[:2]
+            q1, q2 = q1 + hs * hw1, q2 + hs * hw2
+            w1, w2 = w1 + hs * m1, w2 + hs * m2
+        w.advance_to((k + 1) * DT)
+        assert w.step_index == k + 1
+        assert w._state == (q1, q2, w1, w2)
+
+
 def _servo_path_records(substeps):
     """Records of a held arm moved by the 200 Hz servo along the static perturbation."""
     from hapticlab.perturbation import direction, position_profile

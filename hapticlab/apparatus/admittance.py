@@ -76,7 +76,8 @@ class AdmittanceModel:
         aug[:4, :4] = self._A * dt
         aug[:4, 4:] = self._B * dt
         E = expm(aug)
-        return E[:4, :4], E[:4, 4:]
+        # contiguous copies: the same values, faster products in the cycle
+        return np.ascontiguousarray(E[:4, :4]), np.ascontiguousarray(E[:4, 4:])
 
     def lead_ramp(self, force: np.ndarray, force_rate: np.ndarray) -> np.ndarray:
         """The state :attr:`lead_s` ahead with the force ``force + force_rate * s``.
@@ -95,9 +96,11 @@ class AdmittanceModel:
             aug[:4, 4:6] = self._B * L
             aug[4:6, 6:8] = np.eye(2) * L
             E = expm(aug)
-            self._ramp = (E[:4, :4], E[:4, 4:6], E[:4, 6:8])
+            c = np.ascontiguousarray
+            self._ramp = (c(E[:4, :4]), c(E[:4, 4:6]), c(E[:4, 6:8]))
         A_L, G0, G1 = self._ramp
-        return A_L @ self.state + G0 @ force + G1 @ force_rate
+        # ndarray.dot: the same matrix-vector product as @ with less call overhead
+        return A_L.dot(self.state) + G0.dot(force) + G1.dot(force_rate)
 
     _ramp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -114,7 +117,7 @@ class AdmittanceModel:
         if self._half is None:
             self._half = self.discretise(self.lead_s)
         A_h, B_h = self._half
-        return A_h @ self.state + B_h @ force
+        return A_h.dot(self.state) + B_h.dot(force)
 
     _half: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -129,7 +132,7 @@ class AdmittanceModel:
             A_d, B_d = self.A_d, self.B_d
         else:
             A_d, B_d = self.discretise(dt)
-        self.state = A_d @ self.state + B_d @ force
+        self.state = A_d.dot(self.state) + B_d.dot(force)
         return self.state
 
 

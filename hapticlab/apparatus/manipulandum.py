@@ -431,9 +431,9 @@ class Manipulandum:
                     SafetyTrip("device_fault", f"force sensor: {exc}", self.clock.now(), self.cycle)
                 )
             return
-        self.wrench[:] = w.wrench
-        self.f[0] = w.wrench[0]
-        self.f[1] = w.wrench[1]
+        wrench = w.wrench
+        self.wrench[:] = wrench
+        self.f[:] = wrench[:2]
         self.sensor_counter = w.counter
         self._saturated = w.saturated
 
@@ -515,11 +515,13 @@ class Manipulandum:
                 return
         else:
             return
+        # the setpoints as Python floats (ndarray.tolist: one call for both axes)
+        x_cmd, v_cmd = self.x_cmd.tolist(), self.v_cmd.tolist()
         for axis, stage in enumerate(self.stages):
             if self._faults[axis] is not None:
                 continue
             try:
-                stage.command_position(float(self.x_cmd[axis]), float(self.v_cmd[axis]))
+                stage.command_position(x_cmd[axis], v_cmd[axis])
             except DeviceError as exc:
                 self._faults[axis] = str(exc)
                 if self.trip is None:

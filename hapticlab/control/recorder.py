@@ -1,7 +1,8 @@
 """Record samples in the control loop; write them to disk on a separate thread.
 
 :meth:`SampleRecorder.write` copies one sample into a preallocated chunk (one
-NumPy slice assignment per channel, no allocation, no I/O). A full chunk is
+NumPy assignment of the sample into a row of a structured array, no
+allocation, no I/O). A full chunk is
 queued for a writer thread, which hands it to a :class:`SampleSink` and
 returns it to a pool of spare chunks. If the writer falls behind and the pool
 is empty, a new chunk is allocated (counted in
@@ -225,13 +226,19 @@ class HDF5StreamSink:
 
 
 class _Chunk:
-    """Preallocated arrays for ``size`` samples of every channel."""
+    """Preallocated storage for ``size`` samples of every channel.
 
-    __slots__ = ("arrays", "by_name")
+    One structured array, a field per channel, so that a sample is stored by
+    one assignment (``rows[i] = values``: NumPy converts each value to its
+    field's dtype, as a per-channel assignment would); ``by_name`` holds the
+    fields as arrays of shape ``(size, *channel.shape)`` (strided views).
+    """
+
+    __slots__ = ("rows", "by_name")
 
     def __init__(self, channels: Sequence[Channel], size: int) -> None:
-        self.arrays = [np.empty((size, *c.shape), dtype=c.dtype) for c in channels]
-        self.by_name = {c.name: a for c, a in zip(channels, self.arrays, strict=True)}
+        self.rows = np.empty(size, dtype=[(c.name, c.dtype, c.shape) for c in channels])
+        self.by_name = {c.name: self.rows[c.name] for c in channels}
 
 
 _CHUNK, _SYNC, _CLOSE = 0, 1, 2
@@ -287,7 +294,8 @@ class SampleRecorder:
             _Chunk(channels, self.chunk_samples) for _ in range(spare_chunks)
         )
         self._chunk = _Chunk(channels, self.chunk_samples)
-        self._arrays = self._chunk.arrays
+        self._rows = self._chunk.rows
+        self._width = len(channels)
         self._i = 0
         self._submitted = 0  # samples in chunks handed to the writer
         self._extra = 0
@@ -324,8 +332,9 @@ class SampleRecorder:
         if self._error is not None or self._closed:
             self._raise_state()
         i = self._i
-        for array, value in zip(self._arrays, values, strict=True):
-            array[i] = value
+        if len(values) != self._width:
+            raise ValueError(f"a sample has {self._width} values, got {len(values)}")
+        self._rows[i] = tuple(values)
         i += 1
         if i == self.chunk_samples:
             self._submit(i, None)
@@ -342,7 +351,7 @@ class SampleRecorder:
             chunk = _Chunk(self.channels, self.chunk_samples)
             self._extra += 1
         self._chunk = chunk
-        self._arrays = chunk.arrays
+        self._rows = chunk.rows
         self._i = 0
 
     # -- boundaries ---------------------------------------------------------------

@@ -245,6 +245,7 @@ class ArmParticipant:
             self._gains = tuple(
                 float(v) for M in (p.K_q, p.D_q, p.K_v, p.D_v) for v in np.asarray(M).ravel()
             )
+            self._gains8 = self._gains[:8]  # K_q, D_q: the torque's own gains
         self._mode = "follow"
         self._q_hold = self._zero
         self._movement: DesiredMovement | None = None
@@ -480,6 +481,51 @@ class ArmParticipant:
             inputs = ArmInputs(q, qd, z, None, self._n_mid if mid else self._n_now, z)
         tau = self.arm.internal_torque(ArmState(q, qd), inputs)
         return float(tau[0, 0]), float(tau[0, 1])
+
+    def torque_at(
+        self, q1: float, q2: float, w1: float, w2: float, lam: float
+    ) -> tuple[float, float]:
+        """``tau_int`` (N m) at a fraction ``lam`` of half a sample after the prepared
+        sample: the torques with the inputs of the sample (``lam = 0``) and of its
+        midpoint (``lam = 1``), interpolated linearly in time (extrapolated for
+        ``lam > 1``), for the world's substeps.
+
+        Parameters
+        ----------
+        q1, q2, w1, w2 : float
+            Joint angles (rad) and velocities (rad/s).
+        lam : float
+            Time after the sample in units of half a sample.
+        """
+        if not self._fast:
+            if lam == 1.0:
+                return self.torque(q1, q2, w1, w2, True)
+            t01, t02 = self.torque(q1, q2, w1, w2, False)
+            if lam == 0.0:
+                return t01, t02
+            t11, t12 = self.torque(q1, q2, w1, w2, True)
+            return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
+        # the same values as above: torque() of the fast path written out for both inputs
+        c, m = self._fnow, self._fmid
+        if c[0] is None:  # follow: only the noise
+            t01, t02, t11, t12 = c[1], c[2], m[1], m[2]
+        else:
+            g0, g1, g2, g3, g4, g5, g6, g7 = self._gains8
+            qd1, qd2, wd1, wd2, b0, b1 = m
+            e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
+            t11 = b0 - (g0 * e1 + g1 * e2) - (g4 * ed1 + g5 * ed2)
+            t12 = b1 - (g2 * e1 + g3 * e2) - (g6 * ed1 + g7 * ed2)
+            if lam == 1.0:
+                return t11, t12
+            qd1, qd2, wd1, wd2, b0, b1 = c
+            e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
+            t01 = b0 - (g0 * e1 + g1 * e2) - (g4 * ed1 + g5 * ed2)
+            t02 = b1 - (g2 * e1 + g3 * e2) - (g6 * ed1 + g7 * ed2)
+        if lam == 1.0:
+            return t11, t12
+        if lam == 0.0:
+            return t01, t02
+        return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
 
     # ------------------------------------------------------------------ internals
     def _cache_zero_feedforward(self) -> None:

@@ -198,6 +198,7 @@ class SimulatedWorld:
             else max(1, math.ceil(omega * self.dt / MAX_SERVO_STEP - 1e-9))
         )
         """Midpoint steps per physics sample while a servo axis is on."""
+        self._substep_plan = self._plan_substeps(self.substeps, self.dt)
         self._Ma = (float(m_tot[0]), float(m_tot[1]))
         self._Mh = (float(M_h[0]), float(M_h[1]))
         self._kp = (float(self.Kp[0]), float(self.Kp[1]))
@@ -391,11 +392,15 @@ class SimulatedWorld:
         # sees no jumps
         seg = self._segment[axis]
         if interpolation_s is None:
-            T = min(max(t0 - seg[0], self.dt), MAX_INTERPOLATION_S)
+            # min(max(t0 - seg[0], dt), MAX_INTERPOLATION_S) without the builtins' calls
+            T = t0 - seg[0]
+            if self.dt > T:
+                T = self.dt
+            if MAX_INTERPOLATION_S < T:
+                T = MAX_INTERPOLATION_S
         else:
             T = max(float(interpolation_s), self.dt)
-        x0, v0 = self._reference(seg, t0)
-        a0 = self._reference_acceleration(seg, t0)
+        x0, v0, a0 = self._reference_state(seg, t0)
         a1 = (v1 - seg[9]) / T  # the setpoints' own acceleration
         # quintic from (x0, v0, a0) to (p1, v1, a1): continuous acceleration too
         d = p1 - (x0 + v0 * T + 0.5 * a0 * T * T)
@@ -525,13 +530,18 @@ class SimulatedWorld:
         return p1 + v1 * (s - T), v1
 
     @staticmethod
-    def _reference_acceleration(segment: tuple, t: float) -> float:
-        t0, T, _, _, h, c3, c4, c5, _, _, a1 = segment
+    def _reference_state(segment: tuple, t: float) -> tuple[float, float, float]:
+        """Servo reference position, velocity and acceleration at ``t`` (the position
+        and velocity are :meth:`_reference`'s)."""
+        t0, T, p0, v0, h, c3, c4, c5, p1, v1, a1 = segment
         s = t - t0
         if s < T:
-            s = max(s, 0.0)
-            return 2.0 * h + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
-        return a1
+            if s < 0.0:
+                s = 0.0
+            x = p0 + s * (v0 + s * (h + s * (c3 + s * (c4 + s * c5))))
+            v = v0 + s * (2.0 * h + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
+            return x, v, 2.0 * h + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
+        return p1 + v1 * (s - T), v1, a1
 
     def _servo_force(self, servo: tuple, t: float, x: float) -> float:
         """u = Kp (x_r - x) + Kd v_r + f_ext of one axis."""
@@ -694,7 +704,8 @@ class SimulatedWorld:
         qdd1, qdd2, rec = self._present_val or self._present()
         k = self._k
         self._ring[k % self._ring_len] = rec
-        if self.substeps > 1 and self._servo_on():
+        servo = self._servo
+        if self.substeps > 1 and (servo[0][0] != 0.0 or servo[1][0] != 0.0):  # _servo_on()
             self._substeps_arm(qdd1, qdd2, rec[0])
             self._k = k + 1
             self._present_val = self._present_arm = None
@@ -743,42 +754,117 @@ class SimulatedWorld:
         """A servo axis is on (its stiffness acts): the step needs substeps."""
         return self._servo[0][0] != 0.0 or self._servo[1][0] != 0.0
 
-    def _torque_at(self, q1, q2, w1, w2, lam: float) -> tuple[float, float]:
-        """Participant torque at a fraction ``lam`` of half a sample after the present
-        sample: the prepared inputs of the sample (0) and of its midpoint (1),
-        interpolated linearly in time (extrapolated for lam > 1)."""
-        p = self.participant
-        if lam == 1.0:
-            return p.torque(q1, q2, w1, w2, True)
-        t01, t02 = p.torque(q1, q2, w1, w2, False)
-        if lam == 0.0:
-            return t01, t02
-        t11, t12 = p.torque(q1, q2, w1, w2, True)
-        return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
+    @staticmethod
+    def _plan_substeps(n: int, dt: float) -> tuple[float, float, tuple]:
+        """The evaluations of one physics sample as ``n`` midpoint steps of ``dt / n``.
+
+        Returns ``(hs, hh, evaluations)``: the substep and its half, and per
+        evaluation of the joint accelerations after the sample's own
+        ``(mid, s, lam)``: whether it is a substep's midpoint (else the start
+        of substep ``s / hs``), the substep's start after the sample (s) and
+        the participant's interpolation fraction
+        (:meth:`ArmParticipant.torque_at`). The sample's own evaluation (the
+        start of substep 0) is the present sample's.
+        """
+        hs = dt / n
+        hh = 0.5 * hs
+        scale = 2.0 / dt  # time after the sample -> lam
+        evaluations = []
+        for j in range(n):
+            s = j * hs
+            if j:
+                evaluations.append((False, s, s * scale))
+            evaluations.append((True, s, (s + hh) * scale))
+        return hs, hh, tuple(evaluations)
+
+    @staticmethod
+    def _servo_terms(servo: tuple, times: list[float]) -> list[tuple[float, float]] | None:
+        """``(x_r, Kd v_r)`` of one axis at each of ``times``, for
+        ``u = Kp (x_r - x) + Kd v_r + f_ext``; None when the axis exerts no servo
+        force (``u = f_ext``). :meth:`_reference` at each time, written out."""
+        kp, kd, _, _, segment = servo
+        if kp == 0.0 and kd == 0.0:
+            return None
+        t0, T, p0, v0, h, c3, c4, c5, p1, v1, _ = segment
+        h2, c33, c44 = 2.0 * h, 3.0 * c3, 4.0 * c4  # the same products at every time
+        out = []
+        for t in times:
+            s = t - t0
+            if s < T:
+                if s < 0.0:
+                    s = 0.0
+                x = p0 + s * (v0 + s * (h + s * (c3 + s * (c4 + s * c5))))
+                v = v0 + s * (h2 + s * (c33 + s * (c44 + s * 5.0 * c5)))
+            else:
+                x, v = p1 + v1 * (s - T), v1
+            out.append((x, kd * v))
+        return out
 
     def _substeps_arm(self, qdd1: float, qdd2: float, t: float) -> None:
         """One physics sample of the arm as ``substeps`` midpoint steps (servo on).
 
         The first stage is the present sample's evaluation (``qdd``); the
         participant's inputs between the sample and its midpoint follow
-        :meth:`_torque_at`.
+        :meth:`ArmParticipant.torque_at`. Each evaluation is :meth:`_arm_eval`
+        written out for the joint accelerations (the same operations in the
+        same order, as in :meth:`_step_arm`); the servo references of the
+        sample's evaluation times are computed first (they do not depend on
+        the state).
         """
-        n = self.substeps
-        hs = self.dt / n
-        hh = 0.5 * hs
-        scale = 2.0 / self.dt  # time after the sample -> lam
+        hs, hh, evaluations = self._substep_plan
+        l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
+        s1_, s2_ = self._servo
+        kp1, _, fe1, D1, _ = s1_
+        kp2, _, fe2, D2, _ = s2_
+        times = [t + s + hh if mid else t + s for mid, s, _ in evaluations]
+        ref1 = self._servo_terms(s1_, times)
+        ref2 = self._servo_terms(s2_, times)
+        torque_at = self.participant.torque_at
+        sin, cos = math.sin, math.cos
         q1, q2, w1, w2 = self._state
-        for j in range(n):
-            s = j * hs
-            if j:
-                tau = self._torque_at(q1, q2, w1, w2, s * scale)
-                qdd1, qdd2 = self._arm_eval(q1, q2, w1, w2, t + s, *tau)[:2]
-            hq1, hq2 = q1 + hh * w1, q2 + hh * w2
-            hw1, hw2 = w1 + hh * qdd1, w2 + hh * qdd2
-            tau = self._torque_at(hq1, hq2, hw1, hw2, (s + hh) * scale)
-            m1, m2 = self._arm_eval(hq1, hq2, hw1, hw2, t + s + hh, *tau)[:2]
-            q1, q2 = q1 + hs * hw1, q2 + hs * hw2
-            w1, w2 = w1 + hs * m1, w2 + hs * m2
+        for i, (mid, _, lam) in enumerate(evaluations):
+            if mid:  # the midpoint of the substep from (q, w)
+                e1, e2 = q1 + hh * w1, q2 + hh * w2
+                ew1, ew2 = w1 + hh * qdd1, w2 + hh * qdd2
+            else:  # the start of the next substep
+                e1, e2, ew1, ew2 = q1, q2, w1, w2
+            tau1, tau2 = torque_at(e1, e2, ew1, ew2, lam)
+            # _arm_eval at (e, ew), for the joint accelerations only
+            q12, w12 = e1 + e2, ew1 + ew2
+            ls1, lc1 = l1 * sin(e1), l1 * cos(e1)
+            ls12, lc12 = l2 * sin(q12), l2 * cos(q12)
+            J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
+            w1s, w12s = ew1 * ew1, w12 * w12
+            if ref1 is None:
+                u1 = fe1
+            else:
+                xr, kv = ref1[i]
+                u1 = kp1 * (xr - (sh1 + lc1 + lc12)) + kv + fe1
+            if ref2 is None:
+                u2 = fe2
+            else:
+                xr, kv = ref2[i]
+                u2 = kp2 * (xr - (sh2 + ls1 + ls12)) + kv + fe2
+            f1 = u1 - Ma1 * (-lc1 * w1s - lc12 * w12s) - D1 * (J11 * ew1 + J12 * ew2)
+            f2 = u2 - Ma2 * (-ls1 * w1s - ls12 * w12s) - D2 * (J21 * ew1 + lc12 * ew2)
+            A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
+            p2c = pi2 * cos(e2)
+            pp = pi1 + p2c
+            M11 = pi01 + 2.0 * p2c + J11 * A11 + J21 * A21
+            M12 = pp + J11 * A12 + J21 * A22
+            M21 = pp + J12 * A11 + lc12 * A21
+            M22 = pi1 + J12 * A12 + lc12 * A22
+            hc = pi2 * sin(e2)
+            r1 = tau1 + hc * ew2 * (ew1 + w12) + J11 * f1 + J21 * f2
+            r2 = tau2 - hc * w1s + J12 * f1 + lc12 * f2
+            det = M11 * M22 - M12 * M21
+            a1 = (M22 * r1 - M12 * r2) / det
+            a2 = (M11 * r2 - M21 * r1) / det
+            if mid:  # the substep
+                q1, q2 = q1 + hs * ew1, q2 + hs * ew2
+                w1, w2 = w1 + hs * a1, w2 + hs * a2
+            else:
+                qdd1, qdd2 = a1, a2
         self._state = (q1, q2, w1, w2)
 
     def _step_free(self) -> None:
