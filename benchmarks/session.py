@@ -35,20 +35,8 @@ from hapticlab.protocols.session import run_session
 
 ROOT = Path(__file__).resolve().parents[1]
 
-QUICK_PROTOCOL = """\
-protocol: small
-seed: 11
-tasks: [static, dynamic]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105]
-dynamic:
-  blocks: 2
-  trials_per_block: 3
-  perturbed_per_block: 1
-  angles_deg: [15, 105]
-"""
-"""The 8-trial protocol of tests/conftest.py (SMALL_PROTOCOL)."""
+QUICK_PROTOCOL = ROOT / "protocols" / "small.yaml"
+"""The 8-trial protocol (also the tests' small protocol)."""
 
 
 class Run(NamedTuple):
@@ -87,12 +75,8 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="the 8-trial protocol instead")
     p.add_argument("--seed", type=int, default=1, help="seed of the trial list (as the e2e test)")
     a = p.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        protocol = a.protocol
-        if a.quick:
-            protocol = Path(tmp) / "quick.yaml"
-            protocol.write_text(QUICK_PROTOCOL)
-        runs = [one_run(protocol, a.rig, a.seed) for _ in range(a.repeats)]
+    protocol = QUICK_PROTOCOL if a.quick else a.protocol
+    runs = [one_run(protocol, a.rig, a.seed) for _ in range(a.repeats)]
     for r in runs:
         print(
             f"{r.status}: wall {r.wall:7.1f} s, simulated {r.simulated:7.1f} s "

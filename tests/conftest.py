@@ -31,19 +31,7 @@ def twin_session_path(tmp_path_factory):
     return path
 
 
-SMALL_PROTOCOL = """\
-protocol: small
-seed: 11
-tasks: [static, dynamic]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105]
-dynamic:
-  blocks: 2
-  trials_per_block: 3
-  perturbed_per_block: 1
-  angles_deg: [15, 105]
-"""
+SMALL_PROTOCOL = (Path(__file__).resolve().parents[1] / "protocols" / "small.yaml").read_text()
 """A protocol of 8 trials (2 static, 2 blocks of 3 reaches, 2 of them perturbed)."""
 
 
