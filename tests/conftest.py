@@ -1,10 +1,18 @@
 """Shared fixtures: simulated sessions are made once per test run; a small protocol."""
 
-from pathlib import Path
+import os
 
-import pytest
+# Two pytest-xdist workers share two cores: BLAS threads on top of them only
+# oversubscribe the machine and slow the end-to-end experiment that bounds the
+# suite's wall time (set before numpy is imported; subprocesses inherit it).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from hapticlab.sim.session import SimulationConfig, simulate_session
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from hapticlab.sim.session import SimulationConfig, simulate_session  # noqa: E402
 
 LONGEST_FIRST = (
     "test_end_to_end.py",
