@@ -542,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="simulate, analyse and compare with the truth")
     p.add_argument("--out", metavar="DIR", help="folder for the session and report (default: temp)")
-    p.add_argument("--methods", default="fji,gom,erd,twin")
+    p.add_argument("--methods", default="fji,mfji,gom,erd,twin")
     add_sim_options(p)
     p.set_defaults(func=cmd_demo)
 
