@@ -51,11 +51,12 @@ emulators:                        # started before the devices, closed with the 
     kind: jr3
     bus: ft
     options:
-      # the board answers each SYNC with the 4 kHz sample at that instant (a
-      # point sample, no delay). A board averaging its 1 ms period (0.375 ms
-      # behind) removes the damping bias on the simulated 1 kHz rig but made
-      # this rig's admittance loop unstable: it tolerates < 0.25 ms (D47)
-      sensor: {rate_hz: 4000}
+      # the board streams point samples at 2 kHz (async, 54 % of the ft bus).
+      # The loop uses the newest, taken at the SYNC; the session records the
+      # mean of the period's two, which removes the damping bias a single
+      # sample per period aliases from the control-rate ripple (D47). An
+      # averaged sample in the loop made it unstable: it tolerates < 0.25 ms (D49)
+      sensor: {rate_hz: 2000, average: false}
   qtm:
     kind: qtm_rt
     options: {port: 0}            # an ephemeral port on 127.0.0.1; the backend asks the emulator
@@ -84,7 +85,12 @@ devices:
   force:
     kind: force_sensor
     backend: jr3_can
-    options: {bus: ft, mode: sync, group_delay_s: 0.0}   # the emulated board's point sample
+    options:
+      bus: ft
+      mode: async                 # the board streams on its own timer
+      async_period_s: 0.0005
+      period_mean: true           # record the mean of each period's 2 pairs (0.25 ms behind)
+      group_delay_s: 0.0          # the emulated board's point samples
   mocap:
     kind: motion_capture
     backend: qtm_rt

@@ -82,7 +82,11 @@ devices:
     options:
       bus: ft
       node_id: 1                  # the board's can-id (mbed_app.json5)
-      mode: sync                  # one sample per control cycle, on the bus's SYNC
+      mode: sync                  # one sample per control cycle, on the bus's SYNC. The emulated
+                                  # rig streams async at 2 kHz and records each period's mean
+                                  # (period_mean, D49); on the bench the board's timer is not locked
+                                  # to the SYNC, so the newest pair is up to 0.5 ms old: measure the
+                                  # loop's margin before you switch
       filter_cutoff_hz: 0         # the board's low-pass, Hz (0: off). Its delay 1/(2 pi fc) (0.8 ms
                                   # at 200 Hz) adds to the loop's: the emulated 1 kHz loop tolerated
                                   # < 0.25 ms of sensor delay (decisions D47); check before filtering

@@ -91,6 +91,21 @@ def cycle(rig: Rig) -> WrenchSample:
     return rig.force_sensor.read()
 
 
+def recording_manipulandum(rig: Rig):
+    """Bring the rig up; its manipulandum tared and enabled, recording every cycle into
+    memory. Returns ``(manipulandum, recorder, sink)``."""
+    from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, manipulandum_from_rig
+    from hapticlab.control.recorder import MemorySink, SampleRecorder
+
+    rig.bring_up()
+    sink = MemorySink()
+    recorder = SampleRecorder(sink, RECORD_CHANNELS)
+    m = manipulandum_from_rig(rig, recorder)
+    m.tare()
+    m.enable()
+    return m, recorder, sink
+
+
 def hold(rig: Rig) -> None:
     """Bring the rig up, the stages enabled and holding the handle."""
     rig.bring_up()

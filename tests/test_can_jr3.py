@@ -12,10 +12,12 @@ import can_force_rig
 import numpy as np
 import pytest
 
+from hapticlab.clock import RealTimeClock
 from hapticlab.config import ConfigError
 from hapticlab.devices.can import jr3_frames as jf
 from hapticlab.devices.can.sniffer import BusSniffer
 from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
+from hapticlab.devices.simulated.backends import shared_world
 
 RATE = can_force_rig.RATE
 open_rig = can_force_rig.open_rig
@@ -262,13 +264,14 @@ def test_corrupt_pair_is_rejected():
         assert cycle(rig).counter == last.counter + 2  # that pair is lost: a gap of 1
 
 
-def test_async_mode_streams():
+def test_async_mode_streams_on_its_own_timer():
+    """On a real-time clock the board streams on its wall-time timer, unprompted."""
     ch = channel()
     text = rig_text(
         ch,
         sensor_options={"bus": "ft", "node_id": 1, "mode": "async", "async_period_s": 0.002},
     )
-    with BusSniffer(ch) as sniffer, open_rig(text) as rig:
+    with BusSniffer(ch) as sniffer, open_rig(text, clock=RealTimeClock()) as rig:
         rig.bring_up()
         time.sleep(0.05)
         first = cycle(rig)
@@ -281,6 +284,91 @@ def test_async_mode_streams():
         assert load.frames_per_second == pytest.approx(1000.0)  # 2 frames / 2 ms
 
 
+ASYNC_MEAN = {
+    "bus": "ft",
+    "node_id": 1,
+    "mode": "async",
+    "async_period_s": 0.0005,
+    "period_mean": True,
+}
+"""A board streaming at 2 kHz, the backend averaging each 1 ms control period (D49)."""
+
+
+def test_async_on_a_simulated_clock_keeps_the_newest_and_the_period_mean():
+    """On a simulated clock each read marks the instant with a SYNC and the emulator
+    sends the 2 kHz pairs due by then: every read's newest pair is the board's sample
+    at the read (the simulated sensor's, to half a count), its period mean the mean of
+    the two samples of the period (of one at the first read, when the stream
+    starts), and the counter advances by 2 per period. A pause without reads
+    restarts the stream at the next read, without a counter gap."""
+    ch = channel()
+    sensor = {"rate_hz": 2000, "average": False, "noise_force": 0.2, "noise_moment": 0.02}
+    jr3 = open_rig(
+        rig_text(
+            ch,
+            sensor_options=ASYNC_MEAN,
+            emulator_options={"node_id": 1, "sensor": sensor, "zero_on_start": False},
+        )
+    )
+    ref = open_rig(can_force_rig.reference_rig_text(ch, sensor))
+    with BusSniffer(ch) as sniffer, jr3, ref:
+        can_force_rig.hold_under_force(jr3, ref)
+        force = jr3.force_sensor
+        assert force.records_period_mean
+        assert force.group_delay_s == pytest.approx(0.00025)  # (2 - 1) / 2 async periods
+        half = np.array(force.full_scale) / 32768 + 1e-12
+        ref.clock.sleep(0.5 / RATE)  # the reference reads at the two ticks of a period
+        first = None
+        for k in range(200):
+            early = ref.force_sensor.read()
+            ref.clock.sleep(0.5 / RATE)
+            late = ref.force_sensor.read()
+            ref.clock.sleep(0.5 / RATE)
+            a = cycle(jr3)
+            first = a.counter if first is None else first
+            assert a.counter == first + 2 * k
+            assert np.all(np.abs(a.wrench - late.wrench) <= half)
+            # the stream starts at the first read: its mean is of that one pair
+            mean = 0.5 * (early.wrench + late.wrench) if k else a.wrench
+            assert np.all(np.abs(force.period_mean() - mean) <= half)
+        assert np.abs(force.period_mean() - a.wrench).max() > 1e-3  # two different samples
+        assert len(sniffer.frames([0x080])) >= 200  # the reads' SYNCs
+        jr3.clock.sleep(2.0)
+        b = cycle(jr3)  # the pause restarts the stream: one pair, no counter gap
+        assert b.counter == a.counter + 1
+        assert np.array_equal(force.period_mean(), b.wrench)
+        assert cycle(jr3).counter == b.counter + 2
+        assert force.backend.bus.load().frames_per_second == pytest.approx(4000.0)
+
+
+def test_the_manipulandum_records_the_period_mean_and_controls_with_the_newest():
+    """With ``period_mean`` the loop's force (safety, admittance) is the newest pair and
+    the recorded wrench each cycle's period mean (D49)."""
+    from hapticlab.control.loop import ControlLoop
+
+    sensor = {"rate_hz": 2000, "average": False, "noise_force": 0.2}
+    text = rig_text(channel(), sensor_options=ASYNC_MEAN, emulator_options={"sensor": sensor})
+    with open_rig(text) as rig:
+        m, recorder, sink = can_force_rig.recording_manipulandum(rig)
+        m.hold()
+        shared_world(rig.context).set_external_force([3.0, -2.0])
+        newest, means = [], []
+
+        def step(k, t):
+            m.step(k, t)
+            newest.append(m.f.copy())
+            means.append(rig.force_sensor.period_mean()[:2].copy())
+            return True
+
+        ControlLoop(rig.clock, rig.spec.rate_hz).run(step, duration_s=0.1)
+        recorder.close({})
+        recorded = sink.data()["wrench"][:, :2]
+    assert m.trip is None
+    assert np.array_equal(recorded, np.array(means))
+    assert np.abs(recorded - np.array(newest)).max() > 0.05  # not the newest pair
+    assert abs(recorded[-50:, 0].mean() - 3.0) < 0.2  # the external force is recorded
+
+
 # ---------------------------------------------------------------------- bad options
 @pytest.mark.parametrize(
     ("options", "message"),
@@ -291,6 +379,8 @@ def test_async_mode_streams():
         ({"bus": "ft", "node_id": 1, "full_scale": [1, 1, 1, 1, 1, -1]}, "full_scale"),
         ({"bus": "ft", "node_id": 1, "filter_cutoff_hz": 700}, "filter_cutoff_hz"),
         ({"bus": "ft", "node_id": 1, "mode": "async", "async_period_s": 1.5e-6}, "whole"),
+        ({"bus": "ft", "node_id": 1, "period_mean": True}, "period_mean needs mode: async"),
+        ({**ASYNC_MEAN, "async_period_s": 0.0003}, "whole number of async periods"),
         ({"bus": "ft", "node_id": 1, "rate": 5}, "rate"),
         ({"bus": "nope", "node_id": 1}, "unknown bus 'nope'; the rig defines: ft"),
         ({"node_id": 1}, "bus"),

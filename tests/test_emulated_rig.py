@@ -38,7 +38,7 @@ def emulated_text(sync_wait_s: float | None = None) -> str:
     if sync_wait_s is not None:
         wait = f"sync_wait_s: {sync_wait_s}"
         text = text.replace("      node_id: 1\n", f"      node_id: 1\n      {wait}\n")
-        text = text.replace("{bus: ft, mode: sync, ", f"{{bus: ft, mode: sync, {wait}, ")
+        text = text.replace("      mode: async ", f"      {wait}\n      mode: async ")
         assert text.count(wait) == 2
     return text
 
@@ -77,17 +77,22 @@ def test_devices_check_passes_on_the_emulated_rig(tmp_path):
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "all 4 devices ok" in run.stdout
-    assert "bus 'motion': 55.6 %" in run.stdout and "bus 'ft': 32.5 %" in run.stdout
+    assert "bus 'motion': 55.6 %" in run.stdout and "bus 'ft': 54.0 %" in run.stdout
 
 
 def test_the_force_sensor_declares_the_emulated_boards_delay(held):
     """devices/emulated.yaml states the JR3 board's delay by hand (a real backend cannot
-    ask an emulator): it must be the delay of the board's samples, here 0 (point samples
-    at the SYNC; an averaging board made this rig's loop unstable, D47)."""
-    rig, _, _ = held
+    ask an emulator): it must be the delay of the board's samples, here 0 (point
+    samples; an averaging board made this rig's loop unstable, D47). The recorded
+    period mean of two 2 kHz pairs adds half an async period (D49)."""
+    rig, m, _ = held
     board = rig.emulators["jr3"].sensor
     assert board.group_delay_s == 0.0
-    assert rig.force_sensor.group_delay_s == board.group_delay_s
+    assert rig.force_sensor.records_period_mean
+    assert rig.force_sensor.group_delay_s == pytest.approx(board.group_delay_s + 0.00025)
+    # the loop runs on the newest pair, the recorded wrench is the period's mean
+    assert np.array_equal(m.wrench, rig.force_sensor.period_mean())
+    assert not np.array_equal(m.f, m.wrench[:2])  # two noisy samples differ
 
 
 def test_the_held_handle_stays_put_over_the_buses(held):
@@ -172,7 +177,7 @@ def test_a_session_runs_unattended_over_the_emulated_buses_and_analyses(tmp_path
     assert "pi1" in analysed.stdout and "K22" in analysed.stdout
     # the force sensor's delay, declared by the backend, is in the file (D47)
     with h5py.File(path) as f:
-        assert f["apparatus"].attrs["force_delay_s"] == 0.0
+        assert f["apparatus"].attrs["force_delay_s"] == pytest.approx(0.00025)
 
 
 def test_the_lab_template_is_valid_and_within_the_bus_budget():
@@ -239,17 +244,12 @@ def _quiet(text: str) -> str:
 
 
 def _perturbed_reach(text: str):
+    from can_force_rig import recording_manipulandum
+
     from hapticlab.apparatus.exercise import ReachingExercise
-    from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
-    from hapticlab.control.recorder import MemorySink, SampleRecorder
 
     with Rig.from_text(text, "rig.yaml") as rig:
-        rig.bring_up()
-        sink = MemorySink()
-        recorder = SampleRecorder(sink, RECORD_CHANNELS)
-        m = manipulandum_from_rig(rig, recorder)
-        m.tare()
-        m.enable()
+        m, recorder, sink = recording_manipulandum(rig)
         exercise = ReachingExercise.on_rig(m, rig, duration_s=9.0)
         ControlLoop(rig.clock, rig.spec.rate_hz).run(exercise)
         recorder.close({})
@@ -272,8 +272,11 @@ def test_a_perturbed_reach_over_the_buses_follows_the_simulated_rig():
             f"{{axis: {axis}, encoder_resolution: 1.0e-8}}",
         )
     emulated = emulated_text()
-    emulated = emulated.replace("      sensor: {rate_hz: 4000}", f"      sensor: {quiet_sensor}")
-    assert quiet_sensor in emulated
+    # the newest 2 kHz pair drives the loop: the point sample at the SYNC (D49)
+    quiet_board = "{rate_hz: 2000, average: false, noise_force: 0.0, noise_moment: 0.0}"
+    board = "      sensor: {rate_hz: 2000, average: false}"
+    emulated = emulated.replace(board, f"      sensor: {quiet_board}")
+    assert quiet_board in emulated
     for node, axis in ((1, 0), (2, 1)):
         emulated = emulated.replace(
             f"{{node_id: {node}, axis: {axis}}}",

@@ -128,6 +128,9 @@ class Manipulandum:
         self.v = np.zeros(2)
         self.f = np.zeros(2)
         self.wrench = np.zeros(6)
+        """The recorded wrench: the newest sample, or the sensor's period mean (D49)."""
+        self._f_recorded = self.wrench[:2]  # a view: the recorded force
+        self._period_mean = force_sensor.period_mean if force_sensor.records_period_mean else None
         self.x_cmd = np.zeros(2)
         self.v_cmd = np.zeros(2)
         self.u_pert = np.zeros(2)
@@ -432,7 +435,9 @@ class Manipulandum:
                 )
             return
         wrench = w.wrench
-        self.wrench[:] = wrench
+        # the newest sample drives the loop; a sensor that also averages its
+        # period gives the recorded wrench (D49)
+        self.wrench[:] = wrench if self._period_mean is None else self._period_mean()
         self.f[:] = wrench[:2]
         self.sensor_counter = w.counter
         self._saturated = w.saturated
@@ -575,7 +580,7 @@ class Manipulandum:
             i = self._capture_n
             cap["t"][i] = t
             cap["x"][i] = self.x
-            cap["f_sensor"][i] = self.f
+            cap["f_sensor"][i] = self._f_recorded
             cap["u_pert"][i] = self.u_pert
             self._capture_n = i + 1
 

@@ -62,6 +62,12 @@ class ForceSensorBackend(LifecycleBackend, Protocol):
     A backend may also define ``group_delay_s`` (float, s): how far the
     content of a sample lags the instant it is read (the sensor's filter or
     averaging and its latency). Missing means 0.
+
+    A backend that decimates a faster stream may also define
+    ``records_period_mean`` (True) and ``period_mean()``: the mean wrench of
+    the samples its last ``read`` took in, which a session records while the
+    control loop uses the newest sample; ``group_delay_s`` is then the delay
+    of that mean.
     """
 
     full_scale: tuple[float, ...]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from hapticlab.devices.backends import ForceSensorBackend
 from hapticlab.devices.lifecycle import Device, LifecycleState
 from hapticlab.devices.readings import WrenchSample
@@ -35,6 +37,23 @@ class ForceSensor(Device):
         the analysis advances the force by it (``docs/data-format.md``).
         """
         return float(getattr(self.backend, "group_delay_s", 0.0))
+
+    @property
+    def records_period_mean(self) -> bool:
+        """True when the sensor reports, besides its newest sample, the mean of the
+        samples of each control period (the backend's ``records_period_mean``).
+
+        Then :meth:`read`'s newest sample feeds the control loop (no averaging
+        delay in the admittance) and :meth:`period_mean` is what a session
+        records; :attr:`group_delay_s` is the delay of that mean (D49).
+        """
+        return bool(getattr(self.backend, "records_period_mean", False))
+
+    def period_mean(self) -> np.ndarray:
+        """Mean wrench of the samples the last :meth:`read` took in (those since the
+        read before), ``[fx, fy, fz, mx, my, mz]`` in N and N m; only when
+        :attr:`records_period_mean`."""
+        return self.backend.period_mean()
 
     def read(self) -> WrenchSample:
         """The newest wrench sample (the force of the handle on the sensor)."""

@@ -24,6 +24,14 @@ from hapticlab.devices.registry import BackendContext
 
 _tuple_new = tuple.__new__
 
+SIMULATED_ASYNC_RESTART_S = 0.05
+"""Simulated clock, async mode: a read this long (s) after the previous one restarts
+the emulated board's timer at the read, on both ends (the backend and
+:class:`~hapticlab.devices.emulators.jr3.Jr3Emulator`), instead of sending the
+whole backlog of a pause in the control loop (its pairs would only be counted).
+The counter continues without a gap; the period mean after a restart is of the
+pairs since."""
+
 
 class Jr3Error(RuntimeError):
     """The sensor failed: no acknowledge, not initialized, frames lost."""
@@ -43,7 +51,15 @@ class Jr3ForceSensorBackend:
     :meth:`read` returns the newest complete force/moment pair (both frames
     with the same frame counter): in sync mode the pair answering the SYNC of
     this control cycle, waited for up to ``sync_wait_s``; in async mode the
-    newest pair received. The wrench is ``count * full_scale / 16384`` in N
+    newest pair received. With ``period_mean`` (async mode) the backend also
+    keeps the mean of the newest ``n`` pairs, one control period's
+    (:meth:`period_mean`, what a session records, D49). On a simulated clock
+    an async board cannot stream on its own time: the backend marks each
+    read with a SYNC on the sensor's bus, the emulator sends the pairs due by
+    then (its timer starting at the first SYNC after start, the first read,
+    and again after a pause of :data:`SIMULATED_ASYNC_RESTART_S`), and the
+    read waits (``sync_wait_s``) until the pair due at that instant has
+    arrived. The wrench is ``count * full_scale / 16384`` in N
     and N m, rotated by ``mounting_angle_deg`` about z into the apparatus
     frame; the counter is the firmware's uint16 frame counter unwrapped to a
     monotonic integer; ``saturated`` is set when a channel is at or beyond
@@ -104,6 +120,15 @@ class Jr3ForceSensorBackend:
             latency, from its documentation or measured). The backend's
             :attr:`~Jr3CanBackend.group_delay_s` adds the first-order
             filter's low-frequency delay ``1 / (2 pi filter_cutoff_hz)``.
+        period_mean : bool
+            Async mode only: also keep the mean of the ``n = 1 / (rate_hz
+            async_period_s)`` pairs of each control period (``n`` must be a
+            whole number), the sample a session records; the control loop
+            keeps the newest pair. The recorded mean lags the read by a
+            further ``(n - 1) / 2`` async periods (in
+            :attr:`~Jr3CanBackend.group_delay_s`). A mean over the period
+            removes the control-rate force ripple that a single sample per
+            period aliases into a damping bias (D47, D49).
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -119,6 +144,7 @@ class Jr3ForceSensorBackend:
         sync_wait_s: float = Field(0.2, gt=0, le=10.0)
         mounting_angle_deg: float = Field(0.0, ge=-360.0, le=360.0)
         group_delay_s: float = Field(0.0, ge=0, le=0.1)
+        period_mean: bool = False
 
         @field_validator("full_scale")
         @classmethod
@@ -134,6 +160,8 @@ class Jr3ForceSensorBackend:
                 us = self.async_period_s * 1e6
                 if abs(us - round(us)) > 1e-6:
                     raise ValueError(f"async_period_s must be whole µs, got {us} µs")
+            elif self.period_mean:
+                raise ValueError("period_mean needs mode: async (a sync board sends one pair)")
             return self
 
     def __init__(self, options: Options, context: BackendContext) -> None:
@@ -152,6 +180,24 @@ class Jr3ForceSensorBackend:
             rate = float(context.rate_hz)
         else:
             rate = 1.0 / float(options.async_period_s)
+        self._async_rate = rate
+        self._simulated_async = options.mode == "async" and bool(
+            getattr(self.clock, "simulated", False)
+        )
+        self._async_t0 = math.nan  # simulated clock: start of the stream's timer, s
+        self._async_read = math.nan  # and the time of the last read, s
+        self._async_base = 0  # the counter of the stream's first pair
+        self.records_period_mean = bool(options.period_mean)
+        """True with the ``period_mean`` option (see :meth:`period_mean`)."""
+        self._n_period = 1
+        if options.period_mean:
+            ratio = rate / float(context.rate_hz)
+            self._n_period = round(ratio)
+            if self._n_period < 1 or abs(ratio - self._n_period) > 1e-6 * ratio:
+                raise ValueError(
+                    f"period_mean: the control period 1/{float(context.rate_hz):g} s must be a "
+                    f"whole number of async periods ({options.async_period_s:g} s)"
+                )
         self.bus.declare(self.device, "force frame", 8, rate)
         self.bus.declare(self.device, "moment frame", 8, rate)
         self.full_scale: tuple[float, ...] = (
@@ -186,6 +232,10 @@ class Jr3ForceSensorBackend:
         self._pair_tag = 0  # bus SYNC count when the newest pair completed
         self._pair_sample: WrenchSample | None = None
         self._fault: str | None = None
+        self._ring = np.zeros((self._n_period, 6))  # the newest n wrenches
+        self._n_ring = 0  # pairs in the ring
+        self._fresh = False  # a pair came since the last read
+        self._mean = np.zeros(6)
 
     def _on_frame(self, can_id: int, data, timestamp: float) -> None:
         """Receive thread: acknowledges, bootups and data frames of this board."""
@@ -246,6 +296,10 @@ class Jr3ForceSensorBackend:
             tag = 0
             t = self.clock.now()
         self._pair_tag = tag
+        if self.records_period_mean:
+            self._ring[self._n_ring % self._n_period] = wrench
+            self._n_ring += 1
+            self._fresh = True
         self._pair_sample = _tuple_new(
             WrenchSample, (wrench, self._unwrapped, jf.saturated_counts(counts), t)
         )
@@ -356,6 +410,7 @@ class Jr3ForceSensorBackend:
             frame = jf.start_async(self.node_id, o.filter_cutoff_hz, o.async_period_s)
         self._request(frame, f"start {o.mode}")
         self.bus.forget(self.device)  # SYNCs sent before the start were not answered
+        self._async_read = math.nan  # simulated clock: the first read starts the stream
         self._running = True
 
     def deactivate(self) -> None:
@@ -389,13 +444,44 @@ class Jr3ForceSensorBackend:
         low-pass at cut-off ``f_c`` (its delay at frequencies well below f_c;
         none when unfiltered)."""
         fc = self._cutoff_hz
-        return float(self.options.group_delay_s) + (1.0 / (2.0 * math.pi * fc) if fc > 0 else 0.0)
+        mean = 0.5 * (self._n_period - 1) / self._async_rate if self.records_period_mean else 0.0
+        return (
+            float(self.options.group_delay_s)
+            + (1.0 / (2.0 * math.pi * fc) if fc > 0 else 0.0)
+            + mean
+        )
+
+    def period_mean(self) -> np.ndarray:
+        """Mean wrench (N, N m) of the newest ``n`` pairs at the last :meth:`read`
+        (with ``period_mean``; fewer right after the start; unchanged when no
+        pair came, when the stale check trips anyway)."""
+        return self._mean
 
     # ------------------------------------------------------------------ reading
     def read(self) -> WrenchSample:
         """The newest complete pair (see the class docstring)."""
-        if self.options.mode == "async" or not self._running:
+        if not self._running or (self.options.mode == "async" and not self._simulated_async):
             with self._cond:
+                return self._take()
+        if self._simulated_async:
+            # the pairs due by now, the last one sent at the latest async tick
+            now = self.clock.now()
+            if not now - self._async_read < SIMULATED_ASYNC_RESTART_S:  # also NaN
+                # the first read, or the first after a pause: the stream (re)starts now
+                with self._cond:
+                    self._async_base = self._unwrapped + 1
+                    self._n_ring = 0  # the mean is of the pairs since
+                self._async_t0 = now
+            self._async_read = now
+            self.bus.cycle_sync(self.device)
+            due = math.floor((now - self._async_t0) * self._async_rate + 1e-6)
+            deadline = time.monotonic() + self._wait_s
+            with self._cond:
+                while self._unwrapped < self._async_base + due and self._fault is None:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._cond.wait(remaining)
                 return self._take()
         n = self.bus.cycle_sync(self.device)
         deadline = time.monotonic() + self._wait_s
@@ -413,6 +499,9 @@ class Jr3ForceSensorBackend:
         sample = self._pair_sample
         if sample is not None:
             self._last = sample
+        if self._fresh:
+            self._mean = self._ring[: min(self._n_ring, self._n_period)].mean(axis=0)
+            self._fresh = False
         return self._last
 
 

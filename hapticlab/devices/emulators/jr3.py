@@ -13,9 +13,18 @@ Behaviour
   moment frame with the same frame counter, from a read of the simulated
   sensor at that clock time. On a simulated clock this is deterministic: the
   master waits for the pair while the clock stands still.
-- async mode: a thread sends a pair every period of **wall** time (reading the
-  simulated sensor at the clock's present time); not deterministic in
-  simulation, use sync mode there.
+- async mode: on a real-time clock a thread sends a pair every period of
+  wall time (reading the simulated sensor at the clock's present time). On a
+  simulated clock time stands still between the master's reads, so the
+  board's timer is emulated: every SYNC the master sends on the bus
+  (:class:`~hapticlab.devices.can.jr3.Jr3ForceSensorBackend` marks each read
+  with one) releases the pairs due at ``t0 + j period`` up to that instant,
+  each read from the simulated sensor at its own time (``t0``: the first
+  SYNC after start async, or after a pause of
+  :data:`~hapticlab.devices.can.jr3.SIMULATED_ASYNC_RESTART_S` between
+  SYNCs, which the backend applies alike; the counter runs on). The
+  master receives the same frames, in the same order, as from a board
+  streaming on its timer; deterministic.
 - start zeroes the offsets (``Jr3Controller::startSensorThread`` calls
   ``calibrate()``; option ``zero_on_start``); zero offsets is the wrapped
   sensor's :meth:`tare`; the full-scale queries answer the wrapped sensor's
@@ -41,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hapticlab.devices.can import jr3_frames as jf
 from hapticlab.devices.can.bus import emulator_network
+from hapticlab.devices.can.jr3 import SIMULATED_ASYNC_RESTART_S
 from hapticlab.devices.simulated.backends import SimulatedForceSensorBackend, shared_world
 
 SATURATION_BAND = 0.9
@@ -130,6 +140,9 @@ class Jr3Emulator:
         self._forced: dict[int, int] = {}
         self._async_stop = threading.Event()
         self._async_thread: threading.Thread | None = None
+        self._async_t0: float | None = None  # simulated clock: start of the stream, s
+        self._async_next = 0  # and the index of its next pair
+        self._async_sync = 0.0  # and the time of the last SYNC, s
         self._handlers = {
             jf.Op.START_SYNC: self._start_sync,
             jf.Op.START_ASYNC: self._start_async,
@@ -245,6 +258,11 @@ class Jr3Emulator:
             if self.options.zero_on_start:
                 self._tare()
             self.mode = "async"
+            if self.world.clock is not None and self.world.clock.simulated:
+                self._async_t0 = None  # the timer runs on SYNCs, from the first one
+                self._async_next = 0
+                self._ack()
+                return
             self._async_stop.clear()
             self._async_thread = threading.Thread(
                 target=self._async_run, name=f"jr3-emulator-{self.node_id}", daemon=True
@@ -290,13 +308,32 @@ class Jr3Emulator:
     def _on_sync(self, can_id: int, data, timestamp: float) -> None:
         if self.mode == "sync":
             self._send_pair()
+        elif self.mode == "async" and self._async_thread is None:
+            self._send_due_pairs()
 
-    def _send_pair(self) -> None:
-        """Read the simulated sensor and send the force and moment frames."""
+    def _send_due_pairs(self) -> None:
+        """Simulated clock, async mode: the pairs of the ticks ``t0 + j period`` up to
+        now (a tick within 1e-6 period of now counts as due)."""
+        now = self.world.clock.now()
+        if self._async_t0 is None or not now - self._async_sync < SIMULATED_ASYNC_RESTART_S:
+            self._async_t0 = now  # the first SYNC, or the first after a pause
+            self._async_next = 0
+        self._async_sync = now
+        period = self.period_s
+        while True:
+            t = self._async_t0 + self._async_next * period
+            if t > now + 1e-6 * period:
+                return
+            self._async_next += 1
+            self._send_pair(t)
+
+    def _send_pair(self, at: float | None = None) -> None:
+        """Read the simulated sensor (now, or at the past clock time ``at``) and send
+        the force and moment frames."""
         if self._silent or not self.options.ready:
             return
         with self.world.lock:
-            sample = self.sensor.read()
+            sample = self.sensor.read() if at is None else self.sensor.read_at(at)
         counts = jf.to_counts(sample.wrench, self.full_scale)
         if sample.saturated:
             ratios = [abs(w) / fs for w, fs in zip(sample.wrench, self.full_scale, strict=True)]

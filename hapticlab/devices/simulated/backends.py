@@ -469,6 +469,16 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
             return self._last
         return self._sample(now)
 
+    def read_at(self, t: float) -> WrenchSample:
+        """The sample a read at the past clock time ``t`` (s) gave: the sample of
+        the newest tick at or before ``t``. Calls must come in time order and
+        within the world's buffer (``world.BUFFER_S``); an emulator streaming
+        on its own timer reads the ticks of a period this way (D49)."""
+        self.world.advance_to(self.clock.now())
+        if self._stale and self._last is not None:
+            return self._last
+        return self._sample(t)
+
     def tare(self) -> None:
         """Zero the sensor at the present raw reading (bias and handle weight removed)."""
         now = self._now()
