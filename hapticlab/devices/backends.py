@@ -65,9 +65,9 @@ class ForceSensorBackend(LifecycleBackend, Protocol):
 
     A backend that decimates a faster stream may also define
     ``records_period_mean`` (True) and ``period_mean()``: the mean wrench of
-    the samples its last ``read`` took in, which a session records while the
-    control loop uses the newest sample; ``group_delay_s`` is then the delay
-    of that mean.
+    the control period's samples at its last ``read``, which a session
+    records while the control loop uses the newest sample;
+    ``group_delay_s`` is then the delay of that mean.
     """
 
     full_scale: tuple[float, ...]

@@ -50,8 +50,8 @@ class ForceSensor(Device):
         return bool(getattr(self.backend, "records_period_mean", False))
 
     def period_mean(self) -> np.ndarray:
-        """Mean wrench of the samples the last :meth:`read` took in (those since the
-        read before), ``[fx, fy, fz, mx, my, mz]`` in N and N m; only when
+        """Mean wrench of the control period's samples at the last :meth:`read`,
+        ``[fx, fy, fz, mx, my, mz]`` in N and N m; only when
         :attr:`records_period_mean`."""
         return self.backend.period_mean()
 

@@ -118,7 +118,7 @@ class Jr3ForceSensorBackend:
             Delay of the board's samples behind the SYNC that reads them, s,
             without the firmware filter's (the board's own averaging and
             latency, from its documentation or measured). The backend's
-            :attr:`~Jr3CanBackend.group_delay_s` adds the first-order
+            :attr:`~Jr3ForceSensorBackend.group_delay_s` adds the first-order
             filter's low-frequency delay ``1 / (2 pi filter_cutoff_hz)``.
         period_mean : bool
             Async mode only: also keep the mean of the ``n = 1 / (rate_hz
@@ -126,7 +126,7 @@ class Jr3ForceSensorBackend:
             whole number), the sample a session records; the control loop
             keeps the newest pair. The recorded mean lags the read by a
             further ``(n - 1) / 2`` async periods (in
-            :attr:`~Jr3CanBackend.group_delay_s`). A mean over the period
+            :attr:`~Jr3ForceSensorBackend.group_delay_s`). A mean over the period
             removes the control-rate force ripple that a single sample per
             period aliases into a damping bias (D47, D49).
         """
