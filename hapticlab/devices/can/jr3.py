@@ -474,23 +474,17 @@ class Jr3ForceSensorBackend:
                 self._async_t0 = now
             self._async_read = now
             self.bus.cycle_sync(self.device)
-            due = math.floor((now - self._async_t0) * self._async_rate + 1e-6)
-            deadline = time.monotonic() + self._wait_s
+            last = self._async_base + math.floor((now - self._async_t0) * self._async_rate + 1e-6)
             with self._cond:
-                while self._unwrapped < self._async_base + due and self._fault is None:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    self._cond.wait(remaining)
+                self._cond.wait_for(
+                    lambda: self._unwrapped >= last or self._fault is not None, self._wait_s
+                )
                 return self._take()
         n = self.bus.cycle_sync(self.device)
-        deadline = time.monotonic() + self._wait_s
         with self._cond:
-            while self._pair_tag < n and self._fault is None:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                self._cond.wait(remaining)
+            self._cond.wait_for(
+                lambda: self._pair_tag >= n or self._fault is not None, self._wait_s
+            )
             return self._take()
 
     def _take(self) -> WrenchSample:
