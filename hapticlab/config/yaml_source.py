@@ -15,6 +15,7 @@ given twice in one mapping is an error instead of silently keeping the last.
 
 from __future__ import annotations
 
+import math
 import re
 import typing
 from dataclasses import dataclass, field
@@ -95,7 +96,19 @@ class ConfigError(ValueError):
 
 # ---------------------------------------------------------------------------- loading
 class _Loader(yaml.SafeLoader):
-    """Safe loader reading ``1e-6`` as a float (YAML 1.2)."""
+    """Safe loader reading ``1e-6`` as a float (YAML 1.2).
+
+    A value its constructor cannot build (a date such as ``2001-13-45``) is a
+    YAML error at that value's line instead of a bare ``ValueError``.
+    """
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        try:
+            return super().construct_object(node, deep)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"cannot read this value: {exc}", node.start_mark
+            ) from exc
 
 
 _Loader.add_implicit_resolver(
@@ -206,15 +219,127 @@ def _record(
             _record(loader, item, sub, marks, file, depth + 1)
 
 
+MAX_FILE_BYTES = 1 << 20
+"""Largest configuration file, bytes (the shipped files are a few kB)."""
+
+MAX_DEPTH = 32
+"""Deepest nesting of mappings and lists (the shipped files nest 4 deep)."""
+
+MAX_NODES = 20_000
+"""Most values a document may have once its aliases are expanded (decision: aliases bounded)."""
+
+MAX_DIGITS = 30
+"""Most digits of an integer written in a file (an int64 has 19)."""
+
+INT_LIMIT = 2**63 - 1
+"""Largest magnitude of an integer value (session files store int64)."""
+
+_NON_PRINTABLE = re.compile(
+    "[^\x09\x0a\x0d\x20-\x7e\x85\xa0-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]"
+)
+_PLAIN_INT = re.compile(r"^[-+]?(?:0[box])?[0-9a-fA-F_]+$")
+
+
+def _line_of(text: str, index: int) -> tuple[int, int]:
+    """1-based line and column of character ``index`` of ``text``."""
+    line = text.count("\n", 0, index) + 1
+    return line, index - (text.rfind("\n", 0, index) + 1) + 1
+
+
+def _check_text(text: str, file: str) -> None:
+    """Refuse oversized text and characters YAML does not allow (NUL, control bytes)."""
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
+        raise ConfigError(file, None, (), f"the file is larger than {MAX_FILE_BYTES} bytes")
+    bad = _NON_PRINTABLE.search(text)
+    if bad is not None:
+        line, column = _line_of(text, bad.start())
+        code = f"U+{ord(bad.group()):04X}"
+        problem = f"control character {code} is not allowed in a YAML file"
+        raise ConfigError(file, line, (), problem, (), column)
+
+
+def _prescan(text: str, file: str) -> None:
+    """Bound nesting depth, alias expansion and integer length before composing the document.
+
+    PyYAML's parser is iterative, its composer and constructor recursive: a
+    deep document would overflow the stack there, and aliases expanded by a
+    validator would grow exponentially ("billion laughs").
+    """
+    sizes: dict[str, int] = {}
+    stack: list[list[Any]] = []  # [anchor, expanded size] of the open collections
+    total = 0
+
+    def fail(event: yaml.Event, problem: str) -> ConfigError:
+        line, column = event.start_mark.line + 1, event.start_mark.column + 1
+        return ConfigError(file, line, (), problem, (), column)
+
+    def add(event: yaml.Event, n: int) -> None:
+        nonlocal total
+        total += n
+        if total > MAX_NODES:
+            raise fail(
+                event,
+                f"the document expands to more than {MAX_NODES} values "
+                "(too many or too deeply repeated YAML aliases)",
+            )
+        if stack:
+            stack[-1][1] += n
+
+    for event in yaml.parse(text, Loader=_Loader):
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            if len(stack) >= MAX_DEPTH:
+                raise fail(event, f"nested more than {MAX_DEPTH} levels deep")
+            add(event, 1)
+            stack.append([event.anchor, 0])
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            anchor, n = stack.pop()
+            if anchor is not None:
+                sizes[anchor] = n + 1
+            if stack:
+                stack[-1][1] += n
+        elif isinstance(event, yaml.ScalarEvent):
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
+            if event.style is None and len(event.value) > MAX_DIGITS:
+                if _PLAIN_INT.match(event.value):
+                    raise fail(event, f"integer with more than {MAX_DIGITS} digits")
+            add(event, 1)
+        elif isinstance(event, yaml.AliasEvent):
+            add(event, sizes.get(event.anchor, 1))
+
+
+def _check_numbers(data: Any, marks: dict, file: str, path: FieldPath = ()) -> None:
+    """Every number of the document finite and within int64 (the line of the first that is not)."""
+    problem = None
+    if isinstance(data, float) and not math.isfinite(data):
+        problem = f"must be a finite number, got {data!r}"
+    elif isinstance(data, int) and not isinstance(data, bool) and abs(data) > INT_LIMIT:
+        problem = f"integer out of range (magnitude above {INT_LIMIT})"
+    if problem is not None:
+        mark = YamlSource(file, "", None, marks).locate(path)
+        line, column = (None, None) if mark is None else mark
+        raise ConfigError(file, line, path, problem, (), column)
+    if isinstance(data, dict):
+        for key, value in data.items():
+            _check_numbers(value, marks, file, (*path, key))
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            _check_numbers(value, marks, file, (*path, i))
+
+
 def parse_yaml(text: str, file: str = "<string>", require_mapping: bool = True) -> YamlSource:
     """Parse YAML ``text``; see :func:`load_yaml`."""
-    loader = _Loader(text)
+    _check_text(text, file)
+    marks: dict[FieldPath, tuple[int, int]] = {}
+    loader: _Loader | None = None
     try:
+        _prescan(text, file)
+        loader = _Loader(text)
         node = loader.get_single_node()
-        if node is None:
-            data = None
-        else:
-            data = loader.construct_document(node)
+        data = None if node is None else loader.construct_document(node)
+        if node is not None:
+            marks[()] = _pos(node)
+            _record(loader, node, (), marks, file)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = None if mark is None else mark.line + 1
@@ -223,12 +348,14 @@ def parse_yaml(text: str, file: str = "<string>", require_mapping: bool = True) 
         raise ConfigError(file, line, (), f"YAML syntax error: {what}", (), column) from exc
     except yaml.YAMLError as exc:
         raise ConfigError(file, None, (), f"YAML syntax error: {exc}") from exc
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(file, None, (), f"cannot read the YAML: {exc}") from exc
     finally:
-        loader.dispose()
-    marks: dict[FieldPath, tuple[int, int]] = {}
-    if node is not None:
-        marks[()] = _pos(node)
-        _record(loader, node, (), marks, file)
+        if loader is not None:
+            loader.dispose()
+    _check_numbers(data, marks, file)
     if require_mapping:
         if data is None:
             raise ConfigError(
@@ -257,14 +384,28 @@ def load_yaml(path: str | Path, require_mapping: bool = True) -> YamlSource:
     Raises
     ------
     ConfigError
-        The file cannot be read, is not valid YAML (line of the error), is
-        empty or has another top level than a mapping, or repeats a key.
+        The file cannot be read, is larger than :data:`MAX_FILE_BYTES`, is
+        not UTF-8 or has control characters (line of the first), is not
+        valid YAML (line of the error), nests deeper than :data:`MAX_DEPTH`,
+        expands past :data:`MAX_NODES` values through aliases, has a number
+        that is not finite or an integer beyond int64, is empty or has
+        another top level than a mapping, or repeats a key.
     """
+    file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), None, (), f"cannot read the file: {exc}") from exc
-    return parse_yaml(text, str(path), require_mapping)
+        with Path(path).open("rb") as handle:
+            raw = handle.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(file, None, (), f"cannot read the file: {exc}") from exc
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(file, None, (), f"the file is larger than {MAX_FILE_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        problem = f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        raise ConfigError(file, line, (), problem) from exc
+    return parse_yaml(text, file, require_mapping)
 
 
 def _yaml_type(value: Any) -> str:
