@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.clock import Clock, make_clock
 from hapticlab.config import ConfigError, YamlSource, load_yaml, parse_yaml, validate
+from hapticlab.config.types import RateHz, real
 from hapticlab.devices.force_sensor import ForceSensor
 from hapticlab.devices.lifecycle import Device, DeviceError, DeviceFault
 from hapticlab.devices.motion_capture import MotionCapture
@@ -36,6 +37,9 @@ DeviceKind = Literal["stage", "force_sensor", "motion_capture"]
 
 DEFAULT_RIG = Path(__file__).resolve().parents[1] / "devices" / "simulated.yaml"
 """The simulated rig of a source checkout (``devices/simulated.yaml``)."""
+
+TravelLimit = real(ge=-2.0, le=2.0)
+"""A software travel limit of a stage, m."""
 
 _FRONT_ENDS: dict[str, type[Device]] = {
     "stage": ServoStage,
@@ -87,7 +91,7 @@ class DeviceEntry(BaseModel):
     kind: DeviceKind
     backend: str = Field(min_length=1)
     options: dict[str, Any] = Field(default_factory=dict)
-    travel: tuple[float, float] | None = None
+    travel: tuple[TravelLimit, TravelLimit] | None = None
 
 
 class RigFile(BaseModel):
@@ -119,7 +123,7 @@ class RigFile(BaseModel):
 
     rig: str = Field(min_length=1)
     clock: Literal["simulated", "realtime"] = "simulated"
-    rate_hz: float = Field(1000.0, gt=0, allow_inf_nan=False)
+    rate_hz: RateHz = 1000.0
     apparatus: ApparatusSection = ApparatusSection()
     safety: SafetySection = SafetySection()
     simulation: dict[str, Any] | None = None

@@ -301,7 +301,7 @@ def test_wrong_type_in_safety(tmp_path):
     text = RIG.replace("force_limit: 100.0", "force_limit: lots")
     err = load_error(tmp_path, text)
     assert err.line == line_of(text, "force_limit") and err.field == "safety.force_limit"
-    assert "valid number" in err.problem and "'lots'" in err.problem
+    assert "must be a number" in err.problem and "'lots'" in err.problem
     assert f"rig.yaml:{err.line}: safety.force_limit: " in str(err)
 
 

@@ -7,11 +7,19 @@ file (``docs/rig-files.md``). Unknown fields are errors.
 from __future__ import annotations
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, model_validator
 
+from hapticlab.config.types import Coordinate, Position, real
 from hapticlab.design import D_ADM, M_ADM
 
-Pair = tuple[float, float]
+AdmittanceMass = real(ge=0.1, le=100.0)
+"""Admittance inertia per axis, kg."""
+AdmittanceDamping = real(ge=0.0, le=1000.0)
+"""Admittance damping per axis, N s/m."""
+HandleMass = real(ge=0.0, le=20.0)
+"""Handle inertia above the sensor per axis, kg."""
+Limits = tuple[Coordinate, Coordinate]
+"""``(min, max)`` along one axis, m."""
 
 
 class _Section(BaseModel):
@@ -43,11 +51,11 @@ class ApparatusSection(_Section):
     stages: tuple[str, str] = ("stage_x1", "stage_x2")
     force_sensor: str = "force"
     motion_capture: str | None = "mocap"
-    M_adm: Pair = (float(M_ADM[0, 0]), float(M_ADM[1, 1]))
-    D_adm: Pair = (float(D_ADM[0, 0]), float(D_ADM[1, 1]))
-    M_handle: Pair = (0.25, 0.25)
-    workspace: tuple[Pair, Pair] = ((-0.2, 0.2), (-0.2, 0.2))
-    shoulder_fallback: Pair = (0.0, -0.45)
+    M_adm: tuple[AdmittanceMass, AdmittanceMass] = (float(M_ADM[0, 0]), float(M_ADM[1, 1]))
+    D_adm: tuple[AdmittanceDamping, AdmittanceDamping] = (float(D_ADM[0, 0]), float(D_ADM[1, 1]))
+    M_handle: tuple[HandleMass, HandleMass] = (0.25, 0.25)
+    workspace: tuple[Limits, Limits] = ((-0.2, 0.2), (-0.2, 0.2))
+    shoulder_fallback: Position = (0.0, -0.45)
 
     @model_validator(mode="after")
     def _check(self) -> ApparatusSection:
@@ -92,9 +100,9 @@ class SafetySection(_Section):
         (``motion_capture``), s (decision D33).
     """
 
-    speed_limit: float = Field(0.25, gt=0)
-    admittance_speed_limit: float = Field(1.0, gt=0)
-    force_limit: float = Field(100.0, gt=0)
-    stale_after_s: float = Field(0.01, gt=0)
-    hold_s: float = Field(0.2, ge=0)
-    markers_lost_after_s: float = Field(0.5, gt=0)
+    speed_limit: real(gt=0.0, le=2.0) = 0.25
+    admittance_speed_limit: real(gt=0.0, le=5.0) = 1.0
+    force_limit: real(gt=0.0, le=500.0) = 100.0
+    stale_after_s: real(gt=0.0, le=10.0) = 0.01
+    hold_s: real(ge=0.0, le=60.0) = 0.2
+    markers_lost_after_s: real(gt=0.0, le=60.0) = 0.5

@@ -15,7 +15,7 @@ are the ranges used by more than one model.
 from __future__ import annotations
 
 import numbers
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field
 
@@ -90,9 +90,17 @@ def integer(
     return Annotated[int, BeforeValidator(_integer), Field(ge=ge, gt=gt, le=le, lt=lt)]
 
 
+def int_choice(*values: int) -> Any:
+    """An integer field that must be one of ``values`` (``Literal``, refusing booleans)."""
+    return Annotated[Literal[values], BeforeValidator(_integer)]
+
+
 # ---------------------------------------------------------------------------- shared ranges
 Coordinate = real(ge=-5.0, le=5.0)
 """A position coordinate of the apparatus or the protocol, m (a lab is a few metres)."""
+
+Position = tuple[Coordinate, Coordinate]
+"""A point ``(x1, x2)`` in the plane, m."""
 
 Duration = real(ge=0.0, le=600.0)
 """A time span of the session (waits, holds, recordings), s: at most 10 min."""
@@ -109,6 +117,9 @@ RateHz = real(ge=1.0, le=100_000.0)
 AngleDeg = real(ge=-360.0, le=360.0)
 """An angle in degrees."""
 
+NodeId = integer(ge=1, le=127)
+"""A CANopen node id."""
+
 Seed = integer(ge=0, le=2**63 - 1)
 """A random seed (stored as int64 in session files)."""
 
@@ -120,10 +131,13 @@ __all__ = [
     "Coordinate",
     "Duration",
     "Latency",
+    "NodeId",
     "NonNegativeCount",
+    "Position",
     "RateHz",
     "Seed",
     "Timeout",
+    "int_choice",
     "integer",
     "real",
 ]

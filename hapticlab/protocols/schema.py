@@ -19,12 +19,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hapticlab.config import ConfigError, FieldPath, YamlSource, load_yaml, parse_yaml, validate
+from hapticlab.config.types import AngleDeg, Duration, Seed, integer, real
 from hapticlab.design import (
     DYNAMIC_A_PERT,
     DYNAMIC_GOAL,
@@ -43,11 +44,19 @@ from hapticlab.perturbation import T_P2_RATIO
 TaskName = Literal["static", "dynamic"]
 """The tasks a protocol can run."""
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-Position = tuple[FiniteFloat, FiniteFloat]
+MAX_TRIALS = 10_000
+"""Largest count of blocks, trials per block or repeats."""
+
+ProtocolCoordinate = real(ge=-2.0, le=2.0)
+"""A coordinate of a protocol point, m, shoulder frame (an arm reaches under 1 m)."""
+Position = tuple[ProtocolCoordinate, ProtocolCoordinate]
 """``(x1, x2)`` in m, shoulder frame."""
-Interval = tuple[FiniteFloat, FiniteFloat]
+Interval = tuple[Duration, Duration]
 """``(min, max)`` of a uniformly drawn duration in s."""
+PulseTime = real(gt=0.0, le=10.0)
+"""Duration of part 1 of a perturbation pulse, s."""
+Count = integer(ge=1, le=MAX_TRIALS)
+"""A number of repeats, blocks or trials."""
 
 SEED_MAX = 2**63 - 1
 """Largest seed (seeds are stored as int64 in session files)."""
@@ -123,8 +132,8 @@ class StaticPerturbation(_PulsePair):
         Duration of part 1 of the profile, s (paper: 160 ms).
     """
 
-    amplitude: float = Field(STATIC_AMPLITUDE, gt=0, allow_inf_nan=False)
-    T_p1: float = Field(STATIC_T_P1, gt=0, allow_inf_nan=False)
+    amplitude: real(gt=0.0, le=0.1) = STATIC_AMPLITUDE
+    T_p1: PulseTime = STATIC_T_P1
 
 
 class StaticTask(_Model):
@@ -153,13 +162,15 @@ class StaticTask(_Model):
         Each angle is applied this many times at each posture.
     """
 
-    postures: list[Position] = Field(default_factory=_paper_postures, min_length=1)
-    angles_deg: list[FiniteFloat] = Field(default_factory=paper_angles_deg, min_length=1)
+    postures: list[Position] = Field(default_factory=_paper_postures, min_length=1, max_length=1000)
+    angles_deg: list[AngleDeg] = Field(
+        default_factory=paper_angles_deg, min_length=1, max_length=3600
+    )
     perturbation: StaticPerturbation = StaticPerturbation()
     random_wait: Interval = STATIC_T_RANDOM
-    settle: float = Field(0.5, ge=0, allow_inf_nan=False)
-    record_after: float = Field(1.0, gt=0, allow_inf_nan=False)
-    repeats: int = Field(1, ge=1)
+    settle: Duration = 0.5
+    record_after: real(gt=0.0, le=60.0) = 1.0
+    repeats: Count = 1
 
     @field_validator("random_wait")
     @classmethod
@@ -199,8 +210,8 @@ class DynamicPerturbation(_PulsePair):
         Duration of part 1 of the profile, s (paper: 70 ms).
     """
 
-    amplitude: float = Field(DYNAMIC_A_PERT, gt=0, allow_inf_nan=False)
-    T_p1: float = Field(DYNAMIC_T_P1, gt=0, allow_inf_nan=False)
+    amplitude: real(gt=0.0, le=500.0) = DYNAMIC_A_PERT
+    T_p1: PulseTime = DYNAMIC_T_P1
 
 
 class DynamicTask(_Model):
@@ -250,20 +261,22 @@ class DynamicTask(_Model):
 
     start: Position = (float(DYNAMIC_START[0]), float(DYNAMIC_START[1]))
     goal: Position = (float(DYNAMIC_GOAL[0]), float(DYNAMIC_GOAL[1]))
-    trigger_x2: float = Field(DYNAMIC_TRIGGER_X2, allow_inf_nan=False)
+    trigger_x2: ProtocolCoordinate = DYNAMIC_TRIGGER_X2
     perturbation: DynamicPerturbation = DynamicPerturbation()
-    blocks: int = Field(3, ge=1)
-    trials_per_block: int = Field(60, ge=1)
-    perturbed_per_block: int = Field(20, ge=0)
-    angles_deg: list[FiniteFloat] = Field(default_factory=paper_angles_deg, min_length=1)
+    blocks: Count = 3
+    trials_per_block: Count = 60
+    perturbed_per_block: integer(ge=0, le=MAX_TRIALS) = 20
+    angles_deg: list[AngleDeg] = Field(
+        default_factory=paper_angles_deg, min_length=1, max_length=3600
+    )
     wait_at_start: Interval = (0.5, 1.5)
-    movement_duration: float = Field(DYNAMIC_T_MOV, gt=0, allow_inf_nan=False)
-    beep_at: float = Field(2.0, ge=0, allow_inf_nan=False)
-    max_duration: float = Field(4.0, gt=0, allow_inf_nan=False)
-    goal_radius: float = Field(0.01, gt=0, allow_inf_nan=False)
-    goal_hold: float = Field(0.2, ge=0, allow_inf_nan=False)
-    start_tolerance: float = Field(0.01, gt=0, allow_inf_nan=False)
-    record_after_goal: float = Field(0.5, ge=0, allow_inf_nan=False)
+    movement_duration: real(gt=0.0, le=60.0) = DYNAMIC_T_MOV
+    beep_at: real(ge=0.0, le=60.0) = 2.0
+    max_duration: real(gt=0.0, le=600.0) = 4.0
+    goal_radius: real(gt=0.0, le=1.0) = 0.01
+    goal_hold: real(ge=0.0, le=60.0) = 0.2
+    start_tolerance: real(gt=0.0, le=1.0) = 0.01
+    record_after_goal: real(ge=0.0, le=60.0) = 0.5
     hide_cursor_during_perturbation: bool = True
     pause_between_blocks: bool = True
 
@@ -314,7 +327,7 @@ class ProtocolSpec(_Model):
 
     protocol: str = Field(min_length=1)
     description: str = ""
-    seed: int | None = Field(None, ge=0, le=SEED_MAX)
+    seed: Seed | None = None
     tasks: list[TaskName] = Field(min_length=1)
     static: StaticTask | None = None
     dynamic: DynamicTask | None = None

@@ -27,6 +27,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from hapticlab.config.types import integer
+
 BUS_KEY = "can_bus"
 """``BackendContext.shared`` key prefix of a master-side bus: ``("can_bus", name)``."""
 
@@ -65,7 +67,7 @@ class CanBusSection(BaseModel):
 
     interface: str = Field("virtual", min_length=1)
     channel: str = Field(min_length=1)
-    bitrate: int = Field(1_000_000, gt=0, le=1_000_000)
+    bitrate: integer(ge=10_000, le=1_000_000) = 1_000_000
     options: dict[str, Any] = Field(default_factory=dict)
 
     def bus_kwargs(self) -> dict[str, Any]:

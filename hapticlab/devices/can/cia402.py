@@ -23,10 +23,10 @@ import contextlib
 import struct
 import threading
 import time
-from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from hapticlab.config.types import NodeId, Timeout, int_choice, integer, real
 from hapticlab.devices.can import cia402_objects as co
 from hapticlab.devices.can.bus import master_bus
 from hapticlab.devices.readings import StageFeedback
@@ -155,24 +155,24 @@ class Cia402StageBackend:
         model_config = ConfigDict(extra="forbid", frozen=True)
 
         bus: str = Field(min_length=1)
-        node_id: int = Field(ge=1, le=127)
+        node_id: NodeId
         eds: str | None = None
-        counts_per_metre: float = Field(1e6, gt=0)
-        direction: Literal[1, -1] = 1
-        offset_m: float = 0.0
-        velocity_units_per_count_s: float = Field(10.0, gt=0)
+        counts_per_metre: real(ge=1.0, le=1e12) = 1e6
+        direction: int_choice(1, -1) = 1
+        offset_m: real(ge=-2.0, le=2.0) = 0.0
+        velocity_units_per_count_s: real(ge=1e-6, le=1e6) = 10.0
         rpdo: list[list[str]] = Field(default_factory=lambda: [["controlword", "target_position"]])
         tpdo: list[list[str]] = Field(default_factory=lambda: [["statusword", "position_actual"]])
-        heartbeat_ms: int = Field(100, ge=1, le=0xFFFF)
-        heartbeat_timeout_factor: float = Field(3.0, gt=1)
-        sdo_timeout_s: float = Field(0.3, gt=0)
-        sync_wait_s: float = Field(0.2, gt=0)
-        realtime_wait_fraction: float = Field(0.5, gt=0, le=1)
-        boot_timeout_s: float = Field(2.0, gt=0)
-        state_timeout_s: float = Field(1.0, gt=0)
-        homing_method: int = Field(35, ge=-128, le=127)
-        homing_timeout_s: float = Field(10.0, gt=0)
-        following_error_window_m: float | None = Field(0.005, gt=0)
+        heartbeat_ms: integer(ge=1, le=0xFFFF) = 100
+        heartbeat_timeout_factor: real(gt=1.0, le=100.0) = 3.0
+        sdo_timeout_s: Timeout = 0.3
+        sync_wait_s: Timeout = 0.2
+        realtime_wait_fraction: real(gt=0.0, le=1.0) = 0.5
+        boot_timeout_s: Timeout = 2.0
+        state_timeout_s: Timeout = 1.0
+        homing_method: integer(ge=-128, le=127) = 35
+        homing_timeout_s: Timeout = 10.0
+        following_error_window_m: real(gt=0.0, le=1.0) | None = 0.005
 
         @field_validator("rpdo")
         @classmethod

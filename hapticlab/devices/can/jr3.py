@@ -17,6 +17,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from hapticlab.config.types import AngleDeg, NodeId, NonNegativeCount, real
 from hapticlab.devices.can import jr3_frames as jf
 from hapticlab.devices.can.bus import master_bus
 from hapticlab.devices.readings import WrenchSample
@@ -31,6 +32,9 @@ the emulated board's timer at the read, on both ends (the backend and
 whole backlog of a pause in the control loop (its pairs would only be counted).
 The counter continues without a gap; the period mean after a restart is of the
 pairs since."""
+
+_Scale = real(gt=0.0, le=1e5)
+"""A full-scale value, N or N m."""
 
 
 class Jr3Error(RuntimeError):
@@ -134,16 +138,16 @@ class Jr3ForceSensorBackend:
         model_config = ConfigDict(extra="forbid", frozen=True)
 
         bus: str = Field(min_length=1)
-        node_id: int = Field(1, ge=1, le=127)
+        node_id: NodeId = 1
         mode: Literal["sync", "async"] = "sync"
-        async_period_s: float = Field(0.001, gt=0, le=4294.0)
-        filter_cutoff_hz: float = Field(0.0, ge=0, le=655.35)
-        full_scale: tuple[float, float, float, float, float, float] | None = None
-        max_counter_gap: int = Field(0, ge=0)
-        response_timeout_s: float = Field(0.1, gt=0, le=10.0)
-        sync_wait_s: float = Field(0.2, gt=0, le=10.0)
-        mounting_angle_deg: float = Field(0.0, ge=-360.0, le=360.0)
-        group_delay_s: float = Field(0.0, ge=0, le=0.1)
+        async_period_s: real(gt=0.0, le=4294.0) = 0.001
+        filter_cutoff_hz: real(ge=0.0, le=655.35) = 0.0
+        full_scale: tuple[_Scale, _Scale, _Scale, _Scale, _Scale, _Scale] | None = None
+        max_counter_gap: NonNegativeCount = 0
+        response_timeout_s: real(gt=0.0, le=10.0) = 0.1
+        sync_wait_s: real(gt=0.0, le=10.0) = 0.2
+        mounting_angle_deg: AngleDeg = 0.0
+        group_delay_s: real(ge=0.0, le=0.1) = 0.0
         period_mean: bool = False
 
         @field_validator("full_scale")

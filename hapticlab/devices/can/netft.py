@@ -17,6 +17,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from hapticlab.config.types import AngleDeg, NonNegativeCount, integer, real
 from hapticlab.devices.can import netft_frames as nf
 from hapticlab.devices.can.bus import master_bus
 from hapticlab.devices.can.jr3_frames import rotation_z
@@ -40,6 +41,11 @@ _CANOPEN_FUNCTIONS = {
     0x700: "heartbeat",
 }
 """CANopen function codes (identifier = code + node id) a Net F/T identifier must avoid."""
+
+_Scale = real(gt=0.0, le=1e5)
+"""A full-scale value, N or N m."""
+_Factor = real(gt=0.0, le=1e6)
+"""A 16-bit scale factor of the short format."""
 
 
 class NetFtError(RuntimeError):
@@ -135,19 +141,21 @@ class NetFtForceSensorBackend:
         model_config = ConfigDict(extra="forbid", frozen=True)
 
         bus: str = Field(min_length=1)
-        base_address: int = Field(ge=0, le=nf.MAX_ID - nf.HIGHEST_OFFSET)
+        base_address: integer(ge=0, le=nf.MAX_ID - nf.HIGHEST_OFFSET)
         format: Literal["long", "short"] = "long"
-        counts_per_force: float = Field(gt=0)
-        counts_per_torque: float = Field(gt=0)
+        counts_per_force: real(ge=1e-6, le=1e12)
+        counts_per_torque: real(ge=1e-6, le=1e12)
         force_units: nf.ForceUnit = "N"
         torque_units: nf.TorqueUnit = "N-m"
-        short_scale_factors: tuple[float, float, float, float, float, float] | None = None
-        full_scale: tuple[float, float, float, float, float, float] | None = None
-        status_mask: int = Field(0xFFFFFFFF, ge=0, le=0xFFFFFFFF)
-        max_missed_polls: int = Field(2, ge=0)
-        response_timeout_s: float = Field(0.1, gt=0, le=10.0)
-        mounting_angle_deg: float = Field(0.0, ge=-360.0, le=360.0)
-        group_delay_s: float = Field(0.0, ge=0, le=0.1)
+        short_scale_factors: tuple[_Factor, _Factor, _Factor, _Factor, _Factor, _Factor] | None = (
+            None
+        )
+        full_scale: tuple[_Scale, _Scale, _Scale, _Scale, _Scale, _Scale] | None = None
+        status_mask: integer(ge=0, le=0xFFFFFFFF) = 0xFFFFFFFF
+        max_missed_polls: NonNegativeCount = 2
+        response_timeout_s: real(gt=0.0, le=10.0) = 0.1
+        mounting_angle_deg: AngleDeg = 0.0
+        group_delay_s: real(ge=0.0, le=0.1) = 0.0
 
         @field_validator("full_scale", "short_scale_factors")
         @classmethod

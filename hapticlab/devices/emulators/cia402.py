@@ -32,10 +32,11 @@ from __future__ import annotations
 
 import struct
 import threading
-from typing import Annotated, Literal
+from typing import Annotated
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict
 
+from hapticlab.config.types import Latency, NodeId, int_choice, integer, real
 from hapticlab.devices.can import cia402_objects as co
 from hapticlab.devices.can.bus import emulator_network
 from hapticlab.devices.emulators import emulator_context
@@ -69,7 +70,7 @@ def _int(value):
     return int(value, 0) if isinstance(value, str) else value
 
 
-U32 = Annotated[int, BeforeValidator(_int), Field(ge=0, le=0xFFFFFFFF)]
+U32 = Annotated[integer(ge=0, le=0xFFFFFFFF), BeforeValidator(_int)]
 
 
 class _Pdo:
@@ -133,21 +134,21 @@ class Cia402DriveEmulator:
 
         model_config = ConfigDict(extra="forbid", frozen=True)
 
-        node_id: int = Field(ge=1, le=127)
-        axis: Literal[0, 1]
+        node_id: NodeId
+        axis: int_choice(0, 1)
         eds: str | None = None
-        counts_per_metre: float = Field(1e6, gt=0)
-        direction: Literal[1, -1] = 1
-        offset_m: float = 0.0
-        velocity_units_per_count_s: float = Field(10.0, gt=0)
-        power_on_offset_m: float = 0.0
+        counts_per_metre: real(ge=1.0, le=1e12) = 1e6
+        direction: int_choice(1, -1) = 1
+        offset_m: real(ge=-2.0, le=2.0) = 0.0
+        velocity_units_per_count_s: real(ge=1e-6, le=1e6) = 10.0
+        power_on_offset_m: real(ge=-2.0, le=2.0) = 0.0
         vendor_id: U32 = 0x000000AB
         product_code: U32 = 0x00000402
         revision: U32 = 0x00000001
         serial_number: U32 | None = None
         device_name: str = "hapticlab emulated CiA 402 drive"
-        heartbeat_ms: int = Field(0, ge=0, le=0xFFFF)
-        latency_s: float = Field(0.0, ge=0, le=0.25)
+        heartbeat_ms: integer(ge=0, le=0xFFFF) = 0
+        latency_s: Latency = 0.0
 
     def __init__(self, options: Options, context, bus: str | None) -> None:
         import canopen

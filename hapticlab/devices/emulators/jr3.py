@@ -48,6 +48,7 @@ import time
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hapticlab.config.types import NodeId
 from hapticlab.devices.can import jr3_frames as jf
 from hapticlab.devices.can.bus import emulator_network
 from hapticlab.devices.can.jr3 import SIMULATED_ASYNC_RESTART_S
@@ -101,7 +102,7 @@ class Jr3Emulator:
 
         model_config = ConfigDict(extra="forbid", frozen=True)
 
-        node_id: int = Field(1, ge=1, le=127)
+        node_id: NodeId = 1
         sensor: SimulatedForceSensorBackend.Options = Field(
             default_factory=SimulatedForceSensorBackend.Options
         )

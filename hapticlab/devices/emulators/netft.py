@@ -33,9 +33,13 @@ import threading
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hapticlab.config.types import integer, real
 from hapticlab.devices.can import netft_frames as nf
 from hapticlab.devices.can.bus import emulator_network
 from hapticlab.devices.simulated.backends import SimulatedForceSensorBackend, shared_world
+
+_Factor = real(gt=0.0, le=1e6)
+"""A 16-bit scale factor of the short format."""
 
 
 class NetFtEmulator:
@@ -81,12 +85,12 @@ class NetFtEmulator:
 
         model_config = ConfigDict(extra="forbid", frozen=True)
 
-        base_address: int = Field(ge=0, le=nf.MAX_ID - nf.HIGHEST_OFFSET)
-        counts_per_force: float = Field(1_000_000.0, gt=0)
-        counts_per_torque: float = Field(1_000_000.0, gt=0)
+        base_address: integer(ge=0, le=nf.MAX_ID - nf.HIGHEST_OFFSET)
+        counts_per_force: real(ge=1e-6, le=1e12) = 1_000_000.0
+        counts_per_torque: real(ge=1e-6, le=1e12) = 1_000_000.0
         force_units: nf.ForceUnit = "N"
         torque_units: nf.TorqueUnit = "N-m"
-        short_scale_factors: tuple[float, float, float, float, float, float] = (
+        short_scale_factors: tuple[_Factor, _Factor, _Factor, _Factor, _Factor, _Factor] = (
             6250.0,
             6250.0,
             12500.0,

@@ -36,6 +36,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hapticlab.config.types import integer, real
 from hapticlab.devices.emulators import emulator_context
 from hapticlab.devices.qtm import rt_protocol as rt
 from hapticlab.devices.qtm.backend import FrameTransform
@@ -166,16 +167,16 @@ class QtmRtEmulator:
         model_config = ConfigDict(extra="forbid", frozen=True)
 
         host: str = "127.0.0.1"
-        port: int = Field(rt.DEFAULT_PORT, ge=0, le=65535)
-        rate_hz: float = Field(100.0, gt=0, le=10000)
-        noise: float = Field(2e-4, ge=0)
-        dropout: float = Field(0.0, ge=0, le=1)
+        port: integer(ge=0, le=65535) = rt.DEFAULT_PORT
+        rate_hz: real(ge=1.0, le=10_000.0) = 100.0
+        noise: real(ge=0.0, le=0.1) = 2e-4
+        dropout: real(ge=0.0, le=1.0) = 0.0
         labels: dict[str, str] = Field(default_factory=lambda: {r: r for r in MARKER_ROLES})
         extra_labels: tuple[str, ...] = ()
         bodies: dict[str, str] = Field(default_factory=lambda: {"handle": "handle"})
         transform: FrameTransform = FrameTransform()
         qtm_version: str = "2024.2 (build 0, hapticlab emulator)"
-        cameras: int = Field(8, ge=0)
+        cameras: integer(ge=0, le=1000) = 8
 
         @model_validator(mode="after")
         def _names(self):

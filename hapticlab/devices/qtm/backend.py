@@ -45,6 +45,7 @@ from qtm_rt.packet import QRTComponentType, QRTPacket
 from qtm_rt.protocol import QRTCommandException, QTMProtocol
 from qtm_rt.qrt import QRTConnection
 
+from hapticlab.config.types import Timeout, integer, real
 from hapticlab.devices.qtm import rt_protocol
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose
 from hapticlab.devices.registry import BackendContext
@@ -56,6 +57,11 @@ MIN_MINOR_VERSION = 8
 """qtm-rt does not support RT protocol versions older than 1.8."""
 
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_Entry = real(ge=-1.0, le=1.0)
+"""An entry of a rotation matrix."""
+_Row = tuple[_Entry, _Entry, _Entry]
+_Offset = real(ge=-100.0, le=100.0)
+"""A translation coordinate, m (a motion-capture volume is metres across)."""
 
 
 class FrameTransform(BaseModel):
@@ -71,10 +77,8 @@ class FrameTransform(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    rotation: tuple[
-        tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]
-    ] = _IDENTITY
-    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[_Row, _Row, _Row] = _IDENTITY
+    translation: tuple[_Offset, _Offset, _Offset] = (0.0, 0.0, 0.0)
 
     @field_validator("rotation")
     @classmethod
@@ -213,17 +217,17 @@ class QtmRtMotionCaptureBackend:
         model_config = ConfigDict(extra="forbid", frozen=True)
 
         host: str = Field("127.0.0.1", min_length=1)
-        port: int = Field(rt_protocol.DEFAULT_PORT, ge=1, le=65535)
+        port: integer(ge=1, le=65535) = rt_protocol.DEFAULT_PORT
         version: str = Field("1.22", pattern=r"^1\.\d+$")
-        rate_hz: float | None = Field(100.0, ge=1.0, allow_inf_nan=False)
+        rate_hz: real(ge=1.0, le=10_000.0) | None = 100.0
         markers: dict[str, str] = Field(
             default_factory=lambda: {"shoulder": "shoulder", "elbow": "elbow", "hand": "hand"}
         )
         bodies: dict[str, str] = Field(default_factory=dict)
         transform: FrameTransform = FrameTransform()
-        connect_timeout_s: float = Field(2.0, gt=0)
-        command_timeout_s: float = Field(2.0, gt=0)
-        stale_after_s: float = Field(0.5, gt=0)
+        connect_timeout_s: Timeout = 2.0
+        command_timeout_s: Timeout = 2.0
+        stale_after_s: real(gt=0.0, le=60.0) = 0.5
         mode: Literal["auto", "stream", "poll"] = "auto"
         emulator: str | None = Field(None, min_length=1)
 

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import math
 import zlib
-from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.special import ndtri
 
+from hapticlab.config.types import Latency, RateHz, int_choice, real
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
 from hapticlab.devices.registry import BackendContext
 from hapticlab.devices.simulated.world import SimulatedWorld
@@ -36,6 +36,12 @@ NOISE_BLOCK = 4096
 """Rows of noise a backend draws from its generator at once (see :class:`NoiseRows`)."""
 
 _tuple_new = tuple.__new__  # builds the readings' NamedTuples without the keyword handling
+
+
+_Scale = real(gt=0.0, le=1e5)
+"""A full-scale value, N or N m."""
+_Bias = real(ge=-1e4, le=1e4)
+"""A channel offset, N or N m."""
 
 
 class _Options(BaseModel):
@@ -185,12 +191,12 @@ class SimulatedStageBackend(_SimulatedBackend):
             Error of the reported position before homing, m.
         """
 
-        axis: Literal[0, 1]
-        encoder_resolution: float = Field(1e-6, ge=0)
-        velocity_resolution: float = Field(1e-7, ge=0)
-        latency_s: float = Field(0.0, ge=0, le=0.25)
-        home_position: float = 0.0
-        power_on_offset: float = 0.0
+        axis: int_choice(0, 1)
+        encoder_resolution: real(ge=0.0, le=1e-3) = 1e-6
+        velocity_resolution: real(ge=0.0, le=1e-2) = 1e-7
+        latency_s: Latency = 0.0
+        home_position: real(ge=-2.0, le=2.0) = 0.0
+        power_on_offset: real(ge=-2.0, le=2.0) = 0.0
 
     def __init__(self, options: Options, context: BackendContext) -> None:
         super().__init__(context)
@@ -312,12 +318,12 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
             Height of the grip point above the sensor origin, m.
         """
 
-        rate_hz: float = Field(4000.0, gt=0)
-        noise_force: float = Field(0.05, ge=0)
-        noise_moment: float = Field(0.005, ge=0)
-        latency_s: float = Field(0.0, ge=0, le=0.25)
+        rate_hz: RateHz = 4000.0
+        noise_force: real(ge=0.0, le=100.0) = 0.05
+        noise_moment: real(ge=0.0, le=10.0) = 0.005
+        latency_s: Latency = 0.0
         average: bool = True
-        full_scale: tuple[float, float, float, float, float, float] = (
+        full_scale: tuple[_Scale, _Scale, _Scale, _Scale, _Scale, _Scale] = (
             200.0,
             200.0,
             400.0,
@@ -325,7 +331,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
             20.0,
             20.0,
         )
-        bias: tuple[float, float, float, float, float, float] = (
+        bias: tuple[_Bias, _Bias, _Bias, _Bias, _Bias, _Bias] = (
             0.6,
             -0.4,
             2.5,
@@ -333,7 +339,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
             -0.01,
             0.005,
         )
-        grip_height: float = 0.05
+        grip_height: real(ge=-1.0, le=1.0) = 0.05
 
         @field_validator("full_scale")
         @classmethod
@@ -525,12 +531,12 @@ class SimulatedMotionCaptureBackend(_SimulatedBackend):
             Probability that a marker is missing in a frame.
         """
 
-        rate_hz: float = Field(100.0, gt=0)
-        noise: float = Field(2e-4, ge=0)
+        rate_hz: RateHz = 100.0
+        noise: real(ge=0.0, le=0.1) = 2e-4
         labels: dict[str, str] = Field(
             default_factory=lambda: {"shoulder": "shoulder", "elbow": "elbow", "hand": "hand"}
         )
-        dropout: float = Field(0.0, ge=0, le=1)
+        dropout: real(ge=0.0, le=1.0) = 0.0
 
         @field_validator("labels")
         @classmethod

@@ -32,15 +32,18 @@ import threading
 from typing import Literal, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, model_validator
 
 from hapticlab.analysis.kinematics import inverse_kinematics
 from hapticlab.apparatus.config import ApparatusSection
 from hapticlab.clock import Clock
+from hapticlab.config.types import Position, Seed, integer, real
 from hapticlab.devices.readings import RigidBodyPose
 from hapticlab.devices.simulated.participant import ArmParticipant
 
 Pair = tuple[float, float]
+_StageMass = real(gt=0.0, le=100.0)
+_Friction = real(ge=0.0, le=1000.0)
 
 BUFFER_S = 0.5
 """Length of the ring buffer of physics samples, s (readings may lag up to this)."""
@@ -99,18 +102,18 @@ class SimulationSection(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    seed: int = 0
-    physics_rate_hz: float = Field(4000.0, gt=0)
+    seed: Seed = 0
+    physics_rate_hz: real(ge=100.0, le=100_000.0) = 4000.0
     participant: Literal["linear", "neuromechanical", "none"] = "linear"
     participant_noise: bool = True
-    shoulder: Pair = (0.0, -0.45)
-    start_position: Pair = (0.0, -0.15)
-    stage_mass: Pair = (2.0, 2.0)
-    friction: Pair = (5.0, 5.0)
-    servo_bandwidth_hz: float = Field(200.0, gt=0)
-    servo_damping_ratio: float = Field(1.0, gt=0)
-    physics_substeps: int | None = Field(None, ge=1)
-    marker_height: float = 0.0
+    shoulder: Position = (0.0, -0.45)
+    start_position: Position = (0.0, -0.15)
+    stage_mass: tuple[_StageMass, _StageMass] = (2.0, 2.0)
+    friction: tuple[_Friction, _Friction] = (5.0, 5.0)
+    servo_bandwidth_hz: real(ge=1.0, le=1000.0) = 200.0
+    servo_damping_ratio: real(gt=0.0, le=10.0) = 1.0
+    physics_substeps: integer(ge=1, le=1000) | None = None
+    marker_height: real(ge=-2.0, le=2.0) = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> SimulationSection:
