@@ -57,8 +57,8 @@ MIN_MINOR_VERSION = 8
 """qtm-rt does not support RT protocol versions older than 1.8."""
 
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-_Entry = real(ge=-1.0, le=1.0)
-"""An entry of a rotation matrix."""
+_Entry = real()
+"""An entry of a rotation matrix (the orthonormality check bounds it)."""
 _Row = tuple[_Entry, _Entry, _Entry]
 _Offset = real(ge=-100.0, le=100.0)
 """A translation coordinate, m (a motion-capture volume is metres across)."""
