@@ -305,6 +305,8 @@ def _prescan(text: str, file: str) -> None:
                     raise fail(event, f"integer with more than {MAX_DIGITS} digits")
             add(event, 1)
         elif isinstance(event, yaml.AliasEvent):
+            if any(anchor == event.anchor for anchor, _ in stack):
+                raise fail(event, f"alias *{event.anchor} refers to a value that contains it")
             add(event, sizes.get(event.anchor, 1))
 
 
