@@ -225,8 +225,16 @@ def _check_entry(name: str, entry: DeviceEntry, source: YamlSource) -> None:
             )
 
 
-def _backend(name: str, entry: DeviceEntry, source: YamlSource) -> tuple[type, BaseModel]:
-    """The backend class of a device and its validated options."""
+def _backend(
+    name: str, entry: DeviceEntry, source: YamlSource, spec: RigFile, sections: dict[str, Any]
+) -> tuple[type, BaseModel]:
+    """The backend class of a device and its validated options.
+
+    A backend class may check its options against the rest of the rig (the
+    loop rate, the other sections) in a classmethod ``check_in_rig(options,
+    rate_hz, sections)`` raising ``ValueError``: it runs here, when the file
+    is loaded, before anything is built.
+    """
     path = ("devices", name, "backend")
     try:
         cls = backend_class(entry.kind, entry.backend)
@@ -239,6 +247,12 @@ def _backend(name: str, entry: DeviceEntry, source: YamlSource) -> tuple[type, B
         ) from exc
     options_cls = getattr(cls, "Options", None) or _NoOptions
     options = validate(options_cls, entry.options, source, ("devices", name, "options"))
+    check = getattr(cls, "check_in_rig", None)
+    if callable(check):
+        try:
+            check(options, float(spec.rate_hz), sections)
+        except ValueError as exc:
+            raise source.error(("devices", name, "options"), str(exc)) from exc
     return cls, options
 
 
@@ -274,7 +288,9 @@ def parse_rig(
     for name, entry in spec.devices.items():
         _check_entry(name, entry, source)
     _check_apparatus(spec, source)
-    backends = {name: _backend(name, entry, source) for name, entry in spec.devices.items()}
+    backends = {
+        name: _backend(name, entry, source, spec, sections) for name, entry in spec.devices.items()
+    }
     return spec, sections, backends, emulators
 
 

@@ -179,3 +179,12 @@ def test_protocol_values_out_of_range_are_refused(pattern, new, field, words):
     text = _sub(EXPERIMENT, pattern, new)
     err = _error(parse_protocol, text, "experiment.yaml")
     assert err.line == _line(text, new) and err.field == field and words in err.problem, str(err)
+
+
+def test_options_checked_against_the_rig_at_load_before_anything_is_built():
+    """A backend's cross-section check (``check_in_rig``) runs in parse_rig, the path of
+    ``devices check``: the simulated sensor's rate must divide the physics rate."""
+    text = _sub(SIMULATED, r"rate_hz: 4000, noise_force", "rate_hz: 3000, noise_force")
+    err = _error(lambda: parse_rig(parse_yaml(text, "rig.yaml")))
+    assert err.line == _line(text, "rate_hz: 3000") and err.field == "devices.force.options"
+    assert "must divide the physics rate" in err.problem

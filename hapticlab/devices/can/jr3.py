@@ -168,6 +168,25 @@ class Jr3ForceSensorBackend:
                 raise ValueError("period_mean needs mode: async (a sync board sends one pair)")
             return self
 
+    @staticmethod
+    def _periods_per_cycle(options: Options, rate_hz: float) -> int:
+        """Async periods per control cycle averaged by ``period_mean`` (1 without it)."""
+        if not options.period_mean:
+            return 1
+        ratio = 1.0 / float(options.async_period_s) / rate_hz
+        n = round(ratio)
+        if n < 1 or abs(ratio - n) > 1e-6 * ratio:
+            raise ValueError(
+                f"period_mean: the control period 1/{rate_hz:g} s must be a "
+                f"whole number of async periods ({options.async_period_s:g} s)"
+            )
+        return n
+
+    @classmethod
+    def check_in_rig(cls, options: Options, rate_hz: float, sections: dict) -> None:
+        """Checks of the options against the rest of the rig, run when the rig file is loaded."""
+        cls._periods_per_cycle(options, rate_hz)
+
     def __init__(self, options: Options, context: BackendContext) -> None:
         self.options = options
         self.context = context
@@ -193,15 +212,7 @@ class Jr3ForceSensorBackend:
         self._async_base = 0  # the counter of the stream's first pair
         self.records_period_mean = bool(options.period_mean)
         """True with the ``period_mean`` option (see :meth:`period_mean`)."""
-        self._n_period = 1
-        if options.period_mean:
-            ratio = rate / float(context.rate_hz)
-            self._n_period = round(ratio)
-            if self._n_period < 1 or abs(ratio - self._n_period) > 1e-6 * ratio:
-                raise ValueError(
-                    f"period_mean: the control period 1/{float(context.rate_hz):g} s must be a "
-                    f"whole number of async periods ({options.async_period_s:g} s)"
-                )
+        self._n_period = self._periods_per_cycle(options, float(context.rate_hz))
         self.bus.declare(self.device, "force frame", 8, rate)
         self.bus.declare(self.device, "moment frame", 8, rate)
         self.full_scale: tuple[float, ...] = (

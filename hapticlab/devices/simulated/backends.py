@@ -21,7 +21,7 @@ from scipy.special import ndtri
 from hapticlab.config.types import Latency, RateHz, int_choice, real
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
 from hapticlab.devices.registry import BackendContext
-from hapticlab.devices.simulated.world import SimulatedWorld
+from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
 
 GRAVITY = 9.81
 """m/s^2."""
@@ -372,6 +372,12 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         self._tare_rng = _rng(self.world, self.device + ":tare")
         self._last: WrenchSample | None = None
         self._stale = False
+
+    @classmethod
+    def check_in_rig(cls, options: Options, rate_hz: float, sections: dict) -> None:
+        """Checks of the options against the rest of the rig, run when the rig file is loaded."""
+        simulation = sections.get("simulation") or SimulationSection()
+        cls._samples_per_period(options, float(simulation.physics_rate_hz))
 
     @staticmethod
     def _samples_per_period(options: Options, physics_rate_hz: float) -> int:
