@@ -159,6 +159,7 @@ def run_case(load, text: str, file: str) -> ConfigError | None:  # noqa: ANN001
     return None
 
 
+@pytest.mark.skipif(not hasattr(signal, "setitimer"), reason="needs signal.setitimer (POSIX)")
 @pytest.mark.parametrize("path", RIGS + PROTOCOLS, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_mutants_load_or_fail_cleanly(path: Path):
     load = load_rig_text if path.parent.name == "devices" else load_protocol_text
