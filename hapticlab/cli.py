@@ -1,34 +1,53 @@
-"""Command line: ``hapticlab analyze``, ``hapticlab simulate``, ``hapticlab demo``.
+"""Command line: ``hapticlab analyze``, ``simulate``, ``demo``, ``run``, ``devices``, ...
 
 Exit status: 0 on success, 2 on bad input (a session file that does not follow
-the format, an impossible analysis setting), with a one-line message on
-stderr and no traceback.
+the format, an impossible analysis setting, a bad protocol or rig file), with
+a one-line message on stderr and no traceback.
+
+The analysis, HDF5 and plotting libraries are imported by the commands that
+need them, not by this module, so that ``hapticlab --help`` and
+``--version`` answer at once.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from hapticlab.analysis.bootstrap import (
-    DEFAULT_LEVEL,
-    DEFAULT_N_BOOT,
-    DEFAULT_SEED,
-    bootstrap_result,
-)
-from hapticlab.analysis.conditioning import FORCE_SOURCES
-from hapticlab.analysis.isolation import METHODS
-from hapticlab.analysis.metrics import mean_sd
-from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
-from hapticlab.analysis.summary import bootstrap_note, json_safe, result_summary
-from hapticlab.session import SessionFormatError, read_session
+
+def _lazy(module: str, name: str) -> Callable:
+    """``module.name`` as a function that imports ``module`` on its first call."""
+
+    def call(*args, **kwargs):
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    return call
+
+
+AnalysisConfig = _lazy("hapticlab.analysis.pipeline", "AnalysisConfig")
+analyze_session = _lazy("hapticlab.analysis.pipeline", "analyze_session")
+bootstrap_result = _lazy("hapticlab.analysis.bootstrap", "bootstrap_result")
+mean_sd = _lazy("hapticlab.analysis.metrics", "mean_sd")
+bootstrap_note = _lazy("hapticlab.analysis.summary", "bootstrap_note")
+json_safe = _lazy("hapticlab.analysis.summary", "json_safe")
+result_summary = _lazy("hapticlab.analysis.summary", "result_summary")
+read_session = _lazy("hapticlab.session", "read_session")
+
+METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin")
+"""``hapticlab.analysis.isolation.METHODS`` (tests/test_cli.py checks they agree)."""
+FORCE_SOURCES = ("admittance", "sensor")
+"""``hapticlab.analysis.conditioning.FORCE_SOURCES``."""
+DEFAULT_N_BOOT, DEFAULT_LEVEL, DEFAULT_SEED = 1000, 0.95, 0
+"""The defaults of ``hapticlab.analysis.bootstrap``."""
 
 EXIT_BAD_INPUT = 2
 
@@ -171,6 +190,8 @@ def _analyze_file(
     ci_level: float = DEFAULT_LEVEL,
     boot_seed: int = DEFAULT_SEED,
 ) -> dict:
+    from hapticlab.session import SessionFormatError
+
     try:
         session = read_session(path, with_truth=False)
         result = analyze_session(session, config)
@@ -259,6 +280,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from hapticlab.sim.session import simulate_session
 
+    unknown = [m for m in args.methods.split(",") if m not in METHODS]
+    if unknown:
+        raise InputError(f"unknown method {unknown[0]!r}; known: {', '.join(METHODS)}")
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="hapticlab-demo-"))
     out.mkdir(parents=True, exist_ok=True)
     path = out / "demo_session.h5"
@@ -394,11 +418,23 @@ def cmd_devices_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"hapticlab {version('hapticlab')}"
+    except PackageNotFoundError:
+        return "hapticlab (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hapticlab",
         description="Human-arm involuntary impedance by feedback jerk isolation "
         "(Boerner, Endo & Hirche 2020).",
+    )
+    parser.add_argument(
+        "--version", action="version", version=_version(), help="print the version and exit"
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -483,8 +519,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_analyze)
 
     def add_sim_options(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--seed", type=int, default=0)
-        q.add_argument("--design", choices=("twins", "experiment"), default="twins")
+        q.add_argument(
+            "--seed", type=int, default=0, help="seed of the simulation (default 0: reproducible)"
+        )
+        q.add_argument(
+            "--design",
+            choices=("twins", "experiment"),
+            default="twins",
+            help="twins (default): every perturbed reach with its unperturbed twin, which "
+            "the twin method needs; experiment: the paper's trial list",
+        )
         q.add_argument(
             "--arm",
             choices=("linear", "neuromechanical"),
@@ -506,11 +550,18 @@ def build_parser() -> argparse.ArgumentParser:
             metavar="S",
             help="movement duration in s (default 2)",
         )
-        q.add_argument("--participant", default="SIM01")
+        q.add_argument(
+            "--participant",
+            default="SIM01",
+            metavar="ID",
+            help="participant identifier stored in the file (default SIM01)",
+        )
 
     p = sub.add_parser("simulate", help="simulate a session file")
     p.add_argument("out", metavar="OUT.h5")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace OUT.h5 if it exists (default: refuse)"
+    )
     add_sim_options(p)
     p.set_defaults(func=cmd_simulate)
 
@@ -542,7 +593,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="simulate, analyse and compare with the truth")
     p.add_argument("--out", metavar="DIR", help="folder for the session and report (default: temp)")
-    p.add_argument("--methods", default="fji,mfji,gom,erd,twin")
+    p.add_argument(
+        "--methods",
+        default="fji,mfji,gom,erd,twin",
+        metavar="LIST",
+        help=f"comma-separated isolation methods to compare ({', '.join(METHODS)}; "
+        "default fji,mfji,gom,erd,twin)",
+    )
     add_sim_options(p)
     p.set_defaults(func=cmd_demo)
 
@@ -553,19 +610,43 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--reads", type=int, default=50, metavar="N", help="readings per device (50)")
     q.set_defaults(func=cmd_devices_check)
 
-    p = sub.add_parser("run", help="run a protocol on a rig and record the session")
-    p.add_argument(
-        "protocol", nargs="?", metavar="PROTOCOL.yaml", help="e.g. protocols/experiment.yaml"
+    p = sub.add_parser(
+        "run",
+        help="run a protocol on a rig and record the session",
+        usage="%(prog)s PROTOCOL.yaml --participant ID [options]\n"
+        "       %(prog)s --resume FILE.h5 [--rig RIG.yaml] [--yes]",
+        description="Run a protocol on a rig (docs/running-sessions.md). Without a terminal "
+        "on stdin, --yes is required. Ctrl-C once pauses at the next trial boundary; twice "
+        "stops motion and ends the session (resumable).",
     )
-    p.add_argument("--rig", metavar="RIG.yaml", help="rig file (default: devices/simulated.yaml)")
-    p.add_argument("--participant", metavar="ID", help="participant identifier")
-    p.add_argument("--handedness", help="skip the handedness prompt")
+    p.add_argument(
+        "protocol",
+        nargs="?",
+        metavar="PROTOCOL.yaml",
+        help="required for a new session, e.g. protocols/experiment.yaml",
+    )
+    p.add_argument(
+        "--rig",
+        metavar="RIG.yaml",
+        help="rig file (default: devices/simulated.yaml; on --resume the file's stored rig)",
+    )
+    p.add_argument(
+        "--participant", metavar="ID", help="participant identifier (required for a new session)"
+    )
+    p.add_argument("--handedness", choices=("right", "left"), help="skip the handedness prompt")
     p.add_argument(
         "--seed", type=int, help="seed of the trial list (default: the protocol's, else drawn)"
     )
-    p.add_argument("--out", default=".", metavar="DIR", help="folder for the session file")
     p.add_argument(
-        "--yes", action="store_true", help="answer every prompt with its default (unattended)"
+        "--out",
+        default=".",
+        metavar="DIR",
+        help="folder for the session file (default: the current folder)",
+    )
+    p.add_argument(
+        "--yes",
+        action="store_true",
+        help="answer every prompt with its default (unattended; required without a terminal)",
     )
     p.add_argument(
         "--resume", metavar="FILE.h5", help="continue this session file at its next trial"
@@ -582,9 +663,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """Run a protocol on a rig (or continue a session file); exit 0 when completed."""
+    """Run a protocol on a rig (or continue a session file); exit 0 when completed.
+
+    Every failure is one line on stderr: bad input (a protocol, rig or session
+    file, an unwritable ``--out``, a rig that does not match on resume, no
+    terminal without ``--yes``) exits 2; a session that stopped early (the
+    operator, a write failure, Ctrl-C during start-up) exits 1.
+    """
     from hapticlab.config import ConfigError
-    from hapticlab.protocols.session import run_session
+    from hapticlab.devices.lifecycle import DeviceError
+    from hapticlab.protocols.operator import InputClosed, NoTerminal
+    from hapticlab.protocols.preflight import RigMismatch
+    from hapticlab.protocols.session import run_session, write_error_kind
+    from hapticlab.session.errors import SessionOutputError, SessionWriteError
     from hapticlab.session.model import SessionFormatError
 
     if args.resume is None and (args.protocol is None or args.participant is None):
@@ -600,9 +691,27 @@ def cmd_run(args: argparse.Namespace) -> int:
             handedness=args.handedness,
             seed=args.seed,
         )
-    except (ConfigError, SessionFormatError, FileNotFoundError) as exc:
+    except (ConfigError, SessionFormatError, FileNotFoundError, RigMismatch, NoTerminal) as exc:
         raise InputError(str(exc)) from exc
+    except SessionOutputError as exc:
+        raise InputError(f"output: {exc}") from exc
+    except SessionWriteError as exc:
+        return _run_stopped(
+            f"{write_error_kind(exc)}: {exc}; the session stopped safely (stages disabled, "
+            "every finished trial kept); continue with: hapticlab run --resume FILE"
+        )
+    except InputClosed as exc:
+        return _run_stopped(f"{exc}: the session stopped before anything moved")
+    except KeyboardInterrupt:
+        return _run_stopped("Ctrl-C during start-up: the session stopped before anything moved")
+    except DeviceError as exc:
+        return _run_stopped(f"device: {exc}")
     return 0 if result.summary.status == "completed" else 1
+
+
+def _run_stopped(message: str) -> int:
+    print(f"hapticlab: {message}", file=sys.stderr)
+    return 1
 
 
 def cmd_protocol_diagram(args: argparse.Namespace) -> int:
@@ -623,16 +732,11 @@ def cmd_protocol_diagram(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "methods", None):
-        unknown = [m for m in args.methods.split(",") if m not in METHODS]
-        if unknown:
-            print(
-                f"hapticlab: error: unknown method {unknown[0]!r}; known: {', '.join(METHODS)}",
-                file=sys.stderr,
-            )
-            return EXIT_BAD_INPUT
     try:
         return args.func(args)
+    except KeyboardInterrupt:
+        print("hapticlab: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
     except InputError as exc:
         print(f"hapticlab: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,23 +1,48 @@
 """The operator's side of a session: prompts, messages, progress.
 
-:class:`TerminalOperator` asks on the terminal; :class:`AutoOperator`
-(``hapticlab run --yes``) answers every prompt with its default and only
-prints, for unattended and simulated runs. Both write to a text stream
-(stdout by default).
+:class:`TerminalOperator` asks on the terminal and validates every answer
+(asking again until it is valid); :class:`AutoOperator` (``hapticlab run
+--yes``) answers every prompt with its default and only prints, for
+unattended and simulated runs. Both write to a text stream (stdout by
+default). End of input at a prompt is never taken as an answer: it raises
+:class:`InputClosed` and the session stops safely.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable, Sequence
 from typing import Protocol, TextIO
 
 
+class InputClosed(Exception):
+    """End of input (EOF) at a prompt: nobody is there to answer, the session stops."""
+
+
+class NoTerminal(Exception):
+    """Prompts were needed but stdin is not a terminal (and ``--yes`` was not given)."""
+
+
+def require_terminal(stdin: TextIO | None = None) -> None:
+    """Raise :class:`NoTerminal` unless ``stdin`` (default ``sys.stdin``) is a terminal."""
+    stream = sys.stdin if stdin is None else stdin
+    try:
+        tty = stream is not None and stream.isatty()
+    except (AttributeError, ValueError):
+        tty = False
+    if not tty:
+        raise NoTerminal(
+            "stdin is not a terminal, so nobody can confirm the prompts: "
+            "pass --yes for unattended runs"
+        )
+
+
 class Operator(Protocol):
     """What the session asks of the person running it."""
 
-    def ask(self, question: str, default: str) -> str:
-        """A free answer; empty input takes ``default``."""
+    def ask_number(self, question: str, default: float, low: float, high: float) -> float:
+        """A number in ``[low, high]``; empty input takes ``default``."""
         ...
 
     def confirm(self, question: str, default: bool = True) -> bool: ...
@@ -39,9 +64,9 @@ class AutoOperator:
     def __init__(self, out: TextIO | None = None) -> None:
         self.out = out or sys.stdout
 
-    def ask(self, question: str, default: str) -> str:
+    def ask_number(self, question: str, default: float, low: float, high: float) -> float:
         self.info(f"{question} [{default}] -> {default}")
-        return default
+        return float(default)
 
     def confirm(self, question: str, default: bool = True) -> bool:
         self.info(f"{question} -> {'yes' if default else 'no'}")
@@ -59,7 +84,7 @@ class AutoOperator:
 
 
 class TerminalOperator(AutoOperator):
-    """Prompts on the terminal.
+    """Prompts on the terminal; an invalid answer is refused and asked again.
 
     Parameters
     ----------
@@ -76,11 +101,20 @@ class TerminalOperator(AutoOperator):
         try:
             return self.read(prompt).strip()
         except EOFError:
-            return ""
+            raise InputClosed(f"end of input at the prompt {prompt.strip()!r}") from None
 
-    def ask(self, question: str, default: str) -> str:
-        answer = self._read(f"{question} [{default}]: ")
-        return answer or default
+    def ask_number(self, question: str, default: float, low: float, high: float) -> float:
+        while True:
+            answer = self._read(f"{question} [{default}]: ")
+            if not answer:
+                return float(default)
+            try:
+                value = float(answer)
+            except ValueError:
+                value = math.nan
+            if math.isfinite(value) and low <= value <= high:
+                return value
+            self.info(f"please type a number between {low:g} and {high:g}")
 
     def confirm(self, question: str, default: bool = True) -> bool:
         hint = "Y/n" if default else "y/N"

@@ -17,7 +17,8 @@ import math
 import queue
 import signal
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,18 +30,26 @@ from hapticlab.devices.lifecycle import DeviceError
 from hapticlab.perturbation import direction, force_profile, position_profile
 from hapticlab.protocols.design import DesignEntry
 from hapticlab.protocols.machine import build_machine
-from hapticlab.protocols.operator import Operator
+from hapticlab.protocols.operator import InputClosed, Operator
 from hapticlab.protocols.outputs import Display
+from hapticlab.session.errors import SessionWriteError
 from hapticlab.session.model import Trial
 
 DISPLAY_RATE_HZ = 60.0
 MAX_TRIPS_IN_A_ROW = 3
 MAX_ATTEMPTS = 5
 """Attempts of one design entry in one run before it is left unfinished (for --resume)."""
+STOPPED = "stopped by operator"
+"""Run status of a session the operator ended (Ctrl-C twice, abort, a declined prompt)."""
 
 
 class Interrupts:
-    """Ctrl-C handling: the first pauses at the next trial boundary, the second stops now."""
+    """Ctrl-C handling: the first pauses at the next trial boundary, the second stops now.
+
+    While the operator is asked something (:meth:`prompting`), Ctrl-C raises
+    ``KeyboardInterrupt`` instead, so that a prompt never waits on after it:
+    the runner ends the session there, with the stages disabled.
+    """
 
     def __init__(self, operator: Operator | None = None) -> None:
         self.operator = operator
@@ -66,6 +75,18 @@ class Interrupts:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
+
+    @contextmanager
+    def prompting(self) -> Iterator[None]:
+        """Ctrl-C raises ``KeyboardInterrupt`` inside the block (a prompt is waiting)."""
+        if self._previous is None:
+            yield
+            return
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, self._handler)
 
 
 class TrialQueue:
@@ -128,6 +149,8 @@ class TrialWriter:
         self.check()
 
     def check(self) -> None:
+        if isinstance(self._error, SessionWriteError):
+            raise self._error
         if self._error is not None:
             raise RuntimeError(f"writing a trial failed: {self._error}") from self._error
 
@@ -148,6 +171,10 @@ class RunSummary:
     remaining: int = 0
     abort_reasons: dict[str, int] = field(default_factory=dict)
     trips: list[str] = field(default_factory=list)
+    total: int = 0
+    """Entries of the whole trial list."""
+    done_before: int = 0
+    """Entries completed before this run (by earlier segments of a resumed session)."""
 
 
 class ExperimentRunner:
@@ -202,9 +229,9 @@ class ExperimentRunner:
         self.interrupts = interrupts
         self.mocap_recorder = mocap_recorder
         self.rng = np.random.default_rng([int(seed), 1])
-        self.summary = RunSummary()
         self.total = total_entries if total_entries is not None else len(entries)
         self.done_before = self.total - len(entries)
+        self.summary = RunSummary(total=self.total, done_before=self.done_before)
         self.blocks = _blocks(entries)
         self._index = {
             "static": recording.next_index("static"),
@@ -265,31 +292,42 @@ class ExperimentRunner:
         self.interrupts.install()
         self._t_first = self.clock.now()
         try:
-            self.display.boundary(self.rig.spec.apparatus.workspace)
-            for name, entries in self.blocks:
-                if not self._run_block(name, entries):
-                    break
-            else:
-                self.summary.status = "completed"
+            try:
+                self.display.boundary(self.rig.spec.apparatus.workspace)
+                for name, entries in self.blocks:
+                    if not self._run_block(name, entries):
+                        break
+                else:
+                    self.summary.status = "completed"
+            except KeyboardInterrupt:
+                self._stopped(STOPPED, "Ctrl-C at a prompt: motion stopped")
+            except InputClosed:
+                self._stopped(STOPPED, "end of input at a prompt: motion stopped")
+            finally:
+                self.interrupts.restore()
+                self._safe_stop()
+                self.writer.close()
         except BaseException as exc:
             self.summary.status = "failed"
             self.summary.detail = f"{type(exc).__name__}: {exc}"
             raise
         finally:
-            self.interrupts.restore()
-            self._safe_stop()
+            self.summary.remaining = self.total - self.done_before - self.summary.completed
             try:
-                self.writer.close()
-            finally:
-                self.summary.remaining = self.total - self.done_before - self.summary.completed
                 self.recording.flush_events()
+            except SessionWriteError:
+                pass  # the error in flight (or the status write after it) reports it
         return self.summary
+
+    def _confirm(self, question: str, default: bool) -> bool:
+        with self.interrupts.prompting():
+            return self.operator.confirm(question, default)
 
     def _run_block(self, name: str, entries: list[DesignEntry]) -> bool:
         """Run one block; False when the session must stop."""
         pause = self.spec.dynamic.pause_between_blocks if self.spec.dynamic else True
-        if pause and not self.operator.confirm(f"Start {name} ({len(entries)} trials)?", True):
-            return self._stopped("stopped by operator", f"declined to start {name}")
+        if pause and not self._confirm(f"Start {name} ({len(entries)} trials)?", True):
+            return self._stopped(STOPPED, f"declined to start {name}")
         self.queue = TrialQueue(entries, self.rng)
         self._log("block_start", name)
         run = 0
@@ -309,18 +347,19 @@ class ExperimentRunner:
                 self.next_block()
                 return True
             if reason == "stop":
-                return self._stopped("stopped by operator", "Ctrl-C twice: motion stopped")
+                return self._stopped(STOPPED, "Ctrl-C twice: motion stopped")
             if reason == "trip":
                 if not self._recover():
                     return self._stopped("safety trip", self.summary.trips[-1])
             elif reason == "pause":
-                choice = self.operator.choose(
-                    "Paused at a trial boundary.", ("resume", "skip", "abort"), "resume"
-                )
+                with self.interrupts.prompting():
+                    choice = self.operator.choose(
+                        "Paused at a trial boundary.", ("resume", "skip", "abort"), "resume"
+                    )
                 self.interrupts.pause_requested = False
                 if choice == "abort":
                     self.finish()
-                    return self._stopped("stopped by operator", "aborted at a pause")
+                    return self._stopped(STOPPED, "aborted at a pause")
                 if choice == "skip" and len(self.queue):
                     skipped = self.queue.pop()
                     self._log("skip", f"design entry {skipped.design_index}")
@@ -345,8 +384,8 @@ class ExperimentRunner:
         self.summary.trips.append(f"{trip.code}: {trip.message}")
         self._trips_in_a_row += 1
         self.operator.info(f"SAFETY TRIP ({trip.code}): {trip.message}. Motion stopped.")
-        if self._trips_in_a_row > MAX_TRIPS_IN_A_ROW or not self.operator.confirm(
-            "Clear the trip and continue with the next trial?", True
+        if self._trips_in_a_row > MAX_TRIPS_IN_A_ROW or not self._confirm(
+            "Clear the trip and continue with the next trial?", False
         ):
             return False
         for device in self.rig.devices.values():
@@ -363,7 +402,7 @@ class ExperimentRunner:
         m = self.m
         m.step(self._cycle, t)
         if self.interrupts.stop_now and m.trip is None:
-            m.emergency_stop("operator: Ctrl-C twice")
+            m.emergency_stop("Ctrl-C twice")
         self._ticks[self.state](t)
         if self._beep_at is not None and t >= self._beep_at:
             self._beep_at = None  # the timing beep, 2 s after the go cue, whatever the state
@@ -420,12 +459,13 @@ class ExperimentRunner:
     # ------------------------------------------------------------------ boundary
     def _tick_boundary(self, t: float) -> None:
         m = self.m
+        if self.interrupts.stop_now:
+            if m.trip is None or m.stopped:  # after the hold, the stages are off
+                self._exit = "stop"
+            return
         if m.trip is not None:
             if m.stopped:
                 self._exit = "trip"
-            return
-        if self.interrupts.stop_now:
-            self._exit = "stop"
             return
         if self.interrupts.pause_requested:
             self.pause()

@@ -12,7 +12,9 @@ status written and the devices shut down.
 
 from __future__ import annotations
 
+import os
 import re
+import sys
 from dataclasses import dataclass
 from datetime import datetime
 from importlib.metadata import PackageNotFoundError, version
@@ -30,11 +32,30 @@ from hapticlab.protocols.design import (
     trial_list_table,
 )
 from hapticlab.protocols.limits import check_against_rig
-from hapticlab.protocols.operator import AutoOperator, Operator, TerminalOperator
+from hapticlab.protocols.operator import (
+    AutoOperator,
+    InputClosed,
+    Operator,
+    TerminalOperator,
+    require_terminal,
+)
 from hapticlab.protocols.outputs import Display, Displays, NullDisplay, SimulatedParticipantDisplay
-from hapticlab.protocols.runner import ExperimentRunner, Interrupts, RunSummary
+from hapticlab.protocols.preflight import (
+    check_output,
+    check_resume_rig,
+    expected_bytes,
+    read_stored,
+)
+from hapticlab.protocols.runner import STOPPED, ExperimentRunner, Interrupts, RunSummary
 from hapticlab.protocols.schema import load_protocol, parse_protocol
 from hapticlab.rig import Rig, default_rig_path
+from hapticlab.session.errors import (
+    SessionDiskFull,
+    SessionFileLost,
+    SessionLocked,
+    SessionOutputError,
+    SessionWriteError,
+)
 from hapticlab.session.model import Apparatus
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 
@@ -71,10 +92,17 @@ def _display(rig: Rig, display: Display | None) -> Display:
     return Displays(displays)
 
 
+HANDS = ("right", "left")
+LENGTH_RANGE = (0.1, 0.6)
+"""Arm segment lengths accepted when typed, m (an adult's upper arm and forearm)."""
+SHOULDER_RANGE = (-1.0, 1.0)
+"""Shoulder coordinates accepted when typed, m (apparatus frame)."""
+
+
 def _participant_info(
     rig: Rig, operator: Operator, participant_id: str, handedness: str | None
 ) -> ParticipantInfo:
-    hand = handedness or operator.ask("Handedness (right/left)", "right")
+    hand = handedness or operator.choose("Handedness", HANDS, "right")
     measured: ArmMeasurement | None = None
     if rig.motion_capture is not None:
         operator.info("Measuring the arm with motion capture (keep the arm still) ...")
@@ -101,10 +129,10 @@ def _participant_info(
                 "motion capture",
             )
     fallback = rig.spec.apparatus.shoulder_fallback
-    l1 = float(operator.ask("Upper-arm length l1 in m", f"{TYPICAL_L1}"))
-    l2 = float(operator.ask("Forearm length l2 (elbow to handle) in m", f"{TYPICAL_L2}"))
-    sx = float(operator.ask("Shoulder x1 in m (apparatus frame)", f"{fallback[0]}"))
-    sy = float(operator.ask("Shoulder x2 in m (apparatus frame)", f"{fallback[1]}"))
+    l1 = operator.ask_number("Upper-arm length l1 in m", TYPICAL_L1, *LENGTH_RANGE)
+    l2 = operator.ask_number("Forearm length l2 (elbow to handle) in m", TYPICAL_L2, *LENGTH_RANGE)
+    sx = operator.ask_number("Shoulder x1 in m (apparatus frame)", fallback[0], *SHOULDER_RANGE)
+    sy = operator.ask_number("Shoulder x2 in m (apparatus frame)", fallback[1], *SHOULDER_RANGE)
     typed = ArmMeasurement.typed(l1, l2, [sx, sy])
     return ParticipantInfo(participant_id, hand, typed.l1, typed.l2, typed.shoulder)
 
@@ -128,6 +156,12 @@ def _mocap_channels(rig: Rig) -> tuple[Channel, ...] | None:
     )
 
 
+def _expected_bytes(loaded, rig: Rig, entries) -> int:
+    return expected_bytes(
+        loaded.spec, entries, rig.spec.rate_hz, RECORD_CHANNELS, _mocap_channels(rig)
+    )
+
+
 def run_session(
     protocol_path: str | Path | None,
     rig_path: str | Path | None,
@@ -144,81 +178,149 @@ def run_session(
     """Run a protocol (or continue a session file with ``resume``) and return the result.
 
     ``seed`` overrides the protocol's seed of the trial list (both are stored).
-    Raises ``hapticlab.config.ConfigError`` for a bad protocol or rig before
-    any device moves.
+    Without ``operator`` and ``yes``, stdin must be a terminal.
+
+    Raises
+    ------
+    hapticlab.config.ConfigError
+        A bad protocol or rig, before any device moves.
+    NoTerminal
+        Prompts are needed and stdin is not a terminal (pass ``yes``).
+    SessionOutputError
+        The output folder cannot take the file or its disk is too full (before anything moves).
+    RigMismatch
+        ``resume`` with a rig whose rate, devices or apparatus differ from the file's.
+    InputClosed
+        End of input at a start-up prompt (nothing moved; a file created is marked stopped).
+    SessionWriteError
+        The file could not be written during the session (it stopped safely).
+    KeyboardInterrupt
+        Ctrl-C during start-up (nothing moved; a file created is marked stopped).
     """
-    operator = operator or (AutoOperator() if yes else TerminalOperator())
+    if operator is None:
+        if not yes:
+            require_terminal()
+        operator = AutoOperator() if yes else TerminalOperator()
     recording: SessionRecording | None = None
+    stored = None
     if resume is not None:
-        recording = SessionRecording.resume(resume)
-        loaded = parse_protocol(recording.protocol_text, recording.protocol_file)
+        stored = read_stored(resume)
+        loaded = parse_protocol(stored.protocol_text, stored.protocol_file)
+        entries = trial_list_from_table(stored.trial_list_table)
+        todo = [e for e in entries if e.design_index not in stored.completed]
+        if not todo:
+            operator.info(
+                f"{stored.path}: the session is finished ({len(entries)} of {len(entries)} "
+                f"trials completed, status {stored.run_status!r}): nothing to do"
+            )
+            n = len(entries)
+            summary = RunSummary("completed", "nothing to do", total=n, done_before=n)
+            return RunResult(Path(stored.path), summary)
         rig = (
             Rig.load(rig_path)
             if rig_path is not None
-            else Rig.from_text(recording.rig_text, recording.rig_file)
-        )
-        entries = trial_list_from_table(recording.trial_list_table)
-        todo = [e for e in entries if e.design_index not in recording.completed]
-        seed = recording.seed + recording.segment
-        operator.info(
-            f"Resuming {recording.path}: {len(entries) - len(todo)} of {len(entries)} trials "
-            f"done, {len(todo)} to go (segment {recording.segment})"
+            else Rig.from_text(stored.rig_text, stored.rig_file)
         )
     else:
         if protocol_path is None or participant_id is None:
             raise ValueError("a new session needs a protocol and a participant id")
         loaded = load_protocol(protocol_path)
         rig = Rig.load(rig_path if rig_path is not None else default_rig_path())
-        check_against_rig(loaded, rig.spec, rig_file=str(rig.path))
-        seed = resolve_seed(loaded.spec) if seed is None else int(seed)
-        entries = draw_trial_list(loaded.spec, seed)
-        todo = entries
+        entries = todo = []
     try:
+        if stored is not None:
+            check_resume_rig(stored, rig)
+            check_output(Path(stored.path).parent, _expected_bytes(loaded, rig, todo))
+            if not os.access(stored.path, os.W_OK):
+                raise SessionOutputError(stored.path, "the session file is not writable")
+            recording = SessionRecording.resume(resume, software_version=software_version())
+            seed = recording.seed + recording.segment
+            operator.info(
+                f"Resuming {recording.path}: {len(entries) - len(todo)} of {len(entries)} "
+                f"trials done, {len(todo)} to go (segment {recording.segment})"
+            )
+        else:
+            check_against_rig(loaded, rig.spec, rig_file=str(rig.path))
+            seed = resolve_seed(loaded.spec) if seed is None else int(seed)
+            entries = todo = draw_trial_list(loaded.spec, seed)
+            check_output(out_dir, _expected_bytes(loaded, rig, entries))
         for warning in rig.warnings:
             operator.info(f"warning: {warning}")
         rig.bring_up()
         if recording is None:
             info = _participant_info(rig, operator, participant_id, handedness)
             check_against_rig(loaded, rig.spec, shoulder=info.shoulder, rig_file=str(rig.path))
-            M_adm, D_adm, M_handle = rig.spec.apparatus.matrices()
-            participant = _simulated_participant(rig)
-            pi_truth = None if participant is None else np.asarray(participant.truth()["pi"])
-            path = Path(out_dir) / _file_name(info.participant_id, loaded.name)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            recording = SessionRecording.create(
-                path,
-                sample_rate_hz=rig.spec.rate_hz,
-                participant=info,
-                apparatus=Apparatus(
-                    M_adm=M_adm,
-                    D_adm=D_adm,
-                    M_handle=M_handle,
-                    force_delay_s=rig.force_sensor.group_delay_s,
-                ),
-                protocol_text=loaded.text,
-                protocol_file=str(loaded.path),
-                rig_text=rig.text,
-                rig_file=str(rig.path),
-                seed=seed,
-                trial_list_table=trial_list_table(entries),
-                software_version=software_version(),
-                pi_truth=pi_truth,
-            )
+            recording = _create(loaded, rig, info, out_dir, seed, entries)
             operator.info(f"Session file: {recording.path}")
         summary = _run(loaded, rig, recording, operator, display, todo, len(entries), seed)
         return RunResult(Path(recording.path), summary)
     finally:
+        _close(rig, recording)
+
+
+def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries):
+    """Create the session file with the participant, the sources and the trial list.
+
+    Interrupted half-way (Ctrl-C), the partial file is removed: it holds no
+    trial yet, and a file left ``running`` would look like a crashed session.
+    """
+    M_adm, D_adm, M_handle = rig.spec.apparatus.matrices()
+    participant = _simulated_participant(rig)
+    pi_truth = None if participant is None else np.asarray(participant.truth()["pi"])
+    path = Path(out_dir) / _file_name(info.participant_id, loaded.name)
+    try:
+        return _create_file(
+            loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth
+        )
+    except KeyboardInterrupt:
+        if path.exists():
+            path.unlink()
+        raise
+
+
+def _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth):
+    return SessionRecording.create(
+        path,
+        sample_rate_hz=rig.spec.rate_hz,
+        participant=info,
+        apparatus=Apparatus(
+            M_adm=M_adm,
+            D_adm=D_adm,
+            M_handle=M_handle,
+            force_delay_s=rig.force_sensor.group_delay_s,
+        ),
+        protocol_text=loaded.text,
+        protocol_file=str(loaded.path),
+        rig_text=rig.text,
+        rig_file=str(rig.path),
+        seed=seed,
+        trial_list_table=trial_list_table(entries),
+        software_version=software_version(),
+        pi_truth=pi_truth,
+    )
+
+
+def _close(rig: Rig, recording: SessionRecording | None) -> None:
+    """Shut the devices down and close the file; an error here never hides the first one."""
+    in_flight = sys.exc_info()[1] is not None
+    try:
         rig.shutdown()
+    finally:
         if recording is not None:
-            recording.close()
+            try:
+                recording.close()
+            except Exception:
+                if not in_flight:
+                    raise
 
 
 def _run(loaded, rig, recording, operator, display, todo, total, seed) -> RunSummary:
-    summary = RunSummary(status="failed")
-    samples = recording.raw_recorder("samples", RECORD_CHANNELS)
-    channels = _mocap_channels(rig)
-    mocap = recording.raw_recorder("markers", channels) if channels else None
+    summary = RunSummary(status="failed", total=total, done_before=total - len(todo))
+    samples = mocap = None
     try:
+        samples = recording.raw_recorder("samples", RECORD_CHANNELS)
+        channels = _mocap_channels(rig)
+        mocap = recording.raw_recorder("markers", channels) if channels else None
         recording.set_status("running")
         m = manipulandum_from_rig(rig, samples)
         if operator.confirm("Nobody touching the handle: tare the force sensor now?", True):
@@ -239,20 +341,61 @@ def _run(loaded, rig, recording, operator, display, todo, total, seed) -> RunSum
             total_entries=total,
         )
         summary = runner.run()
+    except KeyboardInterrupt:
+        summary.status, summary.detail = STOPPED, "Ctrl-C before the first trial"
+        raise
+    except InputClosed:
+        summary.status, summary.detail = STOPPED, "end of input at a prompt"
+        raise
+    except SessionWriteError as exc:
+        summary.status, summary.detail = "failed", f"{write_error_kind(exc)}: {exc}"
+        raise
     finally:
-        for rec in (samples, mocap):
-            if rec is not None:
-                rec.close()
-        recording.set_status(summary.status, summary.detail)
+        _finish(recording, summary, (samples, mocap))
     operator.info(format_summary(summary, recording.path))
     return summary
 
 
+def _finish(recording, summary: RunSummary, recorders) -> None:
+    """Close the raw streams and write the run status, as far as the file still takes it."""
+    in_flight = sys.exc_info()[1] is not None
+    for rec in recorders:
+        if rec is not None:
+            try:
+                rec.close()
+            except Exception:
+                if not in_flight:
+                    raise
+    try:
+        recording.set_status(summary.status, summary.detail)
+    except Exception:
+        if not in_flight:
+            raise
+
+
+def write_error_kind(exc: SessionWriteError) -> str:
+    """A short name of a write error for the operator: "disk full", "file lost", ..."""
+    if isinstance(exc, SessionDiskFull):
+        return "disk full"
+    if isinstance(exc, SessionFileLost):
+        return "session file lost"
+    if isinstance(exc, SessionLocked):
+        return "session file locked"
+    return "cannot write the session file"
+
+
 def format_summary(summary: RunSummary, path) -> str:
+    in_session = summary.done_before + summary.completed
+    counted = f"{summary.completed} trials completed"
+    if summary.done_before:
+        counted = (
+            f"{in_session} of {summary.total} trials completed in the session "
+            f"({summary.completed} in this run)"
+        )
     lines = [
         f"Session {summary.status}"
         + (f" ({summary.detail})" if summary.detail else "")
-        + f": {summary.completed} trials completed, {summary.aborted} attempts aborted, "
+        + f": {counted}, {summary.aborted} attempts aborted, "
         f"{summary.remaining} left.",
     ]
     for reason, n in sorted(summary.abort_reasons.items()):
