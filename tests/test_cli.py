@@ -94,3 +94,57 @@ def test_simulate_and_demo(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "truth" in r.stdout and "fji" in r.stdout and "NRMSE" in r.stdout
     assert (tmp_path / "demo" / "report_fji" / "summary.md").exists()
+
+
+def test_help_and_version_import_no_analysis_hdf5_or_plotting():
+    code = (
+        "import sys, hapticlab.cli as cli\n"
+        "try:\n"
+        "    cli.main(['--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "heavy = ('scipy', 'h5py', 'matplotlib')\n"
+        "print(sorted(m for m in sys.modules\n"
+        "             if m.split('.')[0] in heavy or m.startswith('hapticlab.analysis')))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.startswith("hapticlab ")
+
+
+def test_the_cli_choices_are_the_analysis_ones():
+    from hapticlab import cli
+    from hapticlab.analysis import bootstrap, conditioning, isolation
+
+    assert cli.METHODS == isolation.METHODS
+    assert cli.FORCE_SOURCES == conditioning.FORCE_SOURCES
+    assert (cli.DEFAULT_N_BOOT, cli.DEFAULT_LEVEL, cli.DEFAULT_SEED) == (
+        bootstrap.DEFAULT_N_BOOT,
+        bootstrap.DEFAULT_LEVEL,
+        bootstrap.DEFAULT_SEED,
+    )
+
+
+def test_help_texts_of_run_simulate_and_demo(capsys):
+    import pytest
+
+    for command in ("run", "simulate", "demo"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "participant identifier (required for a new session)" in text
+    assert "folder for the session file (default: the current folder)" in text
+    assert "replace OUT.h5 if it exists" in text
+    assert "seed of the simulation" in text and "twins (default)" in text
+    assert "comma-separated isolation methods to compare" in text
+    assert "participant identifier stored in the file (default SIM01)" in text
+
+
+def test_demo_with_an_unknown_method_is_one_line(capsys):
+    assert main(["demo", "--methods", "fji,magic"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == (
+        "hapticlab: error: unknown method 'magic'; known: fji, rfji, afji, mfji, gom, erd, twin"
+    )

@@ -204,7 +204,9 @@ class FixTheCameras(AutoOperator):
 
     def confirm(self, question, default=True):
         if question.startswith("Clear the trip"):
+            assert default is False  # after a stop the default does not move
             self.rig_holder["rig"].motion_capture.backend.clear_missing("hand")
+            return True
         return super().confirm(question, default)
 
 
@@ -232,3 +234,60 @@ def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(small, tmp_
     assert trip == "motion_capture: marker(s) hand lost for more than 0.5 s: check the cameras"
     assert result.summary.abort_reasons == {"safety trip (motion_capture)": 1}
     assert completed_design_indices(result.path) == list(range(8))
+
+
+TINY = """\
+protocol: tiny
+seed: 3
+tasks: [static]
+static:
+  postures: [[0.0, 0.45]]
+  angles_deg: [15, 105, 195]
+  random_wait: [0.2, 0.3]
+  settle: 0.1
+  record_after: 0.5
+"""
+
+
+def test_a_full_disk_mid_session_stops_safely_in_one_line(tmp_path, capsys, monkeypatch):
+    from hapticlab.session.errors import SessionDiskFull
+    from hapticlab.session.recording import SessionRecording
+
+    original = SessionRecording.add_trial
+    calls = []
+    disabled = []
+
+    def add_trial(self, trial):
+        calls.append(trial.design_index)
+        if len(calls) == 2:
+            raise SessionDiskFull(self.path, "disk full: no space left on device")
+        return original(self, trial)
+
+    monkeypatch.setattr(SessionRecording, "add_trial", add_trial)
+    from hapticlab.apparatus.manipulandum import Manipulandum
+
+    disable = Manipulandum.disable
+
+    def record_disable(self):
+        disabled.append(self.mode)
+        return disable(self)
+
+    monkeypatch.setattr(Manipulandum, "disable", record_disable)
+    protocol = tmp_path / "tiny.yaml"
+    protocol.write_text(TINY)
+    out = tmp_path / "out"
+    args = ["run", str(protocol), "--rig", str(SIMULATED), "--participant", "D1", "--out", str(out)]
+    code = main([*args, "--yes"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith("hapticlab: disk full: ") and "stopped safely" in err
+    assert disabled  # the stages were switched off
+    (path,) = out.glob("*.h5")
+    with h5py.File(path, "r") as f:
+        assert f.attrs["run_status"] == "failed"
+        assert f.attrs["run_detail"].startswith("disk full: ")
+    assert completed_design_indices(path) == [0]  # the trial written before is kept
+    monkeypatch.setattr(SessionRecording, "add_trial", original)
+    assert main(["run", "--resume", str(path), "--yes"]) == 0
+    assert completed_design_indices(path) == [0, 1, 2]
