@@ -111,7 +111,7 @@ class PauseOnce(AutoOperator):
 
     def choose(self, question, options, default):
         self.asked.append(question)
-        return "resume"
+        return "resume" if question.startswith("Paused") else default
 
 
 class CtrlCAtSecondGo(NullDisplay):
@@ -129,7 +129,7 @@ def test_ctrl_c_pauses_at_the_next_boundary_and_resumes(small, tmp_path):
     result = run_session(
         small, SIMULATED, "P03", tmp_path, yes=True, operator=operator, display=CtrlCAtSecondGo()
     )
-    assert operator.asked == ["Paused at a trial boundary."]
+    assert operator.asked == ["Handedness", "Paused at a trial boundary."]
     assert result.summary.status == "completed" and result.summary.aborted == 0
     with h5py.File(result.path) as f:
         triggers = [
