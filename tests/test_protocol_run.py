@@ -291,3 +291,24 @@ def test_a_full_disk_mid_session_stops_safely_in_one_line(tmp_path, capsys, monk
     monkeypatch.setattr(SessionRecording, "add_trial", original)
     assert main(["run", "--resume", str(path), "--yes"]) == 0
     assert completed_design_indices(path) == [0, 1, 2]
+
+
+def test_a_status_write_that_fails_at_the_end_is_one_line(tmp_path, capsys, monkeypatch):
+    from hapticlab.session.errors import SessionFileLost
+    from hapticlab.session.recording import SessionRecording
+
+    original = SessionRecording.set_status
+
+    def set_status(self, status, detail=""):
+        if status != "running":
+            raise SessionFileLost(self.path, "the file was deleted while it was written")
+        return original(self, status, detail)
+
+    monkeypatch.setattr(SessionRecording, "set_status", set_status)
+    protocol = tmp_path / "tiny.yaml"
+    protocol.write_text(TINY)
+    args = ["run", str(protocol), "--rig", str(SIMULATED), "--participant", "L1"]
+    assert main([*args, "--out", str(tmp_path / "out"), "--yes"]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith("hapticlab: session file lost: ")

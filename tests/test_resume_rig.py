@@ -178,3 +178,12 @@ def test_rig_mismatch_is_a_value_error_with_the_file_name(stopped, tmp_path):
             check_resume_rig(read_stored(stopped), rig)
     finally:
         rig.shutdown()
+
+
+def test_a_truncated_file_is_one_line(stopped, tmp_path, capsys):
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(stopped.read_bytes()[: stopped.stat().st_size // 2])
+    assert main(["run", "--resume", str(cut), "--yes"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert str(cut) in err
