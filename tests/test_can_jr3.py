@@ -334,6 +334,13 @@ def test_async_on_a_simulated_clock_keeps_the_newest_and_the_period_mean():
         assert np.abs(force.period_mean() - a.wrench).max() > 1e-3  # two different samples
         assert len(sniffer.frames([0x080])) >= 200  # the reads' SYNCs
         jr3.clock.sleep(2.0)
+        # The world advances lazily: left to the emulator, the first SYNC after the pause
+        # would compute the pause's 2 s of physics on the bus thread, inside the read's
+        # wall-time wait (sync_wait_s), which a busy machine overruns. Done here, the
+        # read asserts only what the simulated clock guarantees: the stream restarts.
+        world = shared_world(jr3.context)
+        with world.lock:
+            world.advance_to(jr3.clock.now() + 1.0 / RATE)
         b = cycle(jr3)  # the pause restarts the stream: one pair, no counter gap
         assert b.counter == a.counter + 1
         assert np.array_equal(force.period_mean(), b.wrench)
