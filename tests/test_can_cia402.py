@@ -369,14 +369,18 @@ def test_csp_following_with_velocity_offset(make_rig):
 
 # ---------------------------------------------------------------------- faults
 def test_heartbeat_loss_is_a_fault_and_reset_clears_it(make_rig):
-    rig, _ = make_rig(x1={"heartbeat_ms": 20})
+    # The emulated drive's heartbeat is produced on a thread in wall time. The longest
+    # silence seen by read() over 4 s with 20 ms heartbeats was 31 ms on a quiet machine
+    # and 49 ms with two CPU hogs on two cores: a limit of 7.5 x 20 = 150 ms is three
+    # times that, and the silence after the stop is twice the limit.
+    rig, _ = make_rig(x1={"heartbeat_ms": 20, "heartbeat_timeout_factor": 7.5})
     up(rig, "stage_x1")
     x1 = rig.device("stage_x1")
     drive = rig.emulators["drive_x1"]
-    time.sleep(0.1)
+    time.sleep(0.2)
     assert x1.read().fault is None  # heartbeats arrive every 20 ms
     drive.stop_heartbeat()
-    time.sleep(0.1)  # > 3 x 20 ms
+    time.sleep(0.3)  # > 150 ms
     feedback = x1.read()
     assert "drive stage_x1 (node 1): heartbeat lost for" in feedback.fault
     assert x1.state is LifecycleState.FAULT

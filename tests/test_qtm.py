@@ -224,21 +224,26 @@ def test_rig_brings_up_the_emulated_qtm_and_measures_the_arm():
         mocap = rig.motion_capture
         world = server.world
         frames = {}
-        end = time.perf_counter() + 0.3
-        while time.perf_counter() < end:
+        # The server streams at 100 Hz of wall time, which a busy machine slows (measured
+        # with two CPU hogs on two cores: 19 distinct frames in 0.3 s instead of 30). What
+        # is asserted is the frames' content against the world; the deadline is liveness.
+        end = time.perf_counter() + 10.0
+        while len(frames) < 20 and time.perf_counter() < end:
             frame = mocap.read()
             if frame.frame not in frames:
                 with world.lock:  # the world behind the emulator's camera, at the frame's time
                     truth = world.markers(sent(server, frame.frame).camera_time)
                 frames[frame.frame] = (frame, truth)
             time.sleep(0.002)
-        assert len(frames) >= 20  # 100 Hz for 0.3 s
+        assert len(frames) >= 20
         for frame, truth in frames.values():
             assert frame.missing == frozenset()
             np.testing.assert_allclose(frame.markers["hand"], truth["hand"], atol=5 * NOISE)
-        arm = measure_arm(mocap, rig.clock, duration_s=0.25)
+        # 0.5 s of a 100 Hz stream; measure_arm itself refuses fewer than 10 frames,
+        # which leaves room for the 63 % of the rate measured under load (above)
+        arm = measure_arm(mocap, rig.clock, duration_s=0.5)
         p = world.participant
-        assert arm.n_frames >= 15
+        assert arm.n_frames >= 10
         assert arm.l1 == pytest.approx(p.l1, abs=1e-3)
         assert arm.l2 == pytest.approx(p.l2, abs=1e-3)
         np.testing.assert_allclose(arm.shoulder, world.shoulder, atol=1e-3)
