@@ -1,5 +1,8 @@
 # hapticlab rig file: the simulated apparatus (the default everywhere).
 #
+# The package ships this rig as hapticlab/data/simulated.yaml (the default of every command
+# without --rig); devices/simulated.yaml is its copy, kept equal by a test: edit both.
+#
 # Every device entry names its backend; swapping a simulated device for a real
 # one changes only its `backend` and `options`. Schema: docs/rig-files.md.
 # All values in SI units (m, s, kg, N).

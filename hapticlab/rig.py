@@ -11,7 +11,6 @@ device front-ends, all sharing one clock and one
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
@@ -34,8 +33,9 @@ from hapticlab.devices.stage import ServoStage
 
 DeviceKind = Literal["stage", "force_sensor", "motion_capture"]
 
-DEFAULT_RIG = Path(__file__).resolve().parents[1] / "devices" / "simulated.yaml"
-"""The simulated rig of a source checkout (``devices/simulated.yaml``)."""
+DEFAULT_RIG = Path(__file__).resolve().parent / "data" / "simulated.yaml"
+"""The simulated rig, shipped as package data; ``devices/simulated.yaml`` of the
+source tree is a copy of it for users of a checkout (a test keeps the two equal)."""
 
 _FRONT_ENDS: dict[str, type[Device]] = {
     "stage": ServoStage,
@@ -45,24 +45,21 @@ _FRONT_ENDS: dict[str, type[Device]] = {
 
 
 def default_rig_path() -> Path:
-    """The rig used when none is given: ``devices/simulated.yaml`` of the checkout.
+    """The rig used when none is given: the simulated rig shipped with the package.
 
-    Falls back to the package resource ``hapticlab/data/simulated.yaml`` (for
-    an installation without the source tree).
+    It is the same file in a source checkout and after ``pip install .``, so
+    commands without ``--rig`` work from any folder.
 
     Raises
     ------
     FileNotFoundError
-        Neither exists.
+        The package data is missing (a broken installation).
     """
     if DEFAULT_RIG.is_file():
         return DEFAULT_RIG
-    packaged = resources.files("hapticlab") / "data" / "simulated.yaml"
-    if packaged.is_file():
-        return Path(str(packaged))
     raise FileNotFoundError(
-        f"no default rig file: neither {DEFAULT_RIG} nor the package resource "
-        "hapticlab/data/simulated.yaml exists; give a rig file (--rig RIG.yaml)"
+        f"no default rig file: the package data {DEFAULT_RIG} is missing (reinstall "
+        "hapticlab); give a rig file (--rig RIG.yaml)"
     )
 
 
@@ -301,7 +298,11 @@ class Rig:
     """
 
     def __init__(
-        self, source: YamlSource, clock: Clock | None = None, path: Path | None = None
+        self,
+        source: YamlSource,
+        clock: Clock | None = None,
+        path: Path | None = None,
+        keep_going: bool = False,
     ) -> None:
         spec, sections, backends, emulators = parse_rig(source)
         self.path = path
@@ -314,12 +315,20 @@ class Rig:
         self.emulators: dict[str, Any] = {}
         self.warnings: list[str] = []
         """Configuration warnings (a bus above 70 % load), for the operator."""
+        self.failed: dict[str, DeviceFault] = {}
+        """With ``keep_going``: devices whose backend could not be created (a bus or
+        host missing), in file order; the cause is the exception's ``__cause__``."""
         self._closed = False
         try:
             for name, (cls, options, bus) in emulators.items():
                 self.emulators[name] = self._start_emulator(name, cls, options, bus)
             for name, (cls, options) in backends.items():
-                self.devices[name] = self._build(name, spec.devices[name], cls, options)
+                try:
+                    self.devices[name] = self._build(name, spec.devices[name], cls, options)
+                except DeviceFault as exc:
+                    if not keep_going:
+                        raise
+                    self.failed[name] = exc
             self._check_buses()
         except BaseException:
             self.shutdown()  # release what the backends built so far share
@@ -356,7 +365,7 @@ class Rig:
                 self.warnings.append(message)
 
     @classmethod
-    def load(cls, path: str | Path, clock: Clock | None = None) -> Rig:
+    def load(cls, path: str | Path, clock: Clock | None = None, keep_going: bool = False) -> Rig:
         """Read, validate and build the rig file ``path``.
 
         Parameters
@@ -364,6 +373,11 @@ class Rig:
         path : str or Path
         clock : Clock, optional
             Clock to use; default: the file's ``clock`` (a new clock).
+        keep_going : bool
+            Build every device that can be built and record the others in
+            :attr:`failed` instead of raising (``hapticlab devices check``). A
+            rig with failed devices is for reporting only: its apparatus is
+            incomplete.
 
         Raises
         ------
@@ -372,7 +386,7 @@ class Rig:
         DeviceFault
             A backend could not be created for another reason than its options.
         """
-        return cls(load_yaml(path), clock, Path(path))
+        return cls(load_yaml(path), clock, Path(path), keep_going)
 
     @classmethod
     def from_text(cls, text: str, file: str = "<rig>", clock: Clock | None = None) -> Rig:
