@@ -358,10 +358,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_devices_check(args: argparse.Namespace) -> int:
-    """Bring every device of the rig up, read it, bring it down; exit 1 if any failed."""
+    """Bring every device of the rig up, read it, bring it down; exit 1 if any failed.
+
+    A device whose backend cannot be created (its bus or host missing) is
+    reported in the table with the others, and every failure gets a hint line.
+    """
     from hapticlab.config import ConfigError
     from hapticlab.devices.can.bus import rig_bus_loads
-    from hapticlab.devices.check import check_rig, format_table
+    from hapticlab.devices.check import check_rig, format_hints, format_table
     from hapticlab.devices.lifecycle import DeviceError
     from hapticlab.rig import Rig, default_rig_path
 
@@ -369,16 +373,19 @@ def cmd_devices_check(args: argparse.Namespace) -> int:
         raise InputError("--reads must be at least 1")
     try:
         path = args.rig if args.rig is not None else default_rig_path()
-        rig = Rig.load(path)
+        rig = Rig.load(path, keep_going=True)
     except (ConfigError, FileNotFoundError) as exc:
         raise InputError(str(exc)) from exc
-    except DeviceError as exc:
+    except DeviceError as exc:  # an emulator that could not be started
         print(f"hapticlab: error: {exc}", file=sys.stderr)
         return 1
     with rig:
         rows = check_rig(rig, reads=args.reads)
     print(f"rig {rig.name} ({path}), clock {rig.spec.clock}, {rig.spec.rate_hz:g} Hz")
     print(format_table(rows))
+    hints = format_hints(rows)
+    if hints:
+        print(f"\n{hints}")
     loads = rig_bus_loads(rig.context)
     if loads:
         print("\nbus load (worst-case bit stuffing; warn above 70 %, refuse above 90 %):")

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import errno
 import math
+import socket
+from pathlib import Path
 
 import pytest
-from test_rig import CALLS, RIG, line_of, register_fakes, simulated_available, write_rig
+from test_rig import CALLS, RIG, line_of, register_fakes, write_rig
 
+import hapticlab
 from hapticlab.cli import main
-from hapticlab.devices.check import CheckRow, check_rig, format_table
-from hapticlab.devices.lifecycle import LifecycleState
-from hapticlab.rig import Rig
+from hapticlab.devices.check import CheckRow, check_rig, failure_hint, format_table
+from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
+from hapticlab.rig import DEFAULT_RIG, Rig, default_rig_path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(autouse=True)
@@ -121,12 +127,125 @@ def test_cli_config_error_exit_2(tmp_path, capsys):
     assert main(["devices", "check", "--rig", str(tmp_path / "none.yaml")]) == 2
 
 
-@pytest.mark.skipif(
-    not simulated_available(),
-    reason="simulated backends not written yet",
-)
 def test_cli_default_simulated_rig_passes(capsys):
     assert main(["devices", "check"]) == 0
     out = capsys.readouterr().out
     for name in ("stage_x1", "stage_x2", "force", "mocap"):
         assert name in out
+
+
+# ---------------------------------------------------------------------- the default rig
+def test_default_rig_is_package_data_and_the_checkout_copy_is_equal():
+    """The default rig ships inside the package (``pip install .`` without the source tree
+    has it); ``devices/simulated.yaml`` is a copy for users of a checkout and must not drift."""
+    package = Path(hapticlab.__file__).resolve().parent
+    assert default_rig_path() == DEFAULT_RIG == package / "data" / "simulated.yaml"
+    copy = ROOT / "devices" / "simulated.yaml"
+    assert copy.read_bytes() == DEFAULT_RIG.read_bytes(), (
+        "devices/simulated.yaml differs from hapticlab/data/simulated.yaml: edit both"
+    )
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert '"hapticlab" = ["data/*.yaml"]' in pyproject  # shipped by a non-editable install
+
+
+# ---------------------------------------------------------------------- missing hardware
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _lab_rig(tmp_path: Path, **replace: str) -> tuple[Path, int]:
+    """The lab template, its QTM host a closed port on this machine (refused at once)."""
+    port = _free_port()
+    text = (ROOT / "devices" / "lab.yaml").read_text()
+    text = text.replace("host: 192.168.1.10", "host: 127.0.0.1").replace(
+        "port: 22223", f"port: {port}\n      connect_timeout_s: 1.0"
+    )
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "lab.yaml"
+    path.write_text(text)
+    return path, port
+
+
+def _rows(out: str) -> dict[str, str]:
+    return {
+        line.split()[0]: line
+        for line in out.splitlines()
+        if line.split()[:1] in (["stage_x1"], ["stage_x2"], ["force"], ["mocap"])
+    }
+
+
+def test_cli_lab_template_without_hardware_reports_every_device_with_hints(tmp_path, capsys):
+    """The lab template on a machine without its CAN buses and QTM host: every device has
+    a row, each failure a hint naming the interface, channel or host and what to do."""
+    path, port = _lab_rig(tmp_path)
+    assert main(["devices", "check", "--rig", str(path)]) == 1
+    captured = capsys.readouterr()
+    out = captured.out
+    assert "Traceback" not in out + captured.err
+    rows = _rows(out)
+    assert list(rows) == ["stage_x1", "stage_x2", "force", "mocap"]
+    hints = {
+        line.split(":")[1].strip(): line for line in out.splitlines() if line.startswith("hint: ")
+    }
+    assert set(hints) == {"stage_x1", "stage_x2", "force", "mocap"}
+    for name, channel in (("stage_x1", "can0"), ("stage_x2", "can0"), ("force", "can1")):
+        assert "FAIL: " in rows[name]
+        # no SocketCAN on this machine (Errno 97), or no such interface on a CAN-capable one
+        assert "failed to create" in rows[name] or "bring up failed" in rows[name]
+        assert f"channel {channel!r}" in hints[name]
+        assert "modprobe can_raw" in hints[name] or "ip link set" in hints[name]
+    assert "FAIL: " in rows["mocap"] and "bring up failed" in rows["mocap"]
+    assert f"QTM at 127.0.0.1:{port} does not answer" in hints["mocap"]
+    assert "RT protocol enabled" in hints["mocap"]
+    assert "4 of 4 device(s) failed: stage_x1, stage_x2, force, mocap" in out
+
+
+def test_cli_socketcan_channel_that_does_not_exist(tmp_path, capsys):
+    path, _ = _lab_rig(tmp_path, **{"channel: can1": "channel: nosuchcan7"})
+    assert main(["devices", "check", "--rig", str(path)]) == 1
+    out = capsys.readouterr().out
+    hint = next(line for line in out.splitlines() if line.startswith("hint: force: "))
+    assert "bus 'ft' (socketcan channel 'nosuchcan7')" in hint
+    # Errno 97 here (no SocketCAN); Errno 19 (no such device) on a Linux with CAN
+    assert "modprobe can_raw" in hint
+    assert "FAIL: " in _rows(out)["stage_x1"]  # the other bus is reported as well
+
+
+@pytest.mark.parametrize(
+    ("code", "text", "expected"),
+    [
+        (errno.ENODEV, "No such device", "no interface 'can0': plug in the adapter"),
+        (errno.ENETDOWN, "Network is down", "the interface is down: `sudo ip link set can0 up"),
+        (errno.EPERM, "Operation not permitted", "run as a user with CAP_NET_RAW"),
+        (errno.EAFNOSUPPORT, "Address family not supported", "this kernel has no SocketCAN"),
+    ],
+)
+def test_bus_hints_by_error_number(tmp_path, code, text, expected):
+    path, _ = _lab_rig(tmp_path)
+    with Rig.load(path, keep_going=True) as rig:
+        fault = DeviceFault("stage_x1", "backend could not be created")
+        fault.__cause__ = OSError(code, text)
+        hint = failure_hint(rig, "stage_x1", fault)
+    assert hint.startswith("bus 'motion' (socketcan channel 'can0')")
+    assert expected in hint
+    if code in (errno.ENODEV, errno.ENETDOWN):
+        assert "type can bitrate 1000000" in hint
+
+
+def test_missing_eds_hint(tmp_path):
+    path, _ = _lab_rig(tmp_path)
+    with Rig.load(path, keep_going=True) as rig:
+        fault = DeviceFault("stage_x1", "backend could not be created")
+        fault.__cause__ = FileNotFoundError("EDS file '/opt/lab/x.eds' not found")
+        hint = failure_hint(rig, "stage_x1", fault)
+    assert "/opt/lab/x.eds" in hint and "options.eds" in hint
+
+
+def test_rig_without_keep_going_still_raises(tmp_path):
+    path, _ = _lab_rig(tmp_path)
+    with pytest.raises(DeviceFault, match="stage_x1: backend 'canopen_cia402' could not be"):
+        Rig.load(path)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import textwrap
 
 import numpy as np
@@ -454,24 +453,6 @@ def test_default_rig_path_is_the_repository_file():
     assert default_rig_path() == DEFAULT_RIG and DEFAULT_RIG.name == "simulated.yaml"
 
 
-def simulated_available() -> bool:
-    """The simulated world and backends exist (they are written in parallel)."""
-    try:
-        return all(
-            importlib.util.find_spec(f"hapticlab.devices.simulated.{m}") is not None
-            for m in ("world", "backends")
-        )
-    except ImportError:
-        return False
-
-
-needs_simulated = pytest.mark.skipif(
-    not simulated_available(),
-    reason="simulated backends not written yet",
-)
-
-
-@needs_simulated
 def test_simulated_rig_loads():
     with Rig.load(default_rig_path()) as rig:
         assert list(rig.devices) == ["stage_x1", "stage_x2", "force", "mocap"]

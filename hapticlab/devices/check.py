@@ -2,17 +2,21 @@
 
 Nothing moves: stages are enabled (they hold where they are) and disabled
 again, but never commanded. Each device is checked on its own, and an error
-is recorded in its row so that the other devices are still checked.
+is recorded in its row so that the other devices are still checked; a device
+whose backend could not even be created (a CAN bus or a host missing) gets a
+row too. Every failure gets a hint: which interface, channel or host, and how
+to bring it up.
 """
 
 from __future__ import annotations
 
+import errno
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from hapticlab.devices.force_sensor import ForceSensor
-from hapticlab.devices.lifecycle import Device, LifecycleState
+from hapticlab.devices.lifecycle import Device, DeviceStateError, LifecycleState
 from hapticlab.devices.motion_capture import MotionCapture
 from hapticlab.devices.readings import MocapFrame, StageFeedback, WrenchSample
 from hapticlab.devices.stage import ServoStage
@@ -47,6 +51,8 @@ class CheckRow:
     ok : bool
     error : str
         What went wrong ("" when ok).
+    hint : str
+        What to do about it ("" when ok or when nothing specific is known).
     """
 
     device: str
@@ -57,6 +63,7 @@ class CheckRow:
     rate: float
     ok: bool
     error: str = ""
+    hint: str = ""
 
 
 def _reading_text(sample: Any) -> str:
@@ -147,9 +154,115 @@ def _settle(device: Device) -> None:
         pass
 
 
-def check_device(device: Device, clock: Clock, rate_hz: float, reads: int = 50) -> CheckRow:
-    """Check one device (see :func:`check_rig`)."""
+def _causes(exc: BaseException) -> list[BaseException]:
+    """``exc`` and its causes (``__cause__`` / ``__context__``), outermost first."""
+    chain: list[BaseException] = []
+    seen: BaseException | None = exc
+    while seen is not None and seen not in chain:
+        chain.append(seen)
+        seen = seen.__cause__ or seen.__context__
+    return chain
+
+
+def _errno(chain: list[BaseException]) -> int | None:
+    """The first OS error number in the chain (python-can keeps it as ``error_code``)."""
+    for exc in chain:
+        for attr in ("errno", "error_code"):
+            code = getattr(exc, attr, None)
+            if isinstance(code, int):
+                return code
+    return None
+
+
+def _bus_hint(bus_name: str, bus: Any, code: int | None, text: str) -> str:
+    """What to do about a CAN bus that could not be opened."""
+    interface, channel = bus.interface, bus.channel
+    where = f"bus {bus_name!r} ({interface} channel {channel!r})"
+    up = f"`sudo ip link set {channel} up type can bitrate {bus.bitrate}`"
+    if interface != "socketcan":
+        return (
+            f"{where}: python-can could not open the adapter: is it plugged in and its "
+            f"driver installed (python-can's {interface!r} interface)?"
+        )
+    if code == errno.EAFNOSUPPORT or "Address family not supported" in text:
+        return (
+            f"{where}: this kernel has no SocketCAN (or this is not Linux): "
+            "`sudo modprobe can_raw` on the lab's Linux host; a container or VM needs "
+            "the host's CAN support"
+        )
+    if code == errno.ENODEV or "No such device" in text:
+        return (
+            f"{where}: no interface {channel!r}: plug in the adapter, look for it with "
+            f"`ip link show`, then {up} (`sudo modprobe can_raw` if the module is missing)"
+        )
+    if code == errno.ENETDOWN or "Network is down" in text:
+        return f"{where}: the interface is down: {up}"
+    if code in (errno.EPERM, errno.EACCES) or "ermission" in text:
+        return (
+            f"{where}: permission denied: run as a user with CAP_NET_RAW "
+            "(or in the lab's `can` group)"
+        )
+    return f"{where} could not be opened: check `ip -details link show {channel}`, then {up}"
+
+
+def failure_hint(rig: Rig, name: str, exc: BaseException) -> str:
+    """A hint for the failure ``exc`` of device ``name``: the interface, channel or host
+    concerned and how to bring it up ("" when nothing specific is known)."""
+    chain = _causes(exc)
+    text = " ".join(str(e) for e in chain)
+    entry = rig.spec.devices[name]
+    options = entry.options or {}
+    for e in chain:
+        if isinstance(e, FileNotFoundError) and "EDS" in str(e):
+            return (
+                f"{e}: give the drive's EDS file (options.eds) or null for the generic "
+                "CiA 402 EDS shipped with hapticlab"
+            )
+    buses = (rig.context.sections or {}).get("buses") or {}
+    bus_name = options.get("bus")
+    if isinstance(bus_name, str) and bus_name in buses:
+        bus = buses[bus_name]
+        if bus.interface != "virtual" and not any(isinstance(e, DeviceStateError) for e in chain):
+            opened = any(isinstance(e, (OSError, ImportError)) for e in chain) or any(
+                type(e).__module__.startswith("can") for e in chain
+            )
+            if opened:
+                return _bus_hint(bus_name, bus, _errno(chain), text)
+    if entry.backend == "qtm_rt" and ("cannot connect" in text or "no answer" in text):
+        host = options.get("host", "127.0.0.1")
+        port = options.get("port", 22223)
+        return (
+            f"QTM at {host}:{port} does not answer: is QTM running there with the RT "
+            "protocol enabled (Project options > Real-Time output), and is the host "
+            "reachable from this computer?"
+        )
+    return ""
+
+
+def failed_row(rig: Rig, name: str, exc: BaseException) -> CheckRow:
+    """The row of a device whose backend could not be created."""
+    entry = rig.spec.devices[name]
+    message = str(exc)
+    prefix = f"{name}: "
+    return CheckRow(
+        device=name,
+        kind=entry.kind,
+        backend=entry.backend,
+        state="failed to create",
+        reading="",
+        rate=math.nan,
+        ok=False,
+        error=message[len(prefix) :] if message.startswith(prefix) else message,
+        hint=failure_hint(rig, name, exc),
+    )
+
+
+def check_device(
+    device: Device, clock: Clock, rate_hz: float, reads: int = 50, rig: Rig | None = None
+) -> CheckRow:
+    """Check one device (see :func:`check_rig`); ``rig`` gives the failure's hint."""
     step = "bring up"
+    failure: BaseException | None = None
     sample = None
     rate = math.nan
     problem = ""
@@ -168,12 +281,16 @@ def check_device(device: Device, clock: Clock, rate_hz: float, reads: int = 50) 
             device.bring_down()
     except Exception as exc:  # noqa: BLE001 - every failure goes into the row
         problem = str(exc)
+        failure = exc
+    hint = ""
     if problem:
         _settle(device)
         if device.state is LifecycleState.FAULT and device.fault_reason:
             reason = device.fault_reason
             problem = problem if reason in problem else f"{problem} ({reason})"
         state = f"{device.state.value} ({step} failed)"
+        if failure is not None and rig is not None:
+            hint = failure_hint(rig, device.name, failure)
     else:
         state = "active→unconfigured ok"
     return CheckRow(
@@ -185,13 +302,16 @@ def check_device(device: Device, clock: Clock, rate_hz: float, reads: int = 50) 
         rate=rate,
         ok=not problem,
         error=problem,
+        hint=hint,
     )
 
 
 def check_rig(rig: Rig, reads: int = 50) -> list[CheckRow]:
     """Bring every device up to ACTIVE, read it, bring it down; one row per device.
 
-    Devices are checked one after the other in file order. Each is read
+    Devices are checked one after the other in file order; a device the rig
+    could not create (``Rig.load(..., keep_going=True)``, :attr:`Rig.failed`)
+    gets a row in its place, state ``"failed to create"``. Each is read
     ``reads`` times, ``1 / rate_hz`` of rig clock time apart (on a fixed
     schedule); a force sensor
     or motion capture that has not delivered ``MIN_NEW_SAMPLES`` distinct
@@ -210,9 +330,21 @@ def check_rig(rig: Rig, reads: int = 50) -> list[CheckRow]:
     Returns
     -------
     list of CheckRow
+        In the file's order of devices.
     """
     rate_hz = rig.spec.rate_hz
-    return [check_device(d, rig.clock, rate_hz, reads) for d in rig.devices.values()]
+    rows = []
+    for name in rig.spec.devices:
+        if name in rig.failed:
+            rows.append(failed_row(rig, name, rig.failed[name]))
+        elif name in rig.devices:
+            rows.append(check_device(rig.devices[name], rig.clock, rate_hz, reads, rig))
+    return rows
+
+
+def format_hints(rows: list[CheckRow]) -> str:
+    """One ``hint: DEVICE: ...`` line per failed row that has a hint."""
+    return "\n".join(f"hint: {r.device}: {r.hint}" for r in rows if not r.ok and r.hint)
 
 
 def format_table(rows: list[CheckRow]) -> str:
