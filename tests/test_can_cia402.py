@@ -9,6 +9,7 @@ protocol prescribes, in the spirit of PyMeasure's ``expected_protocol``.
 from __future__ import annotations
 
 import math
+import re
 import struct
 import time
 import uuid
@@ -368,26 +369,59 @@ def test_csp_following_with_velocity_offset(make_rig):
 
 
 # ---------------------------------------------------------------------- faults
+def read_for(device, seconds: float) -> list:
+    """Read ``device`` every millisecond for ``seconds`` of wall time, as a control loop."""
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        out.append(device.read())
+        time.sleep(0.001)
+    return out
+
+
 def test_heartbeat_loss_is_a_fault_and_reset_clears_it(make_rig):
     # The emulated drive's heartbeat is produced on a thread in wall time. The longest
-    # silence seen by read() over 4 s with 20 ms heartbeats was 31 ms on a quiet machine
-    # and 49 ms with two CPU hogs on two cores: a limit of 7.5 x 20 = 150 ms is three
-    # times that, and the silence after the stop is twice the limit.
+    # silence seen by reads every 1 ms over 4 s with 20 ms heartbeats was 31 ms on a quiet
+    # machine and 49 ms with two CPU hogs on two cores: a limit of 7.5 x 20 = 150 ms is
+    # three times that.
     rig, _ = make_rig(x1={"heartbeat_ms": 20, "heartbeat_timeout_factor": 7.5})
     up(rig, "stage_x1")
     x1 = rig.device("stage_x1")
     drive = rig.emulators["drive_x1"]
-    time.sleep(0.2)
-    assert x1.read().fault is None  # heartbeats arrive every 20 ms
+    assert all(f.fault is None for f in read_for(x1, 0.2))  # heartbeats every 20 ms
     drive.stop_heartbeat()
-    time.sleep(0.3)  # > 150 ms
-    feedback = x1.read()
-    assert "drive stage_x1 (node 1): heartbeat lost for" in feedback.fault
+    feedback = None
+    end = time.monotonic() + 10.0  # liveness only: the loss comes after 150 ms of reads
+    while time.monotonic() < end:
+        feedback = x1.read()
+        if feedback.fault is not None:
+            break
+        time.sleep(0.001)
+    found = re.search(r"drive stage_x1 \(node 1\): heartbeat lost for (\d+) ms", feedback.fault)
+    assert found is not None, feedback.fault
+    assert int(found.group(1)) >= 150
     assert x1.state is LifecycleState.FAULT
     drive.resume_heartbeat()
     x1.reset()
     x1.bring_up()
     assert x1.read().fault is None
+
+
+def test_a_gap_between_reads_is_not_a_heartbeat_loss(make_rig):
+    """The master cannot tell a drive's silence from its own scheduling gap (a busy host
+    runs neither the reader nor the bus thread): between two reads at most one
+    heartbeat period counts as silence."""
+    # lost after 150 ms of silence; the margin after the gap is the other test's
+    rig, _ = make_rig(x1={"heartbeat_ms": 20, "heartbeat_timeout_factor": 7.5})
+    up(rig, "stage_x1")
+    x1 = rig.device("stage_x1")
+    drive = rig.emulators["drive_x1"]
+    assert x1.read().fault is None
+    drive.stop_heartbeat()
+    time.sleep(0.6)  # no read for 30 heartbeat periods, no heartbeat either
+    assert x1.read().fault is None  # counted as one period of silence, not 600 ms
+    drive.resume_heartbeat()
+    assert all(f.fault is None for f in read_for(x1, 0.1))
 
 
 def test_drive_fault_sends_emcy_and_reset_clears_it(make_rig):

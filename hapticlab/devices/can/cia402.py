@@ -265,6 +265,8 @@ class Cia402StageBackend:
         self._emcy_text: str | None = None
         self._lost_text: str | None = None
         self._last_heartbeat = time.monotonic()
+        self._hb_checked = self._last_heartbeat  # the previous heartbeat check
+        self._hb_silence = 0.0  # silence observed up to it, s
 
     # ------------------------------------------------------------------ SDO helpers
     @contextlib.contextmanager
@@ -630,10 +632,27 @@ class Cia402StageBackend:
         return "; ".join(parts) if parts else None
 
     def _heartbeat_lost(self) -> str | None:
+        """The heartbeat-loss text once the drive was silent too long, as observed.
+
+        The silence is counted between this method's calls (every read), each
+        interval at most one heartbeat period: a longer interval is a gap in which
+        this process did not run (a busy host, a paused loop), and a heartbeat the
+        drive sent then may not have been received yet. A drive that stops while
+        it is read every control cycle is declared lost as soon as the silence
+        exceeds ``heartbeat_timeout_factor`` periods, as before.
+        """
         if self._lost_text is None and self._monitoring:
-            silent = time.monotonic() - self._last_heartbeat
-            limit = self.options.heartbeat_timeout_factor * self.options.heartbeat_ms / 1000.0
-            if silent > limit:
+            now = time.monotonic()
+            period = self.options.heartbeat_ms / 1000.0
+            last = self._last_heartbeat
+            interval = min(now - self._hb_checked, period)
+            if last >= self._hb_checked:  # a heartbeat since the previous check
+                silent = min(now - last, interval)
+            else:
+                silent = min(self._hb_silence + interval, now - last)
+            self._hb_silence = silent
+            self._hb_checked = now
+            if silent > self.options.heartbeat_timeout_factor * period:
                 self._lost_text = f"{self.label}: heartbeat lost for {1e3 * silent:.0f} ms"
         return self._lost_text
 
