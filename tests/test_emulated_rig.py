@@ -43,10 +43,16 @@ def emulated_text(sync_wait_s: float | None = None) -> str:
     return text
 
 
-@pytest.fixture
-def held():
-    """The emulated rig up, the manipulandum enabled and holding (a few cycles run)."""
-    rig = Rig.from_text(emulated_text(sync_wait_s=0.005), "emulated.yaml")
+SILENCE_WAIT_S = 0.005
+"""Wall-time wait for an answer to SYNC in the tests whose fault is a silent device: 10
+stale cycles trip in 50 ms instead of 2 s. Elsewhere the default 0.2 s: on the simulated
+clock a longer wait costs nothing while answers come, and a busy machine delays them past
+5 ms (measured for the JR3 board: up to 25 ms with two CPU hogs on two cores), which the physics would see
+as stale samples."""
+
+
+def _held(sync_wait_s: float | None):
+    rig = Rig.from_text(emulated_text(sync_wait_s=sync_wait_s), "emulated.yaml")
     try:
         rig.bring_up()
         m = manipulandum_from_rig(rig)
@@ -59,6 +65,18 @@ def held():
         yield rig, m, loop
     finally:
         rig.shutdown()
+
+
+@pytest.fixture
+def held():
+    """The emulated rig up, the manipulandum enabled and holding (a few cycles run)."""
+    yield from _held(None)
+
+
+@pytest.fixture
+def held_impatient():
+    """As ``held``, the backends waiting only ``SILENCE_WAIT_S`` for an answer."""
+    yield from _held(SILENCE_WAIT_S)
 
 
 def run_until_trip(m, loop, wall_s: float = 5.0) -> None:
@@ -119,8 +137,8 @@ def test_heartbeat_loss_trips(held):
     assert "heartbeat lost" in m.trip.message and "stage_x1" in m.trip.message
 
 
-def test_missing_tpdos_trip_as_a_stale_stage(held):
-    rig, m, loop = held
+def test_missing_tpdos_trip_as_a_stale_stage(held_impatient):
+    rig, m, loop = held_impatient
     rig.emulators["drive_x1"].drop_tpdo(10_000)
     run_until_trip(m, loop)
     assert m.trip.code == "stale_stage"
@@ -134,8 +152,8 @@ def test_force_sensor_counter_gap_trips(held):
     assert "JR3 counter gap" in m.trip.message and "3 frames lost" in m.trip.message
 
 
-def test_force_sensor_gone_silent_trips_as_stale(held):
-    rig, m, loop = held
+def test_force_sensor_gone_silent_trips_as_stale(held_impatient):
+    rig, m, loop = held_impatient
     rig.emulators["jr3"].stop()
     run_until_trip(m, loop)
     assert m.trip.code == "stale_sensor"
