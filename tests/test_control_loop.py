@@ -229,7 +229,10 @@ def test_realtime_loop_at_1khz():
     timing = loop.run(lambda k, t: True, duration_s=0.2)
     if policy_before is not None:
         assert os.sched_getscheduler(0) == policy_before  # restored
-    assert 100 <= timing.cycles <= 201
+    # A busy machine makes cycles late; the loop then skips deadlines but keeps the grid
+    # (D35): every deadline of the 0.2 s is either run or counted as skipped.
+    assert 1 <= timing.cycles <= 201
+    assert 199 <= timing.cycles + timing.skipped_deadlines <= 201
     assert timing.clock == "realtime"
     assert timing.realtime_requested is True
     assert isinstance(timing.realtime_granted, bool)

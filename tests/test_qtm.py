@@ -333,13 +333,20 @@ def test_stream_stops_read_raises_after_stale_time(qtm, mocap):
     device.read()
     server.stop_streaming()
     t0 = time.perf_counter()
+    reads = [t0]
     with pytest.raises(DeviceFault) as err:
-        wait_for(lambda f: False, device, timeout=1.0)
-    waited = time.perf_counter() - t0
+        while time.perf_counter() < t0 + 10.0:  # liveness only
+            device.read()
+            reads.append(time.perf_counter())
+            time.sleep(0.005)
+    raised = time.perf_counter()
     found = re.search(r"Qualisys: no frame for (\d+\.\d\d) s \(connection lost\?\)", str(err.value))
     assert found is not None, str(err.value)
-    assert 0.15 <= float(found.group(1)) <= waited + 0.05  # the age of the last frame
-    assert waited < 0.6
+    age = float(found.group(1))  # the age of the last frame
+    # the first read past the stale time raised: the previous read saw an age of at most
+    # 0.15 s, so this one at most 0.15 s plus the gap between the two (+0.01: rounding and
+    # the time inside read). A busy machine stretches the gap, not the rule.
+    assert 0.15 <= age <= 0.15 + (raised - reads[-1]) + 0.01
     assert device.state is LifecycleState.FAULT
 
 
