@@ -22,6 +22,11 @@ from hapticlab.rig import Rig
 RATE = 1000.0
 """Control rate of the test rigs, Hz."""
 
+MISS_WAIT_S = 0.1
+"""Wall-time wait for an answer in the tests that also make answers go missing: short, so a
+missed answer costs little, and four times the longest answer time measured with two CPU
+hogs on two cores (25 ms), so that an answer that comes is never counted as missed."""
+
 
 def channel(prefix: str) -> str:
     """A virtual-bus channel no other test uses."""

@@ -478,10 +478,11 @@ def test_world_fault_and_following_error_become_emcy(make_rig):
 
 
 def test_sdo_timeout_in_configure_names_the_operation(make_rig):
-    rig, _ = make_rig(x1={"sdo_timeout_s": 0.05})
+    # 0.1 s: four times the longest answer measured with two CPU hogs on two cores (25 ms)
+    rig, _ = make_rig(x1={"sdo_timeout_s": 0.1})
     rig.emulators["drive_x1"].mute_sdo(True)
     x1 = rig.device("stage_x1")
-    message = r"SDO read 0x1000 \(device type\) from node 1 timed out after 0.05 s"
+    message = r"SDO read 0x1000 \(device type\) from node 1 timed out after 0.1 s"
     with pytest.raises(DeviceFault, match=message):
         x1.configure()
     assert x1.state is LifecycleState.FAULT
@@ -492,7 +493,7 @@ def test_sdo_timeout_in_configure_names_the_operation(make_rig):
 
 
 def test_sdo_timeout_in_activate_names_the_operation(make_rig):
-    rig, _ = make_rig(x1={"sdo_timeout_s": 0.05})
+    rig, _ = make_rig(x1={"sdo_timeout_s": 0.1})  # see the test above
     x1 = rig.device("stage_x1")
     x1.configure()
     rig.emulators["drive_x1"].mute_sdo(True)
@@ -508,7 +509,7 @@ def test_no_boot_up_is_a_clear_error(make_rig):
 
 
 def test_missing_tpdo_keeps_the_timestamp(make_rig):
-    rig, _ = make_rig(x1={"sync_wait_s": 0.02})
+    rig, _ = make_rig(x1={"sync_wait_s": 0.1})  # 4 x the 25 ms answer measured under load
     up(rig, "stage_x1")
     x1 = rig.device("stage_x1")
     clock = rig.clock

@@ -237,7 +237,9 @@ def test_saturation_flagged():
 
 def test_stale_when_the_emulator_stops():
     ch = channel()
-    text = rig_text(ch, sensor_options={"bus": "ft", "node_id": 1, "sync_wait_s": 0.01})
+    text = rig_text(
+        ch, sensor_options={"bus": "ft", "node_id": 1, "sync_wait_s": can_force_rig.MISS_WAIT_S}
+    )
     with open_rig(text) as rig:
         rig.bring_up()
         emu = rig.emulators["ft_emu"]
@@ -253,7 +255,12 @@ def test_stale_when_the_emulator_stops():
 
 def test_corrupt_pair_is_rejected():
     ch = channel()
-    options = {"bus": "ft", "node_id": 1, "sync_wait_s": 0.01, "max_counter_gap": 1}
+    options = {
+        "bus": "ft",
+        "node_id": 1,
+        "sync_wait_s": can_force_rig.MISS_WAIT_S,
+        "max_counter_gap": 1,
+    }
     with open_rig(rig_text(ch, sensor_options=options)) as rig:
         rig.bring_up()
         backend = rig.force_sensor.backend

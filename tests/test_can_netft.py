@@ -260,7 +260,7 @@ def test_no_answer_at_configure_names_the_request():
 def test_missed_polls_are_stale_then_a_fault():
     ch = channel()
     options = backend_options(format="short", short_scale_factors=FACTORS)
-    options.update(response_timeout_s=0.01, max_missed_polls=2)
+    options.update(response_timeout_s=can_force_rig.MISS_WAIT_S, max_missed_polls=2)
     with open_rig(rig_text(ch, sensor_options=options)) as rig:
         rig.bring_up()
         emu, backend = rig.emulators["ft_emu"], rig.force_sensor.backend
