@@ -191,7 +191,8 @@ def scenario(tmp_path: Path, seed: int, duration_s: float = 60.0):
 def test_simulated_clock_scenario_is_fast_and_reproducible(tmp_path):
     d1, log1, timing, wall = scenario(tmp_path, seed=3)
     assert timing.duration_s == pytest.approx(60.0, abs=0.01)
-    assert wall < 60.0  # faster than real time (benchmarks/loop.py measures how much)
+    # its speed against real time is a wall-time figure that a busy machine changes:
+    # benchmarks/loop.py measures it; here only what the simulated clock guarantees
     assert log1.trip is None
     assert len(log1.reach_starts) >= 10 and len(log1.onsets) >= 5
     goal_x2 = -0.45 + 0.55
