@@ -224,7 +224,7 @@ def failure_hint(rig: Rig, name: str, exc: BaseException) -> str:
         bus = buses[bus_name]
         if bus.interface != "virtual" and not any(isinstance(e, DeviceStateError) for e in chain):
             opened = any(isinstance(e, (OSError, ImportError)) for e in chain) or any(
-                type(e).__module__.startswith("can") for e in chain
+                type(e).__module__ == "can" or type(e).__module__.startswith("can.") for e in chain
             )
             if opened:
                 return _bus_hint(bus_name, bus, _errno(chain), text)
