@@ -47,8 +47,8 @@ SILENCE_WAIT_S = 0.005
 """Wall-time wait for an answer to SYNC in the tests whose fault is a silent device: 10
 stale cycles trip in 50 ms instead of 2 s. Elsewhere the default 0.2 s: on the simulated
 clock a longer wait costs nothing while answers come, and a busy machine delays them past
-5 ms (measured for the JR3 board: up to 25 ms with two CPU hogs on two cores), which the physics would see
-as stale samples."""
+5 ms (measured for the JR3 board: up to 25 ms with two CPU hogs on two cores), which the
+physics would see as stale samples."""
 
 
 def _held(sync_wait_s: float | None):
