@@ -237,7 +237,9 @@ def test_saturation_flagged():
 
 def test_stale_when_the_emulator_stops():
     ch = channel()
-    text = rig_text(ch, sensor_options={"bus": "ft", "node_id": 1, "sync_wait_s": 0.01})
+    text = rig_text(
+        ch, sensor_options={"bus": "ft", "node_id": 1, "sync_wait_s": can_force_rig.MISS_WAIT_S}
+    )
     with open_rig(text) as rig:
         rig.bring_up()
         emu = rig.emulators["ft_emu"]
@@ -253,7 +255,12 @@ def test_stale_when_the_emulator_stops():
 
 def test_corrupt_pair_is_rejected():
     ch = channel()
-    options = {"bus": "ft", "node_id": 1, "sync_wait_s": 0.01, "max_counter_gap": 1}
+    options = {
+        "bus": "ft",
+        "node_id": 1,
+        "sync_wait_s": can_force_rig.MISS_WAIT_S,
+        "max_counter_gap": 1,
+    }
     with open_rig(rig_text(ch, sensor_options=options)) as rig:
         rig.bring_up()
         backend = rig.force_sensor.backend
@@ -334,6 +341,13 @@ def test_async_on_a_simulated_clock_keeps_the_newest_and_the_period_mean():
         assert np.abs(force.period_mean() - a.wrench).max() > 1e-3  # two different samples
         assert len(sniffer.frames([0x080])) >= 200  # the reads' SYNCs
         jr3.clock.sleep(2.0)
+        # The world advances lazily: left to the emulator, the first SYNC after the pause
+        # would compute the pause's 2 s of physics on the bus thread, inside the read's
+        # wall-time wait (sync_wait_s), which a busy machine overruns. Done here, the
+        # read asserts only what the simulated clock guarantees: the stream restarts.
+        world = shared_world(jr3.context)
+        with world.lock:
+            world.advance_to(jr3.clock.now() + 1.0 / RATE)
         b = cycle(jr3)  # the pause restarts the stream: one pair, no counter gap
         assert b.counter == a.counter + 1
         assert np.array_equal(force.period_mean(), b.wrench)
