@@ -613,7 +613,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("devices", help="the devices of a rig file")
     devices = p.add_subparsers(dest="devices_command", required=True)
     q = devices.add_parser("check", help="bring every device up, read it, bring it down")
-    q.add_argument("--rig", metavar="RIG.yaml", help="rig file (default: devices/simulated.yaml)")
+    q.add_argument(
+        "--rig",
+        metavar="RIG.yaml",
+        help="rig file (default: the packaged simulated rig, a copy of devices/simulated.yaml)",
+    )
     q.add_argument("--reads", type=int, default=50, metavar="N", help="readings per device (50)")
     q.set_defaults(func=cmd_devices_check)
 
@@ -635,7 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--rig",
         metavar="RIG.yaml",
-        help="rig file (default: devices/simulated.yaml; on --resume the file's stored rig)",
+        help="rig file (default: the packaged simulated rig; on --resume the file's stored rig)",
     )
     p.add_argument(
         "--participant", metavar="ID", help="participant identifier (required for a new session)"
