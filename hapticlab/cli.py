@@ -47,7 +47,14 @@ def _flat(summary: dict, key: str) -> np.ndarray:
             [np.asarray(summary["pi_se"]), np.ravel(summary["D_q_sd"]), np.ravel(summary["K_q_sd"])]
         )
     src = summary if key == "est" else summary[key]
-    return np.concatenate([np.asarray(src["pi"]), np.ravel(src["D_q"]), np.ravel(src["K_q"])])
+    parts = [src["pi"], src["D_q"], src["K_q"]]
+    sizes = (3, 4, 4)
+    return np.concatenate(
+        [
+            np.full(n, np.nan) if p is None else np.ravel(np.asarray(p, dtype=float))
+            for p, n in zip(parts, sizes, strict=True)
+        ]
+    )
 
 
 def _flat_ci(summary: dict) -> np.ndarray | None:
@@ -67,6 +74,25 @@ def _fmt(value: float, digits: int = 4) -> str:
     if value is None or not math.isfinite(value):
         return "-"
     return f"{value:.{digits}g}"
+
+
+def _fmt_nae(value: float, digits: int = 2) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _fmt_spread(value: float) -> str:
+    """A spread; "n/a" where it is zero or undefined (one window, one trial)."""
+    if value is None or not math.isfinite(value) or value <= 0.0:
+        return "n/a"
+    return _fmt(value, 2)
+
+
+def _warning_lines(summary: dict, prefix: str = "") -> list[str]:
+    """The ``warnings:`` block of a summary (nothing without warnings)."""
+    warnings = summary.get("warnings") or []
+    if not warnings:
+        return []
+    return ["", f"{prefix}warnings:"] + [f"  - {w['message']} [{w['code']}]" for w in warnings]
 
 
 def format_single(summary: dict) -> str:
@@ -92,20 +118,19 @@ def format_single(summary: dict) -> str:
     if ci is not None:
         header += f"  {summary['bootstrap']['level'] * 100:g} % interval".ljust(24)
     if has_truth:
-        truth = _flat(summary, "truth")
-        nae = np.concatenate(
-            [summary["nae"]["pi"], np.ravel(summary["nae"]["D_q"]), np.ravel(summary["nae"]["K_q"])]
-        )
+        truth, nae = _flat(summary, "truth"), _flat(summary, "nae")
         header += f"{'truth':>11}{'NAE %':>8}"
     lines += ["", header + "   unit"]
     for i, name in enumerate(PARAMETERS):
-        row = f"{name:6}{_fmt(est[i]):>11}{_fmt(sd[i], 2):>10}"
+        row = f"{name:6}{_fmt(est[i]):>11}{_fmt_spread(sd[i]):>10}"
         if ci is not None:
             row += f"  [{_fmt(ci[i, 0])}, {_fmt(ci[i, 1])}]".ljust(24)
         if has_truth:
-            row += f"{_fmt(truth[i]):>11}{nae[i]:>8.2f}"
+            row += f"{_fmt(truth[i]):>11}{_fmt_nae(nae[i]):>8}"
         lines.append(row + f"   {UNITS[name.rstrip('0123456789')]}")
     lines.append("(SD: standard error for pi; SD over sliding windows for D and K)")
+    if has_truth and summary["truth"]["D_q"] is None:
+        lines.append("(truth: the file holds the arm's true pi only, no true D, K: '-')")
     note = bootstrap_note(summary)
     if note is not None:
         lines.append(f"({note})")
@@ -117,6 +142,7 @@ def format_single(summary: dict) -> str:
             "  "
             + "  ".join(f"{k} {n[k][0]:.2f} ({n[k][1]:.2f})" for k in ("x", "xd", "xdd", "u_ext")),
         ]
+    lines += _warning_lines(summary)
     return "\n".join(lines)
 
 
@@ -129,7 +155,7 @@ def format_group(summaries: Sequence[dict]) -> str:
     for s, m, d in zip(summaries, means, sds, strict=True):
         lines.append(
             f"{s['participant'][:14]:14}"
-            + "".join(f"{_fmt(a):>9} ({_fmt(b, 2):>5})" for a, b in zip(m, d, strict=True))
+            + "".join(f"{_fmt(a):>9} ({_fmt_spread(b):>5})" for a, b in zip(m, d, strict=True))
         )
     lines.append(
         f"{'Mean':14}"
@@ -144,6 +170,8 @@ def format_group(summaries: Sequence[dict]) -> str:
         "(within-participant SD: standard error for pi, SD over windows for D, K; "
         "Mean: mean of means (mean of SDs), as the paper's Table 3)"
     )
+    for s in summaries:
+        lines += _warning_lines(s, f"{s['participant']} ({s['session']}) ")
     return "\n".join(lines)
 
 
@@ -298,11 +326,9 @@ def format_demo(summaries: Sequence[dict]) -> str:
     for i, name in enumerate(PARAMETERS):
         row = f"{name:6}{_fmt(truth[i]):>10}"
         for s in summaries:
-            nae = np.concatenate(
-                [s["nae"]["pi"], np.ravel(s["nae"]["D_q"]), np.ravel(s["nae"]["K_q"])]
-            )
-            est = f"{_fmt(_flat(s, 'est')[i])} ({_fmt(_flat(s, 'sd')[i], 2)})"
-            row += f"{est:>19}{nae[i]:6.1f}%"
+            nae = _flat(s, "nae")
+            est = f"{_fmt(_flat(s, 'est')[i])} ({_fmt_spread(_flat(s, 'sd')[i])})"
+            row += f"{est:>19}{_fmt_nae(nae[i], 1):>6}%"
         lines.append(row)
     lines.append(f"{'cut-off':6}{'':>10}" + "".join(f"{_cutoff_text(s):>26}" for s in summaries))
     lines += [
@@ -321,6 +347,8 @@ def format_demo(summaries: Sequence[dict]) -> str:
         "unperturbed\n twin as the unperturbed movement of the dynamic task: what the "
         "estimator costs by itself)"
     )
+    for s in summaries:
+        lines += _warning_lines(s, f"{s['method']} ")
     return "\n".join(lines)
 
 

@@ -37,9 +37,15 @@ from hapticlab.analysis.isolation import (
     feedback_jerk_isolation,
     unperturbed_from_feedback_jerk,
 )
-from hapticlab.analysis.null_trials import null_error, null_task
+from hapticlab.analysis.null_trials import (
+    NullTrialError,
+    null_error,
+    null_task,
+    usable_null_trials,
+)
+from hapticlab.analysis.plausibility import AnalysisWarning
 from hapticlab.analysis.residual_jerk import residual_jerks
-from hapticlab.analysis.spectra import jerk_spectra
+from hapticlab.analysis.spectra import cutoff_warnings, jerk_spectra
 from hapticlab.session.model import Apparatus, Session
 
 LEAKAGE_Z = 4.0
@@ -89,18 +95,46 @@ def adaptive_feedback_jerk_isolation(
     -------
     Isolation
         ``details`` holds ``leakage_z`` (2,) and ``residual_axes`` (2,) bool.
+
+    Fallbacks (each named in the isolation's ``warnings``): unperturbed trials
+    whose window leaves the record are left out of the null trials; with
+    fewer than two usable null trials afji is plain FJI. Crossings are read
+    on the axis the reaches move along (``ct.trigger_axis``).
     """
     if not ct.up_jerk:
         raise ValueError(f"adaptive FJI needs unperturbed {ct.task} trials (ESDs and null trials)")
     fji = feedback_jerk_isolation(ct, apparatus)
-    z = leakage_statistic(session, ct, apparatus, fji.cutoff_hz, n_est)
+    warnings = list(fji.warnings)
+    try:
+        _, _, dropped = usable_null_trials(session, ct)
+        z = leakage_statistic(session, ct, apparatus, fji.cutoff_hz, n_est)
+    except NullTrialError as exc:
+        warnings.append(
+            AnalysisWarning(
+                "afji_plain_fji",
+                f"adaptive FJI fell back to plain FJI: {exc} (trials too short for the "
+                "estimation window or that never reach the trigger level)",
+            )
+        )
+        details = {"leakage_z": [None, None], "residual_axes": [False, False]}
+        return Isolation("afji", fji.unperturbed, fji.spectra, fji.cutoff_hz, details, warnings)
+    if dropped:
+        warnings.append(
+            AnalysisWarning(
+                "null_trials_dropped",
+                f"{len(dropped)} unperturbed trial(s) left out of the null trials (first "
+                f"{dropped[0]}): no trigger crossing with the estimation window inside the "
+                "record",
+            )
+        )
     switch = z > z_max
     details = {"leakage_z": z.tolist(), "residual_axes": switch.tolist()}
     if not switch.any():
-        return Isolation("afji", fji.unperturbed, fji.spectra, fji.cutoff_hz, details)
+        return Isolation("afji", fji.unperturbed, fji.spectra, fji.cutoff_hz, details, warnings)
     residual = residual_jerks(ct)
-    cut_r = jerk_spectra(residual.unperturbed, residual.perturbed, ct.dt).cutoff_hz
-    cutoff = np.where(switch, cut_r, fji.cutoff_hz)
+    spectra_r = jerk_spectra(residual.unperturbed, residual.perturbed, ct.dt)
+    warnings += cutoff_warnings(spectra_r, "residual jerks")
+    cutoff = np.where(switch, spectra_r.cutoff_hz, fji.cutoff_hz)
     jerks = [np.where(switch, r, j) for r, j in zip(residual.perturbed, ct.jerk, strict=True)]
     iso = unperturbed_from_feedback_jerk(ct, jerks, cutoff, apparatus)
-    return Isolation("afji", iso, fji.spectra, cutoff, details)
+    return Isolation("afji", iso, fji.spectra, cutoff, details, warnings)

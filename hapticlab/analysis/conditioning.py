@@ -108,16 +108,25 @@ class ConditionedTask:
     sg_window : int
         Savitzky-Golay window used, in samples.
     trigger_x2 : float
-        Dynamic task: the x2 level (shoulder frame, m) at which the
-        perturbations were triggered, inferred from the records (see
-        :func:`trigger_level`); NaN for the static task.
+        Dynamic task: the level (shoulder frame, m) on the trigger axis at
+        which the perturbations were triggered, inferred from the records
+        (see :func:`trigger_level`); NaN for the static task. The name keeps
+        the apparatus' usual axis, x2.
     crossing : (n,) array or None
         Dynamic task: fractional record sample where each perturbed trial's
-        raw x2 first reaches ``trigger_x2`` (see :func:`trigger_crossing`).
+        raw position on the trigger axis first reaches ``trigger_x2`` (see
+        :func:`trigger_crossing`).
     up_crossing : (m,) array or None
         The same for each unperturbed trial (NaN if it never reaches it).
     force_source : str
         Where ``window.u_ext`` came from (see :data:`FORCE_SOURCES`).
+    trigger_axis : int
+        Axis whose position the trigger crossings are read from (1 = x2, the
+        apparatus' trigger; 0 = x1 for reaches that move along x1, see
+        :func:`trigger_axis`).
+    trigger_sign : float
+        +1 if the reaches move towards positive values on that axis, -1 if
+        towards negative ones (crossings are read on ``sign * x``).
     """
 
     task: str
@@ -141,6 +150,8 @@ class ConditionedTask:
     crossing: np.ndarray | None = None
     up_crossing: np.ndarray | None = None
     force_source: str = "sensor"
+    trigger_axis: int = 1
+    trigger_sign: float = 1.0
 
     @property
     def n_perturbed(self) -> int:
@@ -365,6 +376,31 @@ def trigger_level(x2_before: np.ndarray, x2_at: np.ndarray) -> float:
     return float(np.median(0.5 * (x2_before + x2_at)))
 
 
+def trigger_axis(displacement: np.ndarray) -> tuple[int, float]:
+    """Axis and direction the reaches move along, from their displacements to onset.
+
+    The apparatus triggers on x2 (a forward reach); a reach along x1 (left to
+    right) hardly moves x2, and its crossings must be read on x1. The axis
+    with the larger mean absolute displacement from record start to onset
+    wins, x2 on a tie.
+
+    Parameters
+    ----------
+    displacement : (n, 2) array
+        ``x[onset] - x[0]`` of each perturbed trial (m).
+
+    Returns
+    -------
+    axis : int
+        0 (x1) or 1 (x2).
+    sign : float
+        Sign of the mean displacement along it (+1 when it is zero).
+    """
+    mean = np.abs(np.asarray(displacement, dtype=float)).mean(axis=0)
+    axis = 0 if mean[0] > mean[1] else 1
+    return axis, -1.0 if np.mean(displacement[:, axis]) < 0.0 else 1.0
+
+
 def condition_task(
     session: Session,
     task: str,
@@ -433,16 +469,20 @@ def condition_task(
         )
     shoulder = session.arm.shoulder
     level, crossing, up_crossing = float("nan"), None, None
+    axis, sign = 1, 1.0
     if need_jerk:
+        axis, sign = trigger_axis(np.array([t.x[t.onset] - t.x[0] for t in pert]))
+
+        def along(t, stop=None):  # raw position on the trigger axis, towards the goal
+            return sign * (t.x[:stop, axis] - shoulder[axis])
+
         level = trigger_level(
-            np.array([t.x[t.onset - 1, 1] for t in pert]) - shoulder[1],
-            np.array([t.x[t.onset, 1] for t in pert]) - shoulder[1],
+            np.array([along(t)[t.onset - 1] for t in pert]),
+            np.array([along(t)[t.onset] for t in pert]),
         )
-        crossing = np.array(
-            [trigger_crossing(t.x[: t.onset + 1, 1] - shoulder[1], level) for t in pert]
-        )
+        crossing = np.array([trigger_crossing(along(t, t.onset + 1), level) for t in pert])
         crossing = np.where(np.isnan(crossing), onset.astype(float), crossing)
-        up_crossing = np.array([trigger_crossing(t.x[:, 1] - shoulder[1], level) for t in unpert])
+        up_crossing = np.array([trigger_crossing(along(t), level) for t in unpert])
     posture = np.array(
         [t.posture - shoulder if t.posture is not None else [np.nan, np.nan] for t in pert]
     )
@@ -468,4 +508,6 @@ def condition_task(
         crossing=crossing,
         up_crossing=up_crossing,
         force_source=force_source,
+        trigger_axis=axis,
+        trigger_sign=sign,
     )

@@ -61,7 +61,8 @@ from scipy import signal
 from scipy.integrate import cumulative_trapezoid
 
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics, unperturbed_force
-from hapticlab.analysis.spectra import JerkSpectra, jerk_spectra
+from hapticlab.analysis.plausibility import AnalysisWarning
+from hapticlab.analysis.spectra import JerkSpectra, cutoff_warnings, jerk_spectra
 from hapticlab.session.model import Apparatus, Session
 
 HP_ORDER = 10
@@ -90,6 +91,8 @@ class Isolation:
     details : dict
         Method-specific facts for the summary (afji: ``leakage_z``,
         ``residual_axes``).
+    warnings : list of AnalysisWarning
+        Fallbacks the method took (e.g. a cut-off without an ESD crossing).
     """
 
     method: str
@@ -97,6 +100,7 @@ class Isolation:
     spectra: JerkSpectra | None = None
     cutoff_hz: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     details: dict = field(default_factory=dict)
+    warnings: list[AnalysisWarning] = field(default_factory=list)
 
 
 def highpass_sos(cutoff_hz: float, sample_rate_hz: float, order: int = HP_ORDER) -> np.ndarray:
@@ -187,7 +191,8 @@ def feedback_jerk_isolation(
         spectra = jerk_spectra(ct.up_jerk, ct.jerk, ct.dt)
         cutoff_hz = spectra.cutoff_hz
     iso = unperturbed_from_feedback_jerk(ct, ct.jerk, cutoff_hz, apparatus)
-    return Isolation("fji", iso, spectra, np.asarray(cutoff_hz, dtype=float))
+    cut = np.asarray(cutoff_hz, dtype=float)
+    return Isolation("fji", iso, spectra, cut, warnings=cutoff_warnings(spectra))
 
 
 def unperturbed_from_feedback_jerk(

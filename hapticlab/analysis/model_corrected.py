@@ -161,7 +161,9 @@ def corrected_isolation(
     c = highpass_distortion(ct, jerk, base.cutoff_hz)
     b = base.unperturbed
     un = _with_force(ct, b.x - c.x, b.xd - c.xd, b.xdd - c.xdd, apparatus)
-    return Isolation("mfji", un, base.spectra, base.cutoff_hz, dict(base.details))
+    return Isolation(
+        "mfji", un, base.spectra, base.cutoff_hz, dict(base.details), list(base.warnings)
+    )
 
 
 def converged(K_old: np.ndarray, K_new: np.ndarray, tol: float = TOLERANCE) -> bool:

@@ -58,8 +58,45 @@ class NullError:
     n_trials: int
 
 
+class NullTrialError(ValueError):
+    """Fewer than two unperturbed trials of the task can serve as null trials."""
+
+
+def usable_null_trials(session: Session, ct: ConditionedTask) -> tuple[list, np.ndarray, list]:
+    """The unperturbed trials that can be null trials, their pseudo-onsets, the others' names.
+
+    A null trial needs a trigger crossing with the estimation window (and the
+    filter's lead before it) inside its record; the trials that do not have
+    one are left out (their names are returned, for the warning), the others
+    kept.
+
+    Returns
+    -------
+    trials : list of Trial
+    pseudo : (m,) int array
+        Pseudo-onset sample of each kept trial.
+    dropped : list of str
+        Names of the unperturbed trials left out.
+    """
+    if ct.up_crossing is None:
+        raise NullTrialError("null trials need the trigger crossings of a dynamic task")
+    up = [t for t in session.trials(ct.task) if not t.perturbed]
+    trials, pseudo, dropped = [], [], []
+    for t, c in zip(up, ct.up_crossing, strict=True):
+        p = int(np.ceil(c - 1e-9)) if np.isfinite(c) else -1
+        if not np.isfinite(c) or p < ct.lead or p - ct.lead + ct.n_window > t.n_samples:
+            dropped.append(t.name)
+            continue
+        trials.append(t)
+        pseudo.append(p)
+    return trials, np.array(pseudo, dtype=int), dropped
+
+
 def null_task(session: Session, ct: ConditionedTask) -> ConditionedTask:
     """The dynamic task's unperturbed trials as "perturbed" trials with a pseudo-onset.
+
+    Unperturbed trials that never reach the trigger level, or whose window
+    would leave the record, are left out (:func:`usable_null_trials`).
 
     Parameters
     ----------
@@ -69,28 +106,17 @@ def null_task(session: Session, ct: ConditionedTask) -> ConditionedTask:
 
     Raises
     ------
-    ValueError
-        If fewer than two unperturbed trials reach the trigger level, or one
-        ends before its window.
+    NullTrialError
+        If fewer than two unperturbed trials are usable.
     """
-    if ct.up_crossing is None:
-        raise ValueError("null trials need the trigger crossings of a dynamic task")
-    up = [t for t in session.trials(ct.task) if not t.perturbed]
-    keep = [k for k, c in enumerate(ct.up_crossing) if np.isfinite(c)]
-    if len(keep) < 2:
-        raise ValueError(
-            f"null trials need two unperturbed {ct.task} trials that reach the trigger level"
+    trials, pseudo, dropped = usable_null_trials(session, ct)
+    if len(trials) < 2:
+        raise NullTrialError(
+            f"null trials need two unperturbed {ct.task} trials that reach the trigger level "
+            f"with the estimation window inside the record; {len(trials)} do"
         )
-    trials = [up[k] for k in keep]
-    pseudo = np.ceil(ct.up_crossing[keep] - 1e-9).astype(int)
-    short = [t.name for t, p in zip(trials, pseudo, strict=True) if p < ct.lead]
-    short += [
-        t.name
-        for t, p in zip(trials, pseudo, strict=True)
-        if p - ct.lead + ct.n_window > t.n_samples
-    ]
-    if short:
-        raise ValueError(f"null trial {short[0]} is too short for the estimation window")
+    up_pos = {int(i): k for k, i in enumerate(ct.up_index)}
+    keep = [up_pos[t.index] for t in trials]
     window, u_pert = _window_kinematics(
         trials, session, pseudo - ct.lead, ct.n_window, ct.sg_window, ct.force_source
     )
@@ -118,6 +144,8 @@ def null_task(session: Session, ct: ConditionedTask) -> ConditionedTask:
         crossing=ct.up_crossing[keep],
         up_crossing=ct.up_crossing,
         force_source=ct.force_source,
+        trigger_axis=ct.trigger_axis,
+        trigger_sign=ct.trigger_sign,
     )
 
 

@@ -19,7 +19,7 @@ The analysis reads only the session (it knows nothing of devices).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -34,11 +34,17 @@ from hapticlab.analysis.estimation import (
     variational_dynamics,
 )
 from hapticlab.analysis.isolation import Isolation, isolate, onset_reference, twin_reference
+from hapticlab.analysis.kinematics import inverse_kinematics
 from hapticlab.analysis.model_corrected import (
     HORIZON_S,
     MAX_ITERATIONS,
     converged,
     corrected_isolation,
+)
+from hapticlab.analysis.plausibility import (
+    AnalysisWarning,
+    impedance_warnings,
+    inertia_warnings,
 )
 from hapticlab.session.model import Session
 
@@ -118,6 +124,9 @@ class AnalysisResult:
     static, dynamic : TaskAnalysis
     static_estimate : StaticEstimate
     dynamic_estimate : DynamicEstimate
+    warnings : list of AnalysisWarning
+        Fallbacks the analysis took and implausible estimates
+        (:mod:`hapticlab.analysis.plausibility`), in the order found.
     """
 
     session: Session
@@ -126,6 +135,7 @@ class AnalysisResult:
     dynamic: TaskAnalysis
     static_estimate: StaticEstimate
     dynamic_estimate: DynamicEstimate
+    warnings: list[AnalysisWarning] = field(default_factory=list)
 
     @property
     def pi(self) -> np.ndarray:
@@ -155,7 +165,8 @@ class AnalysisResult:
 
 
 def _sd(a: np.ndarray) -> np.ndarray:
-    return a.std(axis=0, ddof=1) if a.shape[0] > 1 else np.zeros(a.shape[1:])
+    """SD over windows; NaN (undefined, null in the JSON) with a single window."""
+    return a.std(axis=0, ddof=1) if a.shape[0] > 1 else np.full(a.shape[1:], np.nan)
 
 
 def analyze_task(session: Session, task: str, method: str, config: AnalysisConfig) -> TaskAnalysis:
@@ -186,10 +197,17 @@ def samples(T: float, sample_rate_hz: float) -> int:
 def static_estimate(static: TaskAnalysis, cfg: AnalysisConfig, fs: float) -> StaticEstimate:
     """pi from the static task: eq 30-35, optionally with per-trial drift (see AnalysisConfig)."""
     lead = static.conditioned.lead
-    if cfg.static_drift_order is None:
-        return estimate_static(static.variational, samples(cfg.T_est_static, fs), lead)
-    n = lead + samples(cfg.T_est_static + cfg.static_drift_after_s, fs)
-    return estimate_static(static.variational, n, 0, cfg.static_drift_order)
+    try:
+        if cfg.static_drift_order is None:
+            return estimate_static(static.variational, samples(cfg.T_est_static, fs), lead)
+        n = lead + samples(cfg.T_est_static + cfg.static_drift_after_s, fs)
+        return estimate_static(static.variational, n, 0, cfg.static_drift_order)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            "static task: the least squares of eq 35 is singular, so pi cannot be estimated "
+            "(do the static records move? the position and force records of the static "
+            "trials carry no perturbation response)"
+        ) from None
 
 
 def analyze_session(session: Session, config: AnalysisConfig | None = None) -> AnalysisResult:
@@ -205,7 +223,32 @@ def analyze_session(session: Session, config: AnalysisConfig | None = None) -> A
     refined = REFINED_METHODS.get(cfg.method)
     if refined is not None:
         dynamic, dy = refined.refine(session, dynamic, dy, st.pi, cfg)
-    return AnalysisResult(session, cfg, static, dynamic, st, dy)
+    result = AnalysisResult(session, cfg, static, dynamic, st, dy)
+    result.warnings = collect_warnings(result)
+    return result
+
+
+def collect_warnings(result: AnalysisResult) -> list[AnalysisWarning]:
+    """The isolation's fallbacks, the trigger axis and the plausibility checks of a result."""
+    ct = result.dynamic.conditioned
+    out = list(result.dynamic.isolation.warnings)
+    if ct.trigger_axis != 1:
+        out.append(
+            AnalysisWarning(
+                "trigger_axis",
+                "the reaches move along x1, not x2: trigger crossings (null trials, the "
+                "alignment of residual FJI) are read on x1",
+            )
+        )
+    arm = result.session.arm
+    postures = np.concatenate([c.window.x[:, c.lead] for c in (result.static.conditioned, ct)])
+    try:
+        q2 = inverse_kinematics(postures, arm.l1, arm.l2)[:, 1]
+    except ValueError:
+        q2 = None
+    out += inertia_warnings(result.pi, q2)
+    out += impedance_warnings(result.D_q, result.K_q, result.K_q_sd)
+    return out
 
 
 def dynamic_estimate(
@@ -234,22 +277,57 @@ def model_corrected_estimate(
     ``dynamic`` holds the base isolation (aFJI) and ``estimate`` its D, K. The
     model is simulated with the mean D, K over windows; the isolation's
     ``details`` record the iterations run and whether they converged.
+
+    mfji's estimate is the iteration's fixed point. If there is none (the
+    corrected movement leaves the arm's reach, a value is not finite, or the
+    stiffness has not settled after :data:`MAX_ITERATIONS`), the base
+    isolation's estimate is returned with a warning that says why
+    (``details["model_fallback"]`` is then true).
     """
+    base_dynamic, base_estimate = dynamic, estimate
     ct, base = dynamic.conditioned, dynamic.isolation
     current = base.unperturbed
     arm, fs = session.arm, session.sample_rate_hz
     done = False
     it = 0
+    failure = None
     while it < MAX_ITERATIONS and not done:
         it += 1
         D, K = estimate.D.mean(axis=0), estimate.K.mean(axis=0)
-        iso = corrected_isolation(ct, base, current, pi, D, K, arm, session.apparatus)
-        vd = variational_dynamics(ct.window, iso.unperturbed, arm.l1, arm.l2)
-        dynamic = TaskAnalysis(ct, iso, vd)
-        estimate = dynamic_estimate(dynamic, pi, cfg, fs)
+        try:
+            with np.errstate(all="ignore"):
+                iso = corrected_isolation(ct, base, current, pi, D, K, arm, session.apparatus)
+            if not all(np.all(np.isfinite(a)) for a in (iso.unperturbed.x, iso.unperturbed.xd)):
+                raise ValueError("the model's response is not finite")
+            vd = variational_dynamics(ct.window, iso.unperturbed, arm.l1, arm.l2)
+            dynamic = TaskAnalysis(ct, iso, vd)
+            estimate = dynamic_estimate(dynamic, pi, cfg, fs)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            failure = f"iteration {it}: {exc}"
+            break
         current = iso.unperturbed
         done = converged(K, estimate.K.mean(axis=0))
-    iso.details.update({"model_iterations": it, "model_converged": done})
+    if not done:
+        reason = failure or f"the stiffness had not settled after {it} iterations"
+        iso = Isolation(
+            base.method,
+            base.unperturbed,
+            base.spectra,
+            base.cutoff_hz,
+            dict(base.details),
+            [
+                *base.warnings,
+                AnalysisWarning(
+                    "mfji_fallback",
+                    f"model-corrected FJI found no fixed point ({reason}); the estimate is "
+                    f"{base.method}'s, the isolation mfji starts from",
+                ),
+            ],
+        )
+        iso.details.update({"model_iterations": it, "model_converged": False})
+        iso.details["model_fallback"] = True
+        return TaskAnalysis(ct, iso, base_dynamic.variational), base_estimate
+    iso.details.update({"model_iterations": it, "model_converged": True, "model_fallback": False})
     return dynamic, estimate
 
 

@@ -97,6 +97,19 @@ def _fmt(value, fmt: str) -> str:
     return format(float(value), fmt)
 
 
+def _coord(value: float, decimals: int = 3) -> str:
+    """A coordinate rounded for a title: no "-0.000" for a value that rounds to zero."""
+    r = round(float(value), decimals) + 0.0  # + 0.0 turns -0.0 into 0.0
+    return f"{r:.{decimals}f}"
+
+
+def _spread(value, fmt: str) -> str:
+    """A spread (SD, SE); "n/a" where it is zero or undefined (one window, one trial)."""
+    if value is None or not math.isfinite(float(value)) or float(value) <= 0.0:
+        return "n/a"
+    return format(float(value), fmt)
+
+
 def _has_spectra(spectra: JerkSpectra | None) -> bool:
     return spectra is not None and spectra.freqs.size > 0
 
@@ -120,21 +133,32 @@ def figure_esd(spectra: JerkSpectra) -> Figure:
     axes = fig.subplots(1, 2, sharey=True)
     band = spectra.freqs <= ESD_MAX_HZ
     f = spectra.freqs[band]
+    # psi_P as a wide translucent band under the thin dashed psi_FB: where the two coincide
+    # (above the cut-off psi_UP is negligible) both stay visible
     curves = (
-        (r"$\psi_{UP}$", spectra.psi_up, "tab:green", "-"),
-        (r"$\psi_{P}$", spectra.psi_p, "tab:red", "-"),
-        (r"$\psi_{FB} = \psi_P - \psi_{UP}$", spectra.psi_fb, "tab:purple", "--"),
+        (r"$\psi_{UP}$", spectra.psi_up, "tab:green", "-", 1.5, 1.0),
+        (r"$\psi_{P}$", spectra.psi_p, "tab:red", "-", 4.0, 0.45),
+        (r"$\psi_{FB} = \psi_P - \psi_{UP}$", spectra.psi_fb, "tab:purple", "--", 1.3, 1.0),
     )
     top = max(float(np.max(c[1][band])) for c in curves)
     measured = np.concatenate([spectra.psi_up[band].ravel(), spectra.psi_p[band].ravel()])
     measured = measured[measured > 0.0]
     bottom = max(float(measured.min()) if measured.size else 0.0, top * 1e-9) / 3.0
     for a, ax in enumerate(axes):
-        for label, psi, color, style in curves:
+        for label, psi, color, style, width, alpha in curves:
             y = psi[band, a]
-            ax.plot(f, np.where(y > 0.0, y, np.nan), color=color, linestyle=style, label=label)
+            ax.plot(
+                f,
+                np.where(y > 0.0, y, np.nan),
+                color=color,
+                linestyle=style,
+                linewidth=width,
+                alpha=alpha,
+                label=label,
+            )
         fc = float(spectra.cutoff_hz[a])
-        _vline(ax, fc, rf"$f_{{c,HP,{a + 1}}}$ = {fc:.2f} Hz", style=":")
+        how = " (fallback)" if spectra.fallback[a] else ""
+        _vline(ax, fc, rf"$f_{{c,HP,{a + 1}}}$ = {fc:.2f} Hz{how}", style=":")
         ax.set_yscale("log")
         ax.set_xlim(0.0, ESD_MAX_HZ)
         ax.set_xticks(np.arange(0.0, ESD_MAX_HZ + 1.0, 5.0))
@@ -229,7 +253,7 @@ def figure_ellipses(
     truth: list[np.ndarray | None] = [None, None, None]
     if result.session.pi_truth is not None:
         truth[0] = endpoint_impedance(inertia_matrix(q, result.session.pi_truth), q, arm.l1, arm.l2)
-    if "truth" in summary:
+    if "truth" in summary and summary["truth"]["D_q"] is not None:
         truth[1] = endpoint_impedance(np.array(summary["truth"]["D_q"]), q, arm.l1, arm.l2)
         truth[2] = endpoint_impedance(np.array(summary["truth"]["K_q"]), q, arm.l1, arm.l2)
     panels = (
@@ -260,11 +284,22 @@ def figure_ellipses(
         ax.axhline(0.0, color="0.6", linewidth=0.5)
         ax.axvline(0.0, color="0.6", linewidth=0.5)
         ax.set_aspect("equal", adjustable="datalim")
+        if np.linalg.eigvalsh(0.5 * (matrix + matrix.T))[0] <= 0.0:
+            name += " (not positive definite: radii = |eigenvalues|)"
         _style(ax, f"$x_1$ ({unit})", f"$x_2$ ({unit})", name)
-        ax.legend(fontsize="small", loc="upper right")
+    # one legend below the panels: inside an axis it covers the ellipses
+    handles, labels = {}, []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
+    fig.legend(
+        [handles[lab] for lab in labels], labels, loc="outside lower center", ncol=len(labels)
+    )
     title = (
-        "Endpoint ellipses at the onset position "
-        f"x = [{ep.x[0] + 0.0:.3f}, {ep.x[1] + 0.0:.3f}] m (shoulder frame)"
+        f"Endpoint ellipses at the onset position x = [{_coord(ep.x[0])}, {_coord(ep.x[1])}] m "
+        "(shoulder frame)"
     )
     if bootstrap is not None and n_shown > 0:
         title += (
@@ -339,7 +374,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def _mean_sd(mean, sd, fmt: str) -> str:
-    return f"{_fmt(mean, fmt)} ({_fmt(sd, fmt)})"
+    return f"{_fmt(mean, fmt)} ({_spread(sd, fmt)})"
 
 
 def _interval(bounds, fmt: str) -> str:
@@ -367,7 +402,7 @@ def parameter_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
         row = [
             f"π{k + 1}",
             "kg m²",
-            f"{_fmt(summary['pi'][k], '.4f')} (SE {_fmt(summary['pi_se'][k], '.1e')})",
+            f"{_fmt(summary['pi'][k], '.4f')} (SE {_spread(summary['pi_se'][k], '.1e')})",
         ]
         if has_ci:
             row.append(_interval(summary["pi_ci"][k], ".4f"))
@@ -387,7 +422,9 @@ def parameter_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
             ]
             if has_ci:
                 row.append(_interval(summary[f"{name}_ci"][i][j], fmt))
-            if truth is not None:
+            if truth is not None and truth[key] is None:  # the file holds the true pi only
+                row += ["–", "–"]
+            elif truth is not None:
                 row += [
                     _fmt(truth[key][i][j], fmt),
                     _mean_sd(err[key][i][j], err[f"{key}_sd"][i][j], ".2f"),
@@ -454,6 +491,22 @@ def _how_to_read(figures: list[str], T_est_dynamic_s: float, intervals: bool = F
     ]
 
 
+def warnings_markdown(summary: dict) -> list[str]:
+    """The ``## Warnings`` section of ``summary.md`` (fallbacks, implausible values)."""
+    warnings = summary.get("warnings") or []
+    if not warnings:
+        return []
+    return [
+        "",
+        "## Warnings",
+        "",
+        "Fallbacks the analysis took and estimates no arm can have (docs/analysis.md, "
+        '"Warnings"); read the estimates above with them.',
+        "",
+        *[f"- **{w['code']}**: {w['message']}" for w in warnings],
+    ]
+
+
 def summary_markdown(result: AnalysisResult, summary: dict, figures: list[str]) -> str:
     """Text of ``summary.md`` (``figures``: file names of the written figures)."""
     s = summary
@@ -472,6 +525,7 @@ def summary_markdown(result: AnalysisResult, summary: dict, figures: list[str]) 
     note = bootstrap_note(s)
     if note is not None:
         lines += ["", note + "."]
+    lines += warnings_markdown(s)
     if "nrmse" in s:
         lines += [
             "",

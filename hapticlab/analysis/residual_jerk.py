@@ -39,7 +39,7 @@ import numpy as np
 
 from hapticlab.analysis.conditioning import ConditionedTask
 from hapticlab.analysis.isolation import Isolation, unperturbed_from_feedback_jerk
-from hapticlab.analysis.spectra import jerk_spectra
+from hapticlab.analysis.spectra import cutoff_warnings, jerk_spectra
 from hapticlab.session.model import Apparatus
 
 CUTOFF_RULES = ("residual", "max")
@@ -93,7 +93,8 @@ def residual_jerks(ct: ConditionedTask) -> ResidualJerks:
     if use.size < 2:
         raise ValueError(
             f"residual jerk isolation needs two unperturbed {ct.task} trials that reach the "
-            f"trigger level x2 = {ct.trigger_x2:.4f} m; {use.size} do"
+            f"trigger level x{ct.trigger_axis + 1} = {ct.trigger_sign * ct.trigger_x2:.4f} m; "
+            f"{use.size} do"
         )
     records = [ct.up_jerk[k] for k in use]
     cross = ct.up_crossing[use]
@@ -156,4 +157,5 @@ def residual_jerk_isolation(
     # the high-passed residual is perturbed - unperturbed = -Delta jerk, as in FJI
     iso = unperturbed_from_feedback_jerk(ct, residual.perturbed, cutoff_hz, apparatus)
     name = "rfji" if cutoff_rule == "residual" else f"rfji_{cutoff_rule}"
-    return Isolation(name, iso, spectra, np.asarray(cutoff_hz, dtype=float))
+    cut = np.asarray(cutoff_hz, dtype=float)
+    return Isolation(name, iso, spectra, cut, warnings=cutoff_warnings(spectra, "residual jerks"))

@@ -288,7 +288,10 @@ def result_summary(
     ``K_q_sd``, ``cutoff_hz`` (2; NaN -> null for methods without cut-off),
     ``n_windows``; and ``pi_se``, ``method``, ``solver``, settings, ``fit``;
     with truth in the file also ``truth`` and ``nae`` (NAE in %, mean and SD
-    over windows), with twins ``nrmse`` (%, mean and SD over trials); with a
+    over windows; ``D_q``, ``K_q`` and their NAE null when the file holds
+    only the true pi, as a simulated rig's session does), with twins ``nrmse``
+    (%, mean and SD over trials); ``warnings`` (list of ``{code, message}``,
+    :attr:`~hapticlab.analysis.pipeline.AnalysisResult.warnings`); with a
     bootstrap ``pi_ci``, ``D_ci``, ``K_ci`` and ``bootstrap`` (see
     :func:`bootstrap_summary`).
 
@@ -335,29 +338,33 @@ def result_summary(
         "T_est_dynamic_s": result.config.T_est_dynamic,
         "solver_cross_check": dy.cross_check_error,
         "fit": fit_criteria(result),
+        "warnings": [w.as_dict() for w in result.warnings],
     }
     if bootstrap is not None:
         out.update(bootstrap_summary(bootstrap))
     elif n_boot and skip_reason(result) is not None:
         out["bootstrap"] = {"n_boot": 0, "skipped": skip_reason(result)}
     truth = impedance_truth(result)
-    if result.session.pi_truth is not None and truth is not None:
+    pi_true = result.session.pi_truth
+    if pi_true is not None:
+        # a simulated rig's session holds the arm's pi (/truth) but not always D, K along
+        # the trials; then the truth and NAE of D, K are null
+        out["truth"] = {"pi": _list(pi_true), "D_q": None, "K_q": None}
+        out["nae"] = {"pi": _list(nae(pi_true, result.pi) * 100)}
+        out["nae"].update({k: None for k in ("D_q", "D_q_sd", "K_q", "K_q_sd")})
+    if pi_true is not None and truth is not None:
         D_true, K_true = truth
-        pi_true = result.session.pi_truth
         nae_D = nae(D_true, dy.D) * 100
         nae_K = nae(K_true, dy.K) * 100
-        out["truth"] = {
-            "pi": _list(pi_true),
-            "D_q": _list(D_true.mean(axis=0)),
-            "K_q": _list(K_true.mean(axis=0)),
-        }
-        out["nae"] = {
-            "pi": _list(nae(pi_true, result.pi) * 100),
-            "D_q": _list(nae_D.mean(axis=0)),
-            "D_q_sd": _list(mean_sd(nae_D)[1]),
-            "K_q": _list(nae_K.mean(axis=0)),
-            "K_q_sd": _list(mean_sd(nae_K)[1]),
-        }
+        out["truth"].update({"D_q": _list(D_true.mean(axis=0)), "K_q": _list(K_true.mean(axis=0))})
+        out["nae"].update(
+            {
+                "D_q": _list(nae_D.mean(axis=0)),
+                "D_q_sd": _list(mean_sd(nae_D)[1]),
+                "K_q": _list(nae_K.mean(axis=0)),
+                "K_q_sd": _list(mean_sd(nae_K)[1]),
+            }
+        )
     errors = variational_nrmse(result)
     if errors is not None:
         out["nrmse"] = {
