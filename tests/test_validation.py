@@ -157,3 +157,39 @@ def test_method_comparison_says_plainly_where_the_target_is_missed():
     assert "Target met in 1 of 2 rows" in text
     assert "original Δx: rFJI 2.30 % against FJI 2.20 % (paired difference +0.10 ± 0.00 pp" in text
     assert verdict["table2_K"]["met"] and "target met" in text
+
+
+def test_report_of_one_run_says_why_there_is_no_paired_se_and_draws_figure_9(tmp_path):
+    """One run of the original configuration: the paired SE is undefined ("n/a: one run",
+    never "(nan)"), Figure 9 shows our point against the paper's curves, and the generated
+    text cites no issue numbers."""
+    from hapticlab.validation.report import write_study_report
+    from hapticlab.validation.tables import StudySummary
+
+    def one(v):
+        return {s: [v] for s in ("x", "xd", "xdd", "u_ext")}
+
+    per_run = {"fji": one(2.0), "gom": one(30.0), "afji": one(2.1), "mfji": one(1.9)}
+    per_run = {m: {"original": v} for m, v in per_run.items()}
+    table1 = {
+        m: {c: {s: (v[0], 0.1) for s, v in sig.items()} for c, sig in cfgs.items()}
+        for m, cfgs in per_run.items()
+    }
+    summary = StudySummary(
+        runs={"original": 1},
+        table1=table1,
+        table2a={},
+        table2b={},
+        cutoff_hz=None,
+        esd=None,
+        nrmse_tp={},
+        peak_velocity={},
+        table1_runs=per_run,
+        k_nae_runs={"fji": {"original": [20.0]}, "mfji": {"original": [10.0]}},
+    )
+    report = write_study_report(summary, tmp_path).read_text()
+    assert "nan" not in report.lower()
+    assert "SE n/a: one run" in report
+    assert "issue" not in report.lower()
+    assert "figure9_configurations.png" in report
+    assert (tmp_path / "figure9_configurations.png").read_bytes()[:4] == b"\x89PNG"

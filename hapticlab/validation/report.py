@@ -29,7 +29,7 @@ METHOD_LABEL = {
     "twin": "twin (exact isolation)",
 }
 NEW_METHODS = ("mfji", "afji", "rfji")
-"""hapticlab's isolation methods (issue 7), each compared with min(FJI, GOM) row by row."""
+"""hapticlab's isolation methods, each compared with min(FJI, GOM) row by row."""
 NEW_METHOD_NOTE = {
     "mfji": "mFJI is aFJI with the high-pass distortion of the estimated model's response "
     "removed, iterated with the estimate (docs/residual-jerk-isolation.md); it changes "
@@ -40,7 +40,7 @@ NEW_METHOD_NOTE = {
     "rfji": "rFJI subtracts the mean unperturbed jerk on both axes of every session.",
 }
 TARGET_SIGNALS = ("x", "u_ext")
-"""Signals of the issue-7 target: no worse than min(FJI, GOM) on Δx and Δu_ext."""
+"""Signals of the new methods' target: no worse than min(FJI, GOM) on Δx and Δu_ext."""
 DPI = 110
 
 # Why a row may differ from the paper, by method and direction (ours higher or lower).
@@ -124,15 +124,23 @@ def figure_8(summary: StudySummary) -> Figure:
 
 
 def figure_9(summary: StudySummary) -> Figure:
-    """NRMSE per configuration for FJI and GOM, ours and the paper's (Figure 9)."""
-    fig = Figure(figsize=(13, 4), layout="constrained")
+    """NRMSE per configuration for FJI and GOM, ours and the paper's (Figure 9).
+
+    As the paper's Figure 9, one panel per varied quantity (Tables 1B-D: T_mov,
+    f_c,N, alpha_N), the original configuration in each. The paper's values
+    are drawn at every configuration of its tables (its intermediate values
+    are not published); ours at the configurations this study ran, so a study
+    of the original configuration alone shows its point against the paper's
+    curves.
+    """
+    fig = Figure(figsize=(13, 4.8), layout="constrained")
     axes = fig.subplots(1, 3, sharey=True)
     for ax, part in zip(axes, ("B", "C", "D"), strict=True):
         attr, label = TABLE_VARIABLE[part]
-        names = [c.name for c in CONFIGURATIONS.values() if c.table in ("A", part)]
-        names = [n for n in names if n in summary.runs]
-        names.sort(key=lambda n: getattr(CONFIGURATIONS[n], attr))
-        xs = [getattr(CONFIGURATIONS[n], attr) for n in names]
+        every = [c.name for c in CONFIGURATIONS.values() if c.table in ("A", part)]
+        every.sort(key=lambda n: getattr(CONFIGURATIONS[n], attr))
+        names = [n for n in every if n in summary.runs]
+        xs_all = [getattr(CONFIGURATIONS[n], attr) for n in every]
         for method, color in (
             ("fji", "tab:blue"),
             ("gom", "tab:orange"),
@@ -143,9 +151,10 @@ def figure_9(summary: StudySummary) -> Figure:
             if method not in summary.table1:
                 continue
             for s, marker in (("x", "o"), ("u_ext", "s")):
-                ours = [summary.table1[method][n][s][0] for n in names]
+                have = [n for n in names if n in summary.table1[method]]
+                ours = [summary.table1[method][n][s][0] for n in have]
                 ax.plot(
-                    xs,
+                    [getattr(CONFIGURATIONS[n], attr) for n in have],
                     ours,
                     marker=marker,
                     color=color,
@@ -153,9 +162,9 @@ def figure_9(summary: StudySummary) -> Figure:
                 )
                 if method not in paper.TABLE_1:
                     continue
-                ref = [paper.TABLE_1[method][n][s][0] for n in names]
+                ref = [paper.TABLE_1[method][n][s][0] for n in every]
                 ax.plot(
-                    xs,
+                    xs_all,
                     ref,
                     marker=marker,
                     color=color,
@@ -168,8 +177,12 @@ def figure_9(summary: StudySummary) -> Figure:
         ax.grid(True, alpha=0.3)
         ax.set_title(f"Table 1{part}")
     axes[0].set_ylabel("NRMSE (%)")
-    axes[-1].legend(fontsize="x-small", ncol=2)
-    fig.suptitle("Figure 9: NRMSE by configuration (solid: ours, dotted: paper)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=6, fontsize="x-small")
+    ran = ", ".join(summary.runs)
+    fig.suptitle(
+        f"Figure 9: NRMSE by configuration (solid: ours, configurations run: {ran}; dotted: paper)"
+    )
     return fig
 
 
@@ -361,8 +374,15 @@ def _paired(a: list[float], b: list[float]) -> tuple[float, float]:
     return float(d.mean()), se
 
 
+def _paired_text(d: float, se: float, digits: int = 2) -> str:
+    """``+d (SE)``, or ``+d (SE n/a: one run)`` where a single run leaves the SE undefined."""
+    if not np.isfinite(se):
+        return f"{d:+.{digits}f} (SE n/a: one run)"
+    return f"{d:+.{digits}f} ({se:.{digits}f})"
+
+
 def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[str], dict]:
-    """Issue 7's target, row by row: ``new`` against min(FJI, GOM) on Δx and Δu_ext.
+    """The new methods' target, row by row: ``new`` against min(FJI, GOM) on Δx and Δu_ext.
 
     A row meets the target when the new method's mean NRMSE over runs is no
     larger than the smaller of FJI's and GOM's on both signals. The paired
@@ -396,13 +416,17 @@ def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[st
             met = n <= min(f, g)
             ok &= met
             cells += [f"{f:.2f}", f"{g:.2f}", f"**{n:.2f}**" if met else f"{n:.2f}"]
-            cells.append(f"{d:+.2f} ({se:.2f}) vs {METHOD_LABEL[best]}")
+            cells.append(f"{_paired_text(d, se)} vs {METHOD_LABEL[best]}")
             row[s] = {"new": n, "fji": f, "gom": g, "best": best, "diff": d, "diff_se": se}
             if not met:
+                if np.isfinite(se):
+                    beyond = "within" if abs(d) <= 2 * se else "beyond"
+                    paired = f"paired difference {d:+.2f} ± {se:.2f} pp; {beyond} 2 SE"
+                else:
+                    paired = f"paired difference {d:+.2f} pp; SE n/a: one run"
                 misses.append(
                     f"{cfg} {SIGNAL_LABEL[s]}: {METHOD_LABEL[new]} {n:.2f} % against "
-                    f"{METHOD_LABEL[best]} {min(f, g):.2f} % (paired difference {d:+.2f} ± "
-                    f"{se:.2f} pp; {'within' if abs(d) <= 2 * se else 'beyond'} 2 SE)"
+                    f"{METHOD_LABEL[best]} {min(f, g):.2f} % ({paired})"
                 )
         row["met"] = ok
         verdict[cfg] = row
@@ -417,10 +441,11 @@ def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[st
         d, se = _paired(k_runs[new]["original"], k_runs["fji"]["original"])
         met = kn < kf
         verdict["table2_K"] = {"new": kn, "fji": kf, "diff": d, "diff_se": se, "met": met}
+        paired = f"{d:+.1f} ± {se:.1f} pp" if np.isfinite(se) else f"{d:+.1f} pp, SE n/a: one run"
         lines += [
             "",
             f"Table 2 (original): mean K NAE (K11, K12, K22) {METHOD_LABEL[new]} {kn:.1f} % "
-            f"against FJI {kf:.1f} % (paired difference {d:+.1f} ± {se:.1f} pp): "
+            f"against FJI {kf:.1f} % (paired difference {paired}): "
             + ("target met." if met else "**target missed**."),
         ]
     return lines, verdict
@@ -476,7 +501,7 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
         figures.append(_save(figure_7(summary), out / "figure7_esd.png"))
     if summary.nrmse_tp and "gom" in summary.nrmse_tp:
         figures.append(_save(figure_8(summary), out / "figure8_nrmse_tp.png"))
-    if len(summary.runs) > 1 and "gom" in summary.table1:
+    if "gom" in summary.table1 and "fji" in summary.table1:
         figures.append(_save(figure_9(summary), out / "figure9_configurations.png"))
     runs = ", ".join(f"{c}: {n}" for c, n in summary.runs.items())
     lines = [
@@ -526,7 +551,7 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
         if comparison:
             lines += [
                 "",
-                f"## {METHOD_LABEL[new]} against min(FJI, GOM), row by row (issue 7)",
+                f"## {METHOD_LABEL[new]} against min(FJI, GOM), row by row",
                 "",
                 "NRMSE (%) mean over runs; bold where the new method is no worse than the "
                 "better of FJI and GOM. The paired difference is over runs on the same "
