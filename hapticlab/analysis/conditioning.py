@@ -464,9 +464,12 @@ def condition_task(
         missing = [int(i) for i in twin if int(i) not in by_index]
         if missing:
             raise ValueError(f"{session.path}: twin trial {missing[0]} is not an unperturbed trial")
-        twin_window, _ = _window_kinematics(
-            [by_index[int(i)] for i in twin], session, starts, lead + n_win, sg_window, force_source
-        )
+        twins = [by_index[int(i)] for i in twin]
+        if all(tw.n_samples >= o + n_win for tw, o in zip(twins, onset, strict=True)):
+            # twins (simulation only) that end before the window give no truth to compare
+            twin_window, _ = _window_kinematics(
+                twins, session, starts, lead + n_win, sg_window, force_source
+            )
     shoulder = session.arm.shoulder
     level, crossing, up_crossing = float("nan"), None, None
     axis, sign = 1, 1.0
