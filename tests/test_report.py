@@ -112,3 +112,32 @@ def test_non_finite_values_become_null():
     clean = json_safe(tree)
     assert clean == {"a": [1.0, None, None], "b": {"c": 3, "d": "x"}}
     json.dumps(clean, allow_nan=False)
+
+
+def test_titles_spreads_and_warnings_read_sensibly():
+    """No "-0.000" in titles, "n/a" for a zero or undefined spread, a Warnings section."""
+    from hapticlab.analysis.report import _coord, _mean_sd, _spread, warnings_markdown
+
+    assert _coord(-0.0004) == "0.000" and _coord(0.40049) == "0.400"
+    assert _spread(0.0, ".2f") == "n/a" and _spread(float("nan"), ".2f") == "n/a"
+    assert (
+        _mean_sd(1.5, None, ".2f") == "1.50 (n/a)" and _mean_sd(1.5, 0.25, ".2f") == "1.50 (0.25)"
+    )
+    assert warnings_markdown({"warnings": []}) == []
+    text = "\n".join(warnings_markdown({"warnings": [{"code": "pi_sign", "message": "pi1 < 0"}]}))
+    assert "## Warnings" in text and "**pi_sign**: pi1 < 0" in text
+
+
+def test_report_of_a_session_with_warnings_lists_them(session, tmp_path):
+    """Zero static forces give a negative inertia: summary.md and summary.json say so."""
+    import dataclasses
+
+    zero = dataclasses.replace(
+        session,
+        static=[dataclasses.replace(t, f_sensor=np.zeros_like(t.f_sensor)) for t in session.static],
+    )
+    result = analyze_session(zero, AnalysisConfig(window_trials=10))
+    md = write_report(result, tmp_path, n_boot=0).read_text()
+    assert "## Warnings" in md and "**pi_sign**" in md
+    codes = [w["code"] for w in json.loads((tmp_path / "summary.json").read_text())["warnings"]]
+    assert "pi_sign" in codes
