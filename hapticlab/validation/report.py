@@ -87,7 +87,15 @@ def figure_7(summary: StudySummary) -> Figure:
     esd = summary.esd
     for a, ax in enumerate(axes):
         ax.semilogy(esd["freqs"], esd["psi_up"][:, a], color="tab:green", label="ψ_UP")
-        ax.semilogy(esd["freqs"], esd["psi_p"][:, a], color="tab:red", label="ψ_P")
+        # psi_P wide and translucent under the thin dashed psi_FB, so both stay visible
+        ax.semilogy(
+            esd["freqs"],
+            esd["psi_p"][:, a],
+            color="tab:red",
+            linewidth=4.0,
+            alpha=0.45,
+            label="ψ_P",
+        )
         fb = esd["psi_p"][:, a] - esd["psi_up"][:, a]
         ax.semilogy(
             esd["freqs"], np.where(fb > 0, fb, np.nan), "--", color="tab:purple", label="ψ_FB"
