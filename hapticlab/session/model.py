@@ -144,6 +144,9 @@ class Session:
         Simulation only: base inertial parameters (eq 12) in kg m^2.
     path : str
         File the session was read from ('' for an in-memory session).
+    warnings : list of str
+        One line each the caller should show, e.g. that the file's run is
+        still marked ``running`` (its writer may be going or was killed).
     """
 
     sample_rate_hz: float
@@ -155,6 +158,7 @@ class Session:
     dynamic: list[Trial] = field(default_factory=list)
     pi_truth: np.ndarray | None = None
     path: str = ""
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def dt(self) -> float:

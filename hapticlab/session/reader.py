@@ -36,6 +36,52 @@ TRIAL_NAME = re.compile(r"\d{4}")
 MAX_FORCE_DELAY_S = 0.1
 """Largest accepted ``/apparatus`` ``force_delay_s``, s (a sensor's group delay)."""
 
+SAMPLE_RATE_RANGE_HZ = (1.0, 1.0e6)
+"""Accepted root ``sample_rate_hz``, Hz: anything outside is a damaged or foreign file."""
+
+H5_ERRORS = (OSError, RuntimeError, KeyError, TypeError, ValueError, OverflowError, IndexError)
+"""What h5py raises on a damaged file (bad checksums, addresses, links, decoding)."""
+
+
+def damage_advice(path: str) -> str:
+    """What to do about a damaged file, one clause."""
+    return f"run `hapticlab recover {path}` to copy every readable trial to a new file"
+
+
+def _h5_message(exc: BaseException) -> str:
+    """h5py's message without its 'Unable to synchronously ...' preamble, one line."""
+    text = " ".join(str(exc).split())
+    return (
+        text.replace("Unable to synchronously ", "").replace("Unable to ", "") or type(exc).__name__
+    )
+
+
+def open_error(path: str, exc: BaseException) -> SessionFormatError:
+    """A SessionFormatError for an HDF5 file that cannot be opened."""
+    text = str(exc)
+    match = re.search(r"eof = (\d+).*stored_eof = (\d+)", text)
+    if "truncated" in text and match:
+        have, want = int(match.group(1)), int(match.group(2))
+        return SessionFormatError(
+            path,
+            f"the file is truncated ({have} of {want} bytes: an interrupted copy or a full "
+            f"disk); {damage_advice(path)}",
+        )
+    return SessionFormatError(
+        path, f"damaged file, HDF5 cannot open it ({_h5_message(exc)}); {damage_advice(path)}"
+    )
+
+
+def data_error(exc: BaseException, label: str, ctx: _Context) -> SessionFormatError:
+    """A SessionFormatError for a dataset whose data cannot be read."""
+    text = str(exc).lower()
+    if "fletcher" in text or "checksum" in text or "filter returned failure" in text:
+        what = "checksum mismatch: the data was changed after writing"
+    else:
+        what = f"unreadable data ({_h5_message(exc)})"
+    return ctx.error(f"{what}; {damage_advice(ctx.path)}", dataset=label)
+
+
 _MISSING = object()
 
 
@@ -148,7 +194,10 @@ def _read_samples(ds: h5py.Dataset, label: str, ctx: _Context) -> np.ndarray:
     physical signals are far from overflow), so the per-sample check runs only
     for a record whose sum is not.
     """
-    data = np.asarray(ds[()], dtype=np.float64)
+    try:
+        data = np.asarray(ds[()], dtype=np.float64)
+    except H5_ERRORS as exc:
+        raise data_error(exc, label, ctx) from None
     if not np.isfinite(data.sum()):
         bad = np.flatnonzero(~np.isfinite(data.reshape(data.shape[0], -1)).all(axis=1))
         if bad.size:
@@ -174,8 +223,9 @@ def _read_root(f: h5py.File, ctx: _Context) -> tuple[float, str, str]:
             + ", ".join(map(str, SUPPORTED_VERSIONS))
         )
     rate = _as_float(_get_attr(f, "sample_rate_hz", ctx), "sample_rate_hz", ctx)
-    if rate <= 0:
-        raise ctx.error(f"attribute 'sample_rate_hz' must be positive, got {rate}")
+    low, high = SAMPLE_RATE_RANGE_HZ
+    if not low <= rate <= high:
+        raise ctx.error(f"attribute 'sample_rate_hz' must be in [{low:g}, {high:g}] Hz, got {rate}")
     participant = _as_str(_get_attr(f, "participant", ctx), "participant", ctx)
     created = _as_str(_get_attr(f, "created", ctx), "created", ctx)
     return rate, participant, created
@@ -308,12 +358,30 @@ def _read_task(f: h5py.File, task: str, with_truth: bool, path: str) -> list[Tri
         ctx = _Context(path, f"{trials_group.name}/{key}")
         if not TRIAL_NAME.fullmatch(key):
             raise ctx.error("trial group name must be 4 digits (execution order, e.g. '0007')")
+        trials.append(read_trial(trials_group, key, task, with_truth, ctx))
+    _check_twins(trials, path)
+    return trials
+
+
+def read_trial(
+    trials_group: h5py.Group, key: str, task: str, with_truth: bool, ctx: _Context
+) -> Trial:
+    """Read the trial ``key`` of ``trials_group``; any damage is a SessionFormatError."""
+    try:
+        link = trials_group.get(key, getlink=True)
+        if isinstance(link, (h5py.SoftLink, h5py.ExternalLink)):
+            raise ctx.error(
+                f"trial is a {type(link).__name__} (a session file links trials in place); "
+                + damage_advice(ctx.path)
+            )
         group = trials_group[key]
         if not isinstance(group, h5py.Group):
             raise ctx.error("trial must be a group")
-        trials.append(_read_trial(group, task, int(key), with_truth, ctx))
-    _check_twins(trials, path)
-    return trials
+        return _read_trial(group, task, int(key), with_truth, ctx)
+    except SessionFormatError:
+        raise
+    except H5_ERRORS as exc:
+        raise ctx.error(f"damaged trial ({_h5_message(exc)}); {damage_advice(ctx.path)}") from None
 
 
 def _check_twins(trials: list[Trial], path: str) -> None:
@@ -338,8 +406,27 @@ def _open(path: str) -> h5py.File:
         raise SessionFormatError(path, "not an HDF5 file")
     try:
         return h5py.File(path, "r")
-    except OSError as exc:
-        raise SessionFormatError(path, f"cannot open HDF5 file ({exc})") from None
+    except H5_ERRORS as exc:
+        raise open_error(path, exc) from None
+
+
+def _warnings(f: h5py.File, path: str) -> list[str]:
+    """Warnings about a readable file: a run still marked running, a writer holding it."""
+    out = []
+    status = f.attrs.get("run_status")
+    if isinstance(status, bytes):
+        status = status.decode("utf-8", "replace")
+    if status == "running":
+        lock = path + ".lock"
+        held = ""
+        if os.path.exists(lock):
+            held = " and its lock file exists (a run may still be writing it)"
+        out.append(
+            f"warning: {path}: the run status is still 'running'{held}: the run was killed "
+            "or is going on; trials it had not finished are missing (continue it with "
+            f"`hapticlab run --resume {path}`)"
+        )
+    return out
 
 
 def read_session(path: str | os.PathLike, *, with_truth: bool = True) -> Session:
@@ -369,11 +456,19 @@ def read_session(path: str | os.PathLike, *, with_truth: bool = True) -> Session
     path = os.fspath(path)
     ctx = _Context(path)
     with _open(path) as f:
-        rate, participant, created = _read_root(f, ctx)
-        apparatus = _read_apparatus(f, ctx)
-        arm = _read_arm(f, ctx)
-        pi_truth = _read_pi_truth(f, ctx)
-        static, dynamic = (_read_task(f, task, with_truth, path) for task in TASKS)
+        try:
+            rate, participant, created = _read_root(f, ctx)
+            apparatus = _read_apparatus(f, ctx)
+            arm = _read_arm(f, ctx)
+            pi_truth = _read_pi_truth(f, ctx)
+            static, dynamic = (_read_task(f, task, with_truth, path) for task in TASKS)
+            warnings = _warnings(f, path)
+        except SessionFormatError:
+            raise
+        except H5_ERRORS as exc:
+            raise SessionFormatError(
+                path, f"damaged file ({_h5_message(exc)}); {damage_advice(path)}"
+            ) from None
     return Session(
         sample_rate_hz=rate,
         participant_id=participant,
@@ -384,6 +479,7 @@ def read_session(path: str | os.PathLike, *, with_truth: bool = True) -> Session
         dynamic=dynamic,
         pi_truth=pi_truth,
         path=path,
+        warnings=warnings,
     )
 
 

@@ -20,6 +20,8 @@ All quantities are in SI units (m, N, s, rad, kg).
 
 from __future__ import annotations
 
+import contextlib
+import math
 import operator
 import os
 import re
@@ -35,9 +37,31 @@ import h5py
 import numpy as np
 
 from ..control.recorder import Channel, HDF5StreamSink, RecorderError, SampleRecorder
+from .errors import SessionDiskFull, SessionLocked, SessionWriteError
 from .model import FORMAT_NAME, TASKS, Apparatus, ArmGeometry, SessionFormatError, Trial
-from .reader import _as_bool, _as_float, _as_int, _as_str, _Context, _read_apparatus, _read_arm
+from .reader import (
+    H5_ERRORS,
+    _as_bool,
+    _as_float,
+    _as_int,
+    _as_str,
+    _Context,
+    _read_apparatus,
+    _read_arm,
+    damage_advice,
+    open_error,
+)
 from .reader import _read_root as _read_root_attrs
+from .safety import (
+    LIBVER,
+    FileIdentity,
+    FileLock,
+    check_free_space,
+    create_exclusive,
+    guard_write,
+    temporary_sibling,
+    unique_path,
+)
 from .writer import _metadata_groups, _root_attrs, write_trial
 
 GEOMETRY_SOURCES = ("typed", "motion capture")
@@ -170,7 +194,50 @@ def _write_table(group: h5py.Group, columns: Mapping[str, np.ndarray]) -> None:
         if arr.dtype.kind == "U":
             group.create_dataset(name, data=arr.astype(object), dtype=h5py.string_dtype())
         else:
-            group.create_dataset(name, data=arr)
+            group.create_dataset(name, data=arr, fletcher32=arr.size > 0)
+
+
+class _SessionStreamSink(HDF5StreamSink):
+    """An :class:`HDF5StreamSink` with checksummed chunks that refuses to fill the disk.
+
+    Every dataset has the Fletcher32 filter; before each chunk the free space
+    is checked, so a full disk stops the stream at its last complete chunk
+    (:class:`SessionDiskFull`) instead of failing half-way through HDF5's
+    metadata.
+    """
+
+    def __init__(self, file: h5py.File, group: str, path: str) -> None:
+        super().__init__(file, group)
+        self._path = path
+        self._channels: Sequence[Channel] = ()
+
+    def open(self, channels: Sequence[Channel]) -> None:
+        self._channels = channels
+        with self.lock:
+            root = self.target
+            self._file = root.file
+            grp = root.require_group(self.group_name)
+            for c in channels:
+                if c.name in grp:
+                    raise ValueError(f"{grp.name}/{c.name} exists already")
+            for c in channels:
+                row_bytes = c.dtype.itemsize * max(1, math.prod(c.shape))
+                rows = max(1, self.CHUNK_BYTES // row_bytes)
+                self._datasets[c.name] = grp.create_dataset(
+                    c.name,
+                    shape=(0, *c.shape),
+                    maxshape=(None, *c.shape),
+                    dtype=c.dtype,
+                    chunks=(rows, *(max(1, s) for s in c.shape)),
+                    fletcher32=True,
+                )
+            self._group = grp
+            guard_write(self._path, self._file.flush)
+
+    def write_chunk(self, arrays: Mapping[str, np.ndarray], n: int) -> None:
+        need = sum(np.asarray(a[:n]).nbytes for a in arrays.values()) * 2
+        check_free_space(self._path, need)
+        guard_write(self._path, lambda: super(_SessionStreamSink, self).write_chunk(arrays, n))
 
 
 def _read_table(file: h5py.File, path: str) -> dict[str, np.ndarray]:
@@ -227,11 +294,16 @@ class SessionRecording:
         *,
         software_version: str | None,
         previous_status: tuple[str, str] | None,
+        path: str,
+        file_lock: FileLock,
     ) -> None:
         """Use :meth:`create` or :meth:`resume`."""
         self.lock = threading.RLock()
         self._file = file
-        self._path = os.fspath(file.filename)
+        self._path = path
+        self._file_lock = file_lock
+        self._identity = FileIdentity(path)
+        self._failed: SessionWriteError | None = None
         self._segment = int(segment)
         self._previous_status = previous_status
         self._events: deque[tuple[float, str, str, str, str]] = deque()
@@ -258,6 +330,7 @@ class SessionRecording:
         software_version: str,
         pi_truth: np.ndarray | None = None,
         overwrite: bool = False,
+        unique: bool = False,
     ) -> SessionRecording:
         """Create the file and write the metadata, sources and trial list (segment 0).
 
@@ -285,14 +358,25 @@ class SessionRecording:
         pi_truth : (3,) array, optional
             Simulation only: base inertial parameters in kg m^2.
         overwrite : bool
-            Replace an existing file instead of raising FileExistsError.
+            Replace an existing file instead of raising FileExistsError. The
+            metadata are written to a temporary file in the same folder that
+            is then renamed over ``path`` (atomically): the old file is never
+            truncated in place.
+        unique : bool
+            If ``path`` is taken (exists or locked), use ``stem_1.h5``,
+            ``stem_2.h5``, ... instead (see :attr:`path`); for a run's
+            automatic file name.
 
         Raises
         ------
         ValueError
             If a value is malformed (nothing is written then).
         FileExistsError
-            If ``path`` exists and ``overwrite`` is False.
+            If ``path`` exists and neither ``overwrite`` nor ``unique`` is set.
+        SessionLocked
+            If another writer holds ``path`` (its lock file ``path.lock``).
+        SessionDiskFull
+            If the disk has no room for the metadata.
         """
         path = os.fspath(path)
         if not isinstance(participant, ParticipantInfo):
@@ -311,10 +395,35 @@ class SessionRecording:
             if not isinstance(value, str):
                 raise ValueError(f"{key} must be a string, got {type(value).__name__}")
         seed = operator.index(seed)
-        if not overwrite and os.path.exists(path):
-            raise FileExistsError(f"{path}: file exists (pass overwrite=True to replace it)")
-
-        file = h5py.File(path, "w")
+        if unique and not overwrite:
+            for candidate in unique_path(path):
+                try:
+                    file_lock = FileLock(candidate)
+                except SessionLocked:
+                    continue
+                if os.path.lexists(candidate):
+                    file_lock.release()
+                    continue
+                try:
+                    file = create_exclusive(candidate)
+                except FileExistsError:
+                    file_lock.release()
+                    continue
+                path = candidate
+                tmp = None
+                break
+            else:
+                raise FileExistsError(f"{path}: every numbered name is taken")
+        else:
+            if not overwrite and os.path.lexists(path):
+                raise FileExistsError(f"{path}: file exists (pass overwrite=True to replace it)")
+            file_lock = FileLock(path)
+            tmp = temporary_sibling(path) if overwrite else None
+            try:
+                file = create_exclusive(tmp or path)
+            except BaseException:
+                file_lock.release()
+                raise
         try:
             file.attrs.update(root)
             file.attrs["software_version"] = software_version
@@ -337,10 +446,24 @@ class SessionRecording:
                 group.attrs["file"] = source
                 group.attrs["text"] = text
             _write_table(file.create_group(TRIAL_LIST, track_order=True), columns)
-            file.flush()
-            return cls(file, 0, software_version=software_version, previous_status=None)
+            guard_write(path, file.flush)
+            if tmp is not None:
+                os.replace(tmp, path)
+                tmp = None
+            return cls(
+                file,
+                0,
+                software_version=software_version,
+                previous_status=None,
+                path=path,
+                file_lock=file_lock,
+            )
         except BaseException:
-            file.close()
+            with contextlib.suppress(*H5_ERRORS):
+                file.close()
+            if tmp is not None and os.path.exists(tmp):
+                os.unlink(tmp)
+            file_lock.release()
             raise
 
     @classmethod
@@ -365,23 +488,28 @@ class SessionRecording:
         Raises
         ------
         SessionFormatError
-            If the file is missing, not HDF5, not a hapticlab session, or has
-            no ``/design/trial_list`` (the message names the file).
-        OSError
-            If HDF5 cannot open it for appending (e.g. another process still
-            has it open).
+            If the file is missing, not HDF5, not a hapticlab session, has
+            no ``/design/trial_list``, or is damaged (truncated, unreadable
+            metadata); the message names the file and what to do.
+        SessionLocked
+            If another writer holds the file (its lock, or HDF5's own).
         """
         path = os.fspath(path)
         if not os.path.exists(path):
             raise SessionFormatError(path, "file not found")
         if not os.path.isfile(path) or not h5py.is_hdf5(path):
             raise SessionFormatError(path, "not an HDF5 file")
+        file_lock = FileLock(path)
         try:
-            file = h5py.File(path, "a")
+            file = h5py.File(path, "a", libver=LIBVER)
         except OSError as exc:
-            raise OSError(
-                f"{path}: cannot open for appending ({exc}); is another process writing it?"
-            ) from exc
+            file_lock.release()
+            if "lock" in str(exc).lower() and "unable" in str(exc).lower():
+                raise SessionLocked(path, "another process has the file open for writing") from None
+            raise open_error(path, exc) from None
+        except BaseException:
+            file_lock.release()
+            raise
         try:
             ctx = _Context(path)
             fmt = file.attrs.get("format")
@@ -406,9 +534,17 @@ class SessionRecording:
                 max(segments) + 1,
                 software_version=software_version,
                 previous_status=previous,
+                path=path,
+                file_lock=file_lock,
             )
-        except BaseException:
-            file.close()
+        except BaseException as exc:
+            with contextlib.suppress(*H5_ERRORS):
+                file.close()
+            file_lock.release()
+            if isinstance(exc, H5_ERRORS) and not isinstance(exc, SessionFormatError):
+                raise SessionFormatError(
+                    path, f"damaged file, cannot be resumed ({exc}); {damage_advice(path)}"
+                ) from None
             raise
 
     def _load(self) -> None:
@@ -479,7 +615,12 @@ class SessionRecording:
                 raw.attrs["previous_status"], raw.attrs["previous_detail"] = self._previous_status
             events = f.create_group(self._events_path)
             events.create_dataset(
-                "t", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(_EVENT_CHUNK,)
+                "t",
+                shape=(0,),
+                maxshape=(None,),
+                dtype=np.float64,
+                chunks=(_EVENT_CHUNK,),
+                fletcher32=True,
             )
             for key in EVENT_STRINGS:
                 events.create_dataset(
@@ -585,6 +726,33 @@ class SessionRecording:
         if not self._file:
             raise ValueError(f"{self._path}: recording is closed")
 
+    def check_file(self) -> None:
+        """Check the file is still the one this recording writes.
+
+        Raises
+        ------
+        SessionFileLost
+            If the path was deleted or now names another file (e.g. replaced
+            by a copy or by another writer's rename).
+        """
+        self._identity.check()
+
+    def _check_writable(self) -> None:
+        """Before a write: open, no earlier failed write, the file still in place."""
+        self._check_open()
+        if self._failed is not None:
+            raise type(self._failed)(self._path, self._failed.args[0].split(": ", 1)[-1])
+        self.check_file()
+
+    def _guarded(self, action: Any) -> Any:
+        """Run a write; remember a failed one (the file is not written again)."""
+        try:
+            return guard_write(self._path, action)
+        except SessionDiskFull as exc:
+            if exc.__cause__ is not None:  # HDF5 failed mid-write, not the free-space check
+                self._failed = exc
+            raise
+
     # -- trials -------------------------------------------------------------------
 
     def next_index(self, task: str) -> int:
@@ -624,13 +792,12 @@ class SessionRecording:
             (see ``write_trial``); nothing is written then.
         """
         with self.lock:
-            self._check_open()
+            self._check_writable()
             design_index = self._check_new_trial(trial)
-            name = write_trial(self._file, trial)  # checks the trial, flushes
+            name = self._guarded(lambda: write_trial(self._file, trial))  # checks, flushes
             self._next[trial.task] += 1
             self._count(design_index, bool(trial.aborted))
-            if self._write_events():
-                self._file.flush()
+            self._guarded(lambda: self._write_events() and self._file.flush())
         return name
 
     def _check_new_trial(self, trial: Trial) -> int:
@@ -697,7 +864,8 @@ class SessionRecording:
         with self.lock:
             if group in self._file:
                 raise ValueError(f"{self._path}: /{group} exists already")
-        sink = HDF5StreamSink(self._file, group)
+        self._check_writable()
+        sink = _SessionStreamSink(self._file, group, self._path)
         sink.lock = self.lock
         recorder = SampleRecorder(sink, channels, chunk_samples=chunk_samples)
         self._recorders.append(recorder)
@@ -741,28 +909,45 @@ class SessionRecording:
                 raise ValueError(f"loop timing attribute {key!r} is None")
         path = f"{self._raw_path}/{LOOP_TIMING}/{name}"
         with self.lock:
-            group = self._file.get(path)
-            if group is None:
-                group = self._file.create_group(path)
-                for key, dtype in (("cycle_starts", np.float64), ("compute", np.float32)):
-                    group.create_dataset(
-                        key, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(_TIMING_CHUNK,)
-                    )
+            self._check_writable()
+            check_free_space(self._path, 2 * (starts.nbytes + durations.nbytes))
+            self._guarded(lambda: self._append_timing(path, attrs, starts, durations))
+
+    def _append_timing(
+        self, path: str, attrs: Mapping[str, Any], starts: np.ndarray, durations: np.ndarray
+    ) -> None:
+        group = self._file.get(path)
+        if group is None:
+            group = self._file.create_group(path)
+            for key, dtype in (("cycle_starts", np.float64), ("compute", np.float32)):
                 group.create_dataset(
-                    "run_offsets", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(64,)
+                    key,
+                    shape=(0,),
+                    maxshape=(None,),
+                    dtype=dtype,
+                    chunks=(_TIMING_CHUNK,),
+                    fletcher32=True,
                 )
-            start = group["cycle_starts"].shape[0]
-            for key, values in (("cycle_starts", starts), ("compute", durations)):
-                ds = group[key]
-                ds.resize(start + values.size, axis=0)
-                ds[start:] = values
-            offsets = group["run_offsets"]
-            offsets.resize(offsets.shape[0] + 1, axis=0)
-            offsets[-1] = start
-            for key, value in attrs.items():
-                group.attrs[key] = value
-            group.attrs["runs"] = np.int64(offsets.shape[0])
-            self._file.flush()
+            group.create_dataset(
+                "run_offsets",
+                shape=(0,),
+                maxshape=(None,),
+                dtype=np.int64,
+                chunks=(64,),
+                fletcher32=True,
+            )
+        start = group["cycle_starts"].shape[0]
+        for key, values in (("cycle_starts", starts), ("compute", durations)):
+            ds = group[key]
+            ds.resize(start + values.size, axis=0)
+            ds[start:] = values
+        offsets = group["run_offsets"]
+        offsets.resize(offsets.shape[0] + 1, axis=0)
+        offsets[-1] = start
+        for key, value in attrs.items():
+            group.attrs[key] = value
+        group.attrs["runs"] = np.int64(offsets.shape[0])
+        self._file.flush()
 
     # -- events and status --------------------------------------------------------
 
@@ -783,10 +968,9 @@ class SessionRecording:
 
     def flush_events(self) -> None:
         """Append the buffered events to ``/events/segment_NN`` and flush the file."""
-        self._check_open()
         with self.lock:
-            self._write_events()
-            self._file.flush()
+            self._check_writable()
+            self._guarded(lambda: (self._write_events(), self._file.flush()))
 
     def _write_events(self) -> int:
         """Append the buffered events (caller holds the lock and flushes); their number."""
@@ -833,13 +1017,17 @@ class SessionRecording:
         detail : str
             Free text, e.g. the safety limit that tripped.
         """
-        self._check_open()
         if not isinstance(status, str) or not status:
             raise ValueError(f"status must be a non-empty string, got {status!r}")
         with self.lock:
-            self._write_events()
-            self._write_status(status, str(detail))
-            self._file.flush()
+            self._check_writable()
+
+            def write() -> None:
+                self._write_events()
+                self._write_status(status, str(detail))
+                self._file.flush()
+
+            self._guarded(write)
 
     def _write_status(self, status: str, detail: str) -> None:
         now = _now()
@@ -853,30 +1041,41 @@ class SessionRecording:
     def close(self) -> None:
         """Close raw recorders left open, write the buffered events, close the file.
 
-        Calling it again does nothing.
+        Calling it again does nothing. The lock file is released. After a
+        failed write (disk full) or with the file lost nothing more is
+        written: the file keeps what its last successful flush wrote.
 
         Raises
         ------
         RecorderError
             If a recorder left open failed (the file is closed anyway).
+        SessionWriteError
+            If the final write fails (disk full, file lost) and no earlier
+            write had failed; or a recorder failed for that reason.
         """
         if not self._file:
             return
-        error: RecorderError | None = None
+        error: Exception | None = None
         try:
             for recorder in self._recorders:
                 try:
                     recorder.close()
                 except RecorderError as exc:
-                    error = error or exc
+                    cause = exc.__cause__
+                    error = error or (cause if isinstance(cause, SessionWriteError) else exc)
             self._recorders.clear()
             with self.lock:
-                self._write_events()
-                self._file.flush()
+                if self._failed is None:
+                    try:
+                        self.check_file()
+                        self._guarded(lambda: (self._write_events(), self._file.flush()))
+                    except SessionWriteError as exc:
+                        error = error or exc
         finally:
-            with self.lock:
+            with self.lock, contextlib.suppress(*H5_ERRORS):
                 self._file.close()
-        if error is not None:
+            self._file_lock.release()
+        if error is not None and self._failed is None:
             raise error
 
     def __enter__(self) -> SessionRecording:

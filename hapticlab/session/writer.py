@@ -19,6 +19,14 @@ import h5py
 import numpy as np
 
 from .model import FORMAT_NAME, FORMAT_VERSION, MODES, TASKS, Apparatus, ArmGeometry, Session, Trial
+from .safety import (
+    FileIdentity,
+    FileLock,
+    check_free_space,
+    create_exclusive,
+    guard_write,
+    temporary_sibling,
+)
 
 SAMPLE_DATASETS = ("x", "f_sensor", "u_pert")
 TRUTH_DATASETS = {"K_q": "K_q_truth", "D_q": "D_q_truth"}  # dataset name -> Trial field
@@ -76,7 +84,9 @@ def _check_trial(trial: Trial) -> None:
 def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
     """Write datasets and attributes of ``trial`` into the (empty) ``group``."""
     for key in SAMPLE_DATASETS:
-        group.create_dataset(key, data=np.asarray(getattr(trial, key), dtype=np.float64))
+        group.create_dataset(
+            key, data=np.asarray(getattr(trial, key), dtype=np.float64), fletcher32=True
+        )
     attrs = group.attrs
     attrs["perturbed"] = np.bool_(trial.perturbed)
     attrs["onset"] = np.int64(trial.onset)
@@ -100,7 +110,16 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
         for key, value in truth.items():
             # float32, uncompressed: the truth of a muscle model changes every sample, so
             # gzip gained 18 % of file size for 4 s of a 14 s simulated session
-            truth_group.create_dataset(key, data=np.asarray(value, dtype=np.float32))
+            truth_group.create_dataset(
+                key, data=np.asarray(value, dtype=np.float32), fletcher32=True
+            )
+
+
+def trial_bytes(trial: Trial) -> int:
+    """Bytes a trial takes on disk, about (its arrays, float64 samples, float32 truth)."""
+    n = int(np.asarray(trial.x).shape[0])
+    truth = sum(getattr(trial, key) is not None for key in TRUTH_DATASETS.values())
+    return n * (len(SAMPLE_DATASETS) * 2 * 8 + truth * 4 * 4) + 64 * 1024
 
 
 def write_trial(file: h5py.File, trial: Trial) -> str:
@@ -132,10 +151,15 @@ def write_trial(file: h5py.File, trial: Trial) -> str:
     name = trial.name
     if name in file:
         raise ValueError(f"{file.filename}: trial {name} already written")
-    group = file.create_group(None)
-    _write_trial_group(group, trial)
-    file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
-    file.flush()
+    check_free_space(file.filename, trial_bytes(trial))
+
+    def write() -> None:
+        group = file.create_group(None)
+        _write_trial_group(group, trial)
+        file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
+        file.flush()
+
+    guard_write(file.filename, write)
     return name
 
 
@@ -162,7 +186,18 @@ class SessionWriter:
     created : str, optional
         ISO 8601 creation time; defaults to now in UTC.
     overwrite : bool
-        Replace an existing file instead of raising FileExistsError.
+        Replace an existing file instead of raising FileExistsError: the
+        session is written to a temporary file in the same folder, renamed
+        over ``path`` at :meth:`close` (atomically; an error before leaves
+        ``path`` as it was).
+
+    Raises
+    ------
+    FileExistsError
+        If ``path`` exists and ``overwrite`` is False (the file is created
+        exclusively, so two writers cannot both take a name).
+    SessionLocked
+        If another writer holds ``path`` (e.g. a run recording into it).
 
     Examples
     --------
@@ -187,13 +222,20 @@ class SessionWriter:
         self.path = os.fspath(path)
         attrs = _root_attrs(sample_rate_hz, participant_id, created)
         groups = _metadata_groups(apparatus, arm, pi_truth)
-        if not overwrite and os.path.exists(self.path):
+        if not overwrite and os.path.lexists(self.path):
             raise FileExistsError(f"{self.path}: file exists (pass overwrite=True to replace it)")
-        self._file = h5py.File(self.path, "w")
-        self._file.attrs.update(attrs)
-        for group_name, group_attrs in groups.items():
-            self._file.create_group(group_name).attrs.update(group_attrs)
-        self._file.flush()
+        self._lock = FileLock(self.path)
+        self._tmp = temporary_sibling(self.path) if overwrite else None
+        try:
+            self._file = create_exclusive(self._tmp or self.path)
+            self._identity = FileIdentity(self._tmp or self.path)
+            self._file.attrs.update(attrs)
+            for group_name, group_attrs in groups.items():
+                self._file.create_group(group_name).attrs.update(group_attrs)
+            guard_write(self.path, self._file.flush)
+        except BaseException:
+            self._abandon()
+            raise
 
     def add_trial(self, trial: Trial) -> str:
         """Write one trial and flush the file.
@@ -220,12 +262,30 @@ class SessionWriter:
         """
         if not self._file:
             raise ValueError(f"{self.path}: writer is closed")
+        self._identity.check()
         return write_trial(self._file, trial)
 
     def close(self) -> None:
-        """Close the file (idempotent)."""
-        if self._file:
-            self._file.close()
+        """Close the file and, with ``overwrite``, rename it over the target (idempotent)."""
+        try:
+            if self._file:
+                self._file.close()
+                if self._tmp is not None:
+                    self._identity.check()
+                    os.replace(self._tmp, self.path)
+                    self._tmp = None
+        finally:
+            self._abandon()
+
+    def _abandon(self) -> None:
+        """Close the file, delete an unrenamed temporary file, release the lock."""
+        file = getattr(self, "_file", None)
+        if file:
+            file.close()
+        if self._tmp is not None and os.path.exists(self._tmp):
+            os.unlink(self._tmp)
+        self._tmp = None
+        self._lock.release()
 
     def __enter__(self) -> SessionWriter:
         return self
@@ -236,7 +296,10 @@ class SessionWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        if exc_type is None:
+            self.close()
+        else:  # an overwrite that failed leaves the old file as it was
+            self._abandon()
 
 
 def _root_attrs(sample_rate_hz: float, participant_id: str, created: str | None) -> dict:
