@@ -173,6 +173,8 @@ def _analyze_file(
 ) -> dict:
     try:
         session = read_session(path, with_truth=False)
+        for warning in getattr(session, "warnings", ()):
+            print(warning, file=sys.stderr)
         result = analyze_session(session, config)
         boot = bootstrap_result(result, n_boot, ci_level, boot_seed)
     except SessionFormatError as exc:
@@ -246,13 +248,30 @@ def _simulation_config(args: argparse.Namespace):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from hapticlab.session.errors import SessionWriteError
     from hapticlab.sim.session import simulate_session
 
     try:
         path = simulate_session(args.out, _simulation_config(args), overwrite=args.overwrite)
     except FileExistsError as exc:
         raise InputError(f"{args.out} exists (use --overwrite)") from exc
+    except SessionWriteError as exc:
+        raise InputError(str(exc)) from exc
     print(f"simulated session written to {path}")
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    """Copy every complete, checksum-valid trial of a damaged file into a new file."""
+    from hapticlab.session.errors import SessionWriteError
+    from hapticlab.session.model import SessionFormatError
+    from hapticlab.session.recover import recover_session
+
+    try:
+        report = recover_session(args.file, args.out)
+    except (SessionFormatError, SessionWriteError, FileExistsError) as exc:
+        raise InputError(str(exc)) from exc
+    print("\n".join(report.lines()))
     return 0
 
 
@@ -513,6 +532,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     add_sim_options(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("recover", help="copy every readable trial of a damaged session file")
+    p.add_argument("file", metavar="FILE.h5", help="the damaged session file (only read)")
+    p.add_argument(
+        "--out", metavar="NEW.h5", help="the new file (default: FILE_recovered.h5 beside FILE)"
+    )
+    p.set_defaults(func=cmd_recover)
 
     p = sub.add_parser("validate", help="reproduce the paper's validation study (Tables 1-2)")
     p.add_argument("--runs", type=int, default=10, help="simulations per configuration (10)")

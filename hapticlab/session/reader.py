@@ -39,6 +39,15 @@ MAX_FORCE_DELAY_S = 0.1
 SAMPLE_RATE_RANGE_HZ = (1.0, 1.0e6)
 """Accepted root ``sample_rate_hz``, Hz: anything outside is a damaged or foreign file."""
 
+MAX_SEGMENT_M = 1.5
+"""Longest accepted arm segment (``/participant`` ``l1``, ``l2``), m."""
+
+MAX_SHOULDER_M = 5.0
+"""Largest accepted shoulder coordinate (``/participant`` ``shoulder``), m."""
+
+MAX_APPARATUS = 1.0e5
+"""Largest accepted magnitude of an ``/apparatus`` matrix entry (kg, N s/m)."""
+
 H5_ERRORS = (OSError, RuntimeError, KeyError, TypeError, ValueError, OverflowError, IndexError)
 """What h5py raises on a damaged file (bad checksums, addresses, links, decoding)."""
 
@@ -247,6 +256,12 @@ def _read_apparatus(f: h5py.File, ctx: _Context) -> Apparatus:
         key: _as_array(_get_attr(group, key, ctx), (2, 2), key, ctx)
         for key in ("M_adm", "D_adm", "M_handle")
     }
+    for key, value in values.items():
+        if np.abs(value).max() > MAX_APPARATUS:
+            raise ctx.error(
+                f"attribute '{key}' of /apparatus has an entry beyond ±{MAX_APPARATUS:g}: "
+                f"{value.tolist()}"
+            )
     delay = 0.0
     raw = _get_attr(group, "force_delay_s", ctx, required=False)
     if raw is not _MISSING:
@@ -263,9 +278,16 @@ def _read_arm(f: h5py.File, ctx: _Context) -> ArmGeometry:
     group = _get_group(f, "participant", ctx)
     lengths = {key: _as_float(_get_attr(group, key, ctx), key, ctx) for key in ("l1", "l2")}
     for key, value in lengths.items():
-        if value <= 0:
-            raise ctx.error(f"attribute '{key}' of /participant must be positive, got {value}")
+        if not 0 < value <= MAX_SEGMENT_M:
+            raise ctx.error(
+                f"attribute '{key}' of /participant must be in (0, {MAX_SEGMENT_M}] m, got {value}"
+            )
     shoulder = _as_array(_get_attr(group, "shoulder", ctx), (2,), "shoulder", ctx)
+    if np.abs(shoulder).max() > MAX_SHOULDER_M:
+        raise ctx.error(
+            f"attribute 'shoulder' of /participant must be within ±{MAX_SHOULDER_M} m, "
+            f"got {shoulder.tolist()}"
+        )
     return ArmGeometry(l1=lengths["l1"], l2=lengths["l2"], shoulder=shoulder)
 
 

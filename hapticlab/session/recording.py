@@ -37,7 +37,7 @@ import h5py
 import numpy as np
 
 from ..control.recorder import Channel, HDF5StreamSink, RecorderError, SampleRecorder
-from .errors import SessionDiskFull, SessionLocked, SessionWriteError
+from .errors import SessionDiskFull, SessionFileLost, SessionLocked, SessionWriteError
 from .model import FORMAT_NAME, TASKS, Apparatus, ArmGeometry, SessionFormatError, Trial
 from .reader import (
     H5_ERRORS,
@@ -735,7 +735,11 @@ class SessionRecording:
             If the path was deleted or now names another file (e.g. replaced
             by a copy or by another writer's rename).
         """
-        self._identity.check()
+        try:
+            self._identity.check()
+        except SessionFileLost as exc:
+            self._failed = exc  # nothing more is written into whatever the path is now
+            raise
 
     def _check_writable(self) -> None:
         """Before a write: open, no earlier failed write, the file still in place."""
