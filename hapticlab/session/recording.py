@@ -504,7 +504,7 @@ class SessionRecording:
             file = h5py.File(path, "a", libver=LIBVER)
         except OSError as exc:
             file_lock.release()
-            if "lock" in str(exc).lower() and "unable" in str(exc).lower():
+            if "unable to lock file" in str(exc).lower():
                 raise SessionLocked(path, "another process has the file open for writing") from None
             raise open_error(path, exc) from None
         except BaseException:
