@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import re
+import zlib
 
 import h5py
 import numpy as np
@@ -47,6 +48,15 @@ MAX_SHOULDER_M = 5.0
 
 MAX_APPARATUS = 1.0e5
 """Largest accepted magnitude of an ``/apparatus`` matrix entry (kg, N s/m)."""
+
+CRC_ATTR = "crc32"
+"""Attribute of a trial dataset: CRC-32 of its stored bytes (C order, stored dtype)."""
+
+
+def data_crc32(data: np.ndarray) -> int:
+    """CRC-32 of an array's bytes in C order (what :data:`CRC_ATTR` holds)."""
+    return zlib.crc32(np.ascontiguousarray(data).tobytes())
+
 
 H5_ERRORS = (OSError, RuntimeError, KeyError, TypeError, ValueError, OverflowError, IndexError)
 """What h5py raises on a damaged file (bad checksums, addresses, links, decoding)."""
@@ -204,9 +214,14 @@ def _read_samples(ds: h5py.Dataset, label: str, ctx: _Context) -> np.ndarray:
     for a record whose sum is not.
     """
     try:
-        data = np.asarray(ds[()], dtype=np.float64)
+        raw = ds[()]
+        stored = ds.attrs.get(CRC_ATTR)
     except H5_ERRORS as exc:
         raise data_error(exc, label, ctx) from None
+    if stored is not None and data_crc32(raw) != int(np.asarray(stored).reshape(-1)[0]):
+        message = "checksum mismatch: the data was changed after writing"
+        raise ctx.error(f"{message}; {damage_advice(ctx.path)}", dataset=label)
+    data = np.asarray(raw, dtype=np.float64)
     if not np.isfinite(data.sum()):
         bad = np.flatnonzero(~np.isfinite(data.reshape(data.shape[0], -1)).all(axis=1))
         if bad.size:

@@ -19,6 +19,7 @@ import h5py
 import numpy as np
 
 from .model import FORMAT_NAME, FORMAT_VERSION, MODES, TASKS, Apparatus, ArmGeometry, Session, Trial
+from .reader import CRC_ATTR, data_crc32
 from .safety import (
     FileIdentity,
     FileLock,
@@ -84,9 +85,7 @@ def _check_trial(trial: Trial) -> None:
 def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
     """Write datasets and attributes of ``trial`` into the (empty) ``group``."""
     for key in SAMPLE_DATASETS:
-        group.create_dataset(
-            key, data=np.asarray(getattr(trial, key), dtype=np.float64), fletcher32=True
-        )
+        _create_checked(group, key, np.asarray(getattr(trial, key), dtype=np.float64))
     attrs = group.attrs
     attrs["perturbed"] = np.bool_(trial.perturbed)
     attrs["onset"] = np.int64(trial.onset)
@@ -110,9 +109,19 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
         for key, value in truth.items():
             # float32, uncompressed: the truth of a muscle model changes every sample, so
             # gzip gained 18 % of file size for 4 s of a 14 s simulated session
-            truth_group.create_dataset(
-                key, data=np.asarray(value, dtype=np.float32), fletcher32=True
-            )
+            _create_checked(truth_group, key, np.asarray(value, dtype=np.float32))
+
+
+def _create_checked(group: h5py.Group, key: str, data: np.ndarray) -> None:
+    """A dataset with two checksums: Fletcher32 per chunk, CRC-32 of the whole in an attribute.
+
+    The filter names a damaged chunk; the attribute (in the object header,
+    itself checksummed) also catches damage to the chunk index, which moves
+    intact chunks.
+    """
+    data = np.ascontiguousarray(data)
+    ds = group.create_dataset(key, data=data, fletcher32=True)
+    ds.attrs[CRC_ATTR] = np.uint32(data_crc32(data))
 
 
 def trial_bytes(trial: Trial) -> int:
