@@ -611,6 +611,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Run a protocol on a rig (or continue a session file); exit 0 when completed."""
     from hapticlab.config import ConfigError
     from hapticlab.protocols.session import run_session
+    from hapticlab.session.errors import SessionLocked
     from hapticlab.session.model import SessionFormatError
 
     if args.resume is None and (args.protocol is None or args.participant is None):
@@ -626,7 +627,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             handedness=args.handedness,
             seed=args.seed,
         )
-    except (ConfigError, SessionFormatError, FileNotFoundError) as exc:
+    except (ConfigError, SessionFormatError, SessionLocked, FileNotFoundError) as exc:
         raise InputError(str(exc)) from exc
     return 0 if result.summary.status == "completed" else 1
 

@@ -247,3 +247,31 @@ def test_full_tmpfs_stops_cleanly_and_stays_resumable(small_tmpfs):
         t = f["raw/segment_00/samples/t"][()]  # readable up to its last complete chunk
     assert t.size > 0 and t.size % 4096 == 0
     assert np.all(np.diff(t[::4096]) == 1.0)
+
+
+def test_cli_simulate_overwrite_refuses_a_live_session(tmp_path, capsys):
+    from hapticlab.cli import main
+
+    path = tmp_path / "live.h5"
+    rec = create(path)
+    rec.add_trial(make_trial(rec, 0))
+    size = path.stat().st_size
+    assert main(["simulate", str(path), "--overwrite", "--t-mov", "1.0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "locked by another writer" in err and "\n" not in err
+    assert path.stat().st_size == size
+    rec.close()
+    assert len(read_session(path).static) == 1
+
+
+def test_cli_resume_of_a_locked_file_is_one_line(tmp_path, capsys):
+    from hapticlab.cli import main
+
+    path = tmp_path / "live.h5"
+    rec = create(path)
+    try:
+        assert main(["run", "--resume", str(path), "--yes"]) == 2
+    finally:
+        rec.close()
+    err = capsys.readouterr().err.strip()
+    assert "locked by another writer" in err and "\n" not in err
