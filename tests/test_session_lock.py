@@ -242,8 +242,9 @@ def test_full_tmpfs_stops_cleanly_and_stays_resumable(small_tmpfs):
     with pytest.raises(SessionDiskFull, match="disk full"):
         rec.close()
     session = read_session(path)
-    assert len(session.static) == 1
+    assert len(session.static) == 1 and session.warnings == []
     with h5py.File(path, "r") as f:
+        assert f.attrs["run_status"] == "disk full"
         t = f["raw/segment_00/samples/t"][()]  # readable up to its last complete chunk
     assert t.size > 0 and t.size % 4096 == 0
     assert np.all(np.diff(t[::4096]) == 1.0)

@@ -1075,12 +1075,23 @@ class SessionRecording:
                         self._guarded(lambda: (self._write_events(), self._file.flush()))
                     except SessionWriteError as exc:
                         error = error or exc
+                if isinstance(error, SessionDiskFull) and self._failed is None:
+                    self._mark_disk_full(error)
         finally:
             with self.lock, contextlib.suppress(*H5_ERRORS):
                 self._file.close()
             self._file_lock.release()
         if error is not None and self._failed is None:
             raise error
+
+    def _mark_disk_full(self, error: SessionDiskFull) -> None:
+        """Record a full disk as the run status if the run left it ``running`` (best effort)."""
+        with contextlib.suppress(SessionWriteError, *H5_ERRORS):
+            if _as_str(self._file.attrs.get("run_status", ""), "run_status", _Context("")) == (
+                "running"
+            ):
+                detail = str(error).split(": ", 1)[-1]
+                self._guarded(lambda: (self._write_status("disk full", detail), self._file.flush()))
 
     def __enter__(self) -> SessionRecording:
         return self
