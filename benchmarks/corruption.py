@@ -5,12 +5,14 @@ A small simulated session (1 kHz, 16 static and 12 dynamic trials, about
 headers, B-trees, heaps) and anywhere; truncation at many offsets; zeroed
 ranges; deleted and renamed datasets, attributes and trials; dangling soft and
 external links; absurd attribute values. Each corrupted copy is read with
-``read_session`` and analysed with ``analyze_session`` in-process.
+``read_session`` and analysed with ``analyze_session`` in-process, and
+``recover_session`` copies what reads into a new file, which is read and
+analysed too.
 
 Prints the counts of
 - clean errors (``SessionFormatError`` or ``ValueError``, one line each),
 - unchanged results (the damage did not reach anything the analysis uses),
-- tracebacks (any other exception; must be 0),
+- tracebacks (any other exception, of reading, analysing or recovering; must be 0),
 - silently changed results (estimates differ from the intact file's; must be 0).
 
 Usage:  PYTHONPATH=. python benchmarks/corruption.py [--n 160] [--seed 0] [--verbose]
@@ -35,6 +37,8 @@ import numpy as np
 
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
 from hapticlab.session import SessionFormatError, read_session, write_session
+from hapticlab.session.errors import SessionWriteError
+from hapticlab.session.recover import recover_session
 from hapticlab.sim.session import SimulationConfig, simulate_session
 
 CONFIG = AnalysisConfig(keep_s=0.4)
@@ -270,6 +274,28 @@ def _poke(f: h5py.File, name: str, value: float) -> None:
     _replace(f, name, data)
 
 
+def _recover(path: str, out: str) -> str | None:
+    """Run ``recover_session``; the traceback if it failed other than cleanly, else None.
+
+    A recovered file must read (and analyse, or fail with a clean error).
+    """
+    try:
+        recover_session(path, out)
+    except (SessionFormatError, SessionWriteError, FileExistsError):
+        return None
+    except Exception:
+        return traceback.format_exc(limit=-3)
+    try:
+        estimates(out)
+    except (SessionFormatError, ValueError):
+        pass
+    except Exception:
+        return traceback.format_exc(limit=-3)
+    finally:
+        os.unlink(out)
+    return None
+
+
 @dataclass
 class Outcome:
     name: str
@@ -284,6 +310,10 @@ def run_one(
     path = os.path.join(work, "corrupt.h5")
     shutil.copyfile(intact, path)
     corrupt(path)
+    recovered = _recover(path, os.path.join(work, "recovered.h5"))
+    if recovered is not None:
+        os.unlink(path)
+        return Outcome(name, "traceback", f"recover: {recovered}")
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
