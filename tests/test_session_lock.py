@@ -276,3 +276,14 @@ def test_cli_resume_of_a_locked_file_is_one_line(tmp_path, capsys):
         rec.close()
     err = capsys.readouterr().err.strip()
     assert "locked by another writer" in err and "\n" not in err
+
+
+def test_recording_overwrite_replaces_the_file_atomically(tmp_path):
+    path = tmp_path / "s.h5"
+    path.write_bytes(b"old")
+    rec = create(path, overwrite=True)
+    assert rec.path == str(path) and h5py.is_hdf5(path)  # renamed in place at once
+    rec.add_trial(make_trial(rec, 0))
+    rec.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]
+    assert len(read_session(path).static) == 1

@@ -798,7 +798,8 @@ class SessionRecording:
         with self.lock:
             self._check_writable()
             design_index = self._check_new_trial(trial)
-            name = self._guarded(lambda: write_trial(self._file, trial))  # checks, flushes
+            # checks the trial, writes it, flushes
+            name = self._guarded(lambda: write_trial(self._file, trial, self._path))
             self._next[trial.task] += 1
             self._count(design_index, bool(trial.aborted))
             self._guarded(lambda: self._write_events() and self._file.flush())

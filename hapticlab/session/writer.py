@@ -131,7 +131,7 @@ def trial_bytes(trial: Trial) -> int:
     return n * (len(SAMPLE_DATASETS) * 2 * 8 + truth * 4 * 4) + 64 * 1024
 
 
-def write_trial(file: h5py.File, trial: Trial) -> str:
+def write_trial(file: h5py.File, trial: Trial, path: str | None = None) -> str:
     """Write one trial into an open session file and flush it.
 
     The trial is checked, written into an anonymous group and linked under its
@@ -144,6 +144,9 @@ def write_trial(file: h5py.File, trial: Trial) -> str:
         Session file open for writing (its metadata already written).
     trial : Trial
         Trial to write; its ``task`` and ``index`` give the group name.
+    path : str, optional
+        Name of the file for messages (default ``file.filename``; differs
+        once a file written beside its target was renamed).
 
     Returns
     -------
@@ -155,12 +158,16 @@ def write_trial(file: h5py.File, trial: Trial) -> str:
     ValueError
         If the trial is inconsistent (shapes, sample counts, task, mode,
         onset, posture) or a trial of that name was already written.
+    SessionDiskFull
+        If the disk has no room for the trial (checked before anything is
+        written) or HDF5 fails for lack of space.
     """
+    path = path or file.filename
     _check_trial(trial)
     name = trial.name
     if name in file:
-        raise ValueError(f"{file.filename}: trial {name} already written")
-    check_free_space(file.filename, trial_bytes(trial))
+        raise ValueError(f"{path}: trial {name} already written")
+    check_free_space(path, trial_bytes(trial))
 
     def write() -> None:
         group = file.create_group(None)
@@ -168,7 +175,7 @@ def write_trial(file: h5py.File, trial: Trial) -> str:
         file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
         file.flush()
 
-    guard_write(file.filename, write)
+    guard_write(path, write)
     return name
 
 
