@@ -131,9 +131,12 @@ def test_recover_refuses_to_overwrite_and_reports_unrecoverable_files(tmp_path, 
 def test_running_status_gives_a_warning(tmp_path, capsys):
     path = tmp_path / "s.h5"
     rec = _recorded(path, close=False)
+    live = read_session(path).warnings
+    assert len(live) == 1 and f"pid {os.getpid()}" in live[0] and "still writing" in live[0]
     rec.close()  # status still "running", like a killed run
     session = read_session(path)
     assert len(session.warnings) == 1 and "still 'running'" in session.warnings[0]
+    assert "killed" in session.warnings[0] and "--resume" in session.warnings[0]
     rec = SessionRecording.resume(path)
     rec.set_status("completed")
     rec.close()

@@ -78,6 +78,13 @@ def _h5_message(exc: BaseException) -> str:
 def open_error(path: str, exc: BaseException) -> SessionFormatError:
     """A SessionFormatError for an HDF5 file that cannot be opened."""
     text = str(exc)
+    if "unable to lock file" in text.lower():
+        from .safety import lock_holder
+
+        holder = lock_holder(path) or "another process"
+        return SessionFormatError(
+            path, f"{holder} is writing it; wait for its run to end (or read a copy)"
+        )
     match = re.search(r"eof = (\d+).*stored_eof = (\d+)", text)
     if "truncated" in text and match:
         have, want = int(match.group(1)), int(match.group(2))
@@ -454,15 +461,20 @@ def _warnings(f: h5py.File, path: str) -> list[str]:
     if isinstance(status, bytes):
         status = status.decode("utf-8", "replace")
     if status == "running":
-        lock = path + ".lock"
-        held = ""
-        if os.path.exists(lock):
-            held = " and its lock file exists (a run may still be writing it)"
-        out.append(
-            f"warning: {path}: the run status is still 'running'{held}: the run was killed "
-            "or is going on; trials it had not finished are missing (continue it with "
-            f"`hapticlab run --resume {path}`)"
-        )
+        from .safety import lock_holder  # safety imports nothing of the reader
+
+        holder = lock_holder(path)
+        if holder:
+            out.append(
+                f"warning: {path}: a run ({holder}) is still writing it; this is what it "
+                "had written so far"
+            )
+        else:
+            out.append(
+                f"warning: {path}: the run status is still 'running': its run was killed; "
+                f"trials it had not finished are missing (continue it with "
+                f"`hapticlab run --resume {path}`)"
+            )
     return out
 
 

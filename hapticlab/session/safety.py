@@ -111,6 +111,26 @@ class FileLock:
         self._fd = None
 
 
+def lock_holder(path: str | os.PathLike) -> str | None:
+    """``"pid N"`` (or ``"another writer"``) if a writer holds ``path``'s lock, else None.
+
+    Only tests the lock (a shared lock taken and dropped at once); creates nothing.
+    """
+    try:
+        fd = os.open(lock_path(path), os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return _holder(lock_path(path)).strip(" ()") or "another writer"
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
 def check_unlocked(path: str | os.PathLike) -> None:
     """Raise :class:`SessionLocked` if a writer holds ``path``'s lock (does not keep it)."""
     if os.path.exists(lock_path(path)):
