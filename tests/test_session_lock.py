@@ -287,3 +287,11 @@ def test_recording_overwrite_replaces_the_file_atomically(tmp_path):
     rec.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]
     assert len(read_session(path).static) == 1
+
+
+def test_a_path_under_a_file_is_one_clear_error(tmp_path):
+    from hapticlab.session.errors import SessionOutputError
+
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(SessionOutputError, match=r"afile/s\.h5: cannot create its lock file"):
+        write_session(tmp_path / "afile" / "s.h5", make_session())

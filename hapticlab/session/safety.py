@@ -21,7 +21,13 @@ from typing import TypeVar
 
 import h5py
 
-from .errors import SessionDiskFull, SessionFileLost, SessionLocked, SessionWriteError
+from .errors import (
+    SessionDiskFull,
+    SessionFileLost,
+    SessionLocked,
+    SessionOutputError,
+    SessionWriteError,
+)
 
 T = TypeVar("T")
 
@@ -60,7 +66,7 @@ class FileLock:
     SessionLocked
         If another process (or another writer in this one) holds the lock.
     SessionOutputError
-        If the lock file cannot be created.
+        If the lock file cannot be created (e.g. the folder is not writable).
     """
 
     def __init__(self, path: str | os.PathLike) -> None:
@@ -71,8 +77,8 @@ class FileLock:
             try:
                 fd = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
-                raise SessionWriteError(
-                    self.path, f"cannot create lock file ({exc.strerror})"
+                raise SessionOutputError(
+                    self.path, f"cannot create its lock file ({exc.strerror})"
                 ) from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
