@@ -19,6 +19,15 @@ import h5py
 import numpy as np
 
 from .model import FORMAT_NAME, FORMAT_VERSION, MODES, TASKS, Apparatus, ArmGeometry, Session, Trial
+from .reader import CRC_ATTR, data_crc32
+from .safety import (
+    FileIdentity,
+    FileLock,
+    check_free_space,
+    create_exclusive,
+    guard_write,
+    temporary_sibling,
+)
 
 SAMPLE_DATASETS = ("x", "f_sensor", "u_pert")
 TRUTH_DATASETS = {"K_q": "K_q_truth", "D_q": "D_q_truth"}  # dataset name -> Trial field
@@ -76,7 +85,7 @@ def _check_trial(trial: Trial) -> None:
 def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
     """Write datasets and attributes of ``trial`` into the (empty) ``group``."""
     for key in SAMPLE_DATASETS:
-        group.create_dataset(key, data=np.asarray(getattr(trial, key), dtype=np.float64))
+        _create_checked(group, key, np.asarray(getattr(trial, key), dtype=np.float64))
     attrs = group.attrs
     attrs["perturbed"] = np.bool_(trial.perturbed)
     attrs["onset"] = np.int64(trial.onset)
@@ -100,10 +109,29 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
         for key, value in truth.items():
             # float32, uncompressed: the truth of a muscle model changes every sample, so
             # gzip gained 18 % of file size for 4 s of a 14 s simulated session
-            truth_group.create_dataset(key, data=np.asarray(value, dtype=np.float32))
+            _create_checked(truth_group, key, np.asarray(value, dtype=np.float32))
 
 
-def write_trial(file: h5py.File, trial: Trial) -> str:
+def _create_checked(group: h5py.Group, key: str, data: np.ndarray) -> None:
+    """A dataset with two checksums: Fletcher32 per chunk, CRC-32 of the whole in an attribute.
+
+    The filter names a damaged chunk; the attribute (in the object header,
+    itself checksummed) also catches damage to the chunk index, which moves
+    intact chunks.
+    """
+    data = np.ascontiguousarray(data)
+    ds = group.create_dataset(key, data=data, fletcher32=True)
+    ds.attrs[CRC_ATTR] = np.uint32(data_crc32(data))
+
+
+def trial_bytes(trial: Trial) -> int:
+    """Bytes a trial takes on disk, about (its arrays, float64 samples, float32 truth)."""
+    n = int(np.asarray(trial.x).shape[0])
+    truth = sum(getattr(trial, key) is not None for key in TRUTH_DATASETS.values())
+    return n * (len(SAMPLE_DATASETS) * 2 * 8 + truth * 4 * 4) + 64 * 1024
+
+
+def write_trial(file: h5py.File, trial: Trial, path: str | None = None) -> str:
     """Write one trial into an open session file and flush it.
 
     The trial is checked, written into an anonymous group and linked under its
@@ -116,6 +144,9 @@ def write_trial(file: h5py.File, trial: Trial) -> str:
         Session file open for writing (its metadata already written).
     trial : Trial
         Trial to write; its ``task`` and ``index`` give the group name.
+    path : str, optional
+        Name of the file for messages (default ``file.filename``; differs
+        once a file written beside its target was renamed).
 
     Returns
     -------
@@ -127,15 +158,24 @@ def write_trial(file: h5py.File, trial: Trial) -> str:
     ValueError
         If the trial is inconsistent (shapes, sample counts, task, mode,
         onset, posture) or a trial of that name was already written.
+    SessionDiskFull
+        If the disk has no room for the trial (checked before anything is
+        written) or HDF5 fails for lack of space.
     """
+    path = path or file.filename
     _check_trial(trial)
     name = trial.name
     if name in file:
-        raise ValueError(f"{file.filename}: trial {name} already written")
-    group = file.create_group(None)
-    _write_trial_group(group, trial)
-    file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
-    file.flush()
+        raise ValueError(f"{path}: trial {name} already written")
+    check_free_space(path, trial_bytes(trial))
+
+    def write() -> None:
+        group = file.create_group(None)
+        _write_trial_group(group, trial)
+        file.require_group(f"/{trial.task}/trials")[f"{trial.index:04d}"] = group
+        file.flush()
+
+    guard_write(path, write)
     return name
 
 
@@ -162,7 +202,18 @@ class SessionWriter:
     created : str, optional
         ISO 8601 creation time; defaults to now in UTC.
     overwrite : bool
-        Replace an existing file instead of raising FileExistsError.
+        Replace an existing file instead of raising FileExistsError: the
+        session is written to a temporary file in the same folder, renamed
+        over ``path`` at :meth:`close` (atomically; an error before leaves
+        ``path`` as it was).
+
+    Raises
+    ------
+    FileExistsError
+        If ``path`` exists and ``overwrite`` is False (the file is created
+        exclusively, so two writers cannot both take a name).
+    SessionLocked
+        If another writer holds ``path`` (e.g. a run recording into it).
 
     Examples
     --------
@@ -187,13 +238,20 @@ class SessionWriter:
         self.path = os.fspath(path)
         attrs = _root_attrs(sample_rate_hz, participant_id, created)
         groups = _metadata_groups(apparatus, arm, pi_truth)
-        if not overwrite and os.path.exists(self.path):
+        if not overwrite and os.path.lexists(self.path):
             raise FileExistsError(f"{self.path}: file exists (pass overwrite=True to replace it)")
-        self._file = h5py.File(self.path, "w")
-        self._file.attrs.update(attrs)
-        for group_name, group_attrs in groups.items():
-            self._file.create_group(group_name).attrs.update(group_attrs)
-        self._file.flush()
+        self._lock = FileLock(self.path)
+        self._tmp = temporary_sibling(self.path) if overwrite else None
+        try:
+            self._file = create_exclusive(self._tmp or self.path)
+            self._identity = FileIdentity(self._tmp or self.path)
+            self._file.attrs.update(attrs)
+            for group_name, group_attrs in groups.items():
+                self._file.create_group(group_name).attrs.update(group_attrs)
+            guard_write(self.path, self._file.flush)
+        except BaseException:
+            self._abandon()
+            raise
 
     def add_trial(self, trial: Trial) -> str:
         """Write one trial and flush the file.
@@ -220,12 +278,30 @@ class SessionWriter:
         """
         if not self._file:
             raise ValueError(f"{self.path}: writer is closed")
+        self._identity.check()
         return write_trial(self._file, trial)
 
     def close(self) -> None:
-        """Close the file (idempotent)."""
-        if self._file:
-            self._file.close()
+        """Close the file and, with ``overwrite``, rename it over the target (idempotent)."""
+        try:
+            if self._file:
+                self._file.close()
+                if self._tmp is not None:
+                    self._identity.check()
+                    os.replace(self._tmp, self.path)
+                    self._tmp = None
+        finally:
+            self._abandon()
+
+    def _abandon(self) -> None:
+        """Close the file, delete an unrenamed temporary file, release the lock."""
+        file = getattr(self, "_file", None)
+        if file:
+            file.close()
+        if self._tmp is not None and os.path.exists(self._tmp):
+            os.unlink(self._tmp)
+        self._tmp = None
+        self._lock.release()
 
     def __enter__(self) -> SessionWriter:
         return self
@@ -236,7 +312,10 @@ class SessionWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        if exc_type is None:
+            self.close()
+        else:  # an overwrite that failed leaves the old file as it was
+            self._abandon()
 
 
 def _root_attrs(sample_rate_hz: float, participant_id: str, created: str | None) -> dict:
