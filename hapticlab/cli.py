@@ -172,7 +172,10 @@ def _analyze_file(
     boot_seed: int = DEFAULT_SEED,
 ) -> dict:
     try:
-        session = read_session(path, with_truth=False)
+        if str(path).lower().endswith(".nwb"):
+            session = _read_nwb(path)
+        else:
+            session = read_session(path, with_truth=False)
         result = analyze_session(session, config)
         boot = bootstrap_result(result, n_boot, ci_level, boot_seed)
     except SessionFormatError as exc:
@@ -186,6 +189,63 @@ def _analyze_file(
         # intervals computed once; n_boot only records a bootstrap skipped for too few trials
         write_report(result, report, n_boot=n_boot, bootstrap=boot)
     return summary
+
+
+def _read_nwb(path: str):
+    """The session of an NWB export (``hapticlab export``); InputError without pynwb."""
+    from hapticlab.session.nwb import NWBUnavailableError, read_nwb
+
+    try:
+        return read_nwb(path)
+    except NWBUnavailableError as exc:
+        raise InputError(f"{path}: {exc}") from exc
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Export a session file to NWB (``docs/nwb.md``)."""
+    import time
+
+    from hapticlab.session.nwb import NWBUnavailableError, export_nwb
+
+    t0 = time.perf_counter()
+    try:
+        out = export_nwb(
+            args.session,
+            args.nwb,
+            age=args.age,
+            sex=args.sex,
+            experimenter=args.experimenter,
+            institution=args.institution,
+            overwrite=args.overwrite,
+        )
+    except NWBUnavailableError as exc:
+        raise InputError(str(exc)) from exc
+    except FileExistsError as exc:
+        raise InputError(f"{args.nwb} exists (use --overwrite)") from exc
+    except SessionFormatError as exc:
+        raise InputError(str(exc)) from exc
+    except ValueError as exc:
+        raise InputError(f"{args.session}: {exc}") from exc
+    print(f"NWB file written to {out} ({time.perf_counter() - t0:.1f} s)")
+    if args.age is None:
+        print("note: no --age; NWB's inspector counts a subject without age as critical")
+    return 0
+
+
+def _add_export_parser(sub) -> None:
+    p = sub.add_parser("export", help="export a session file to NWB (docs/nwb.md)")
+    p.add_argument("session", metavar="SESSION.h5")
+    p.add_argument("--nwb", required=True, metavar="OUT.nwb", help="NWB file to write")
+    p.add_argument(
+        "--age",
+        metavar="ISO8601",
+        help="participant's age, e.g. P27Y or a range P18Y/P30Y (the session file has none)",
+    )
+    p.add_argument("--sex", choices=("M", "F", "U", "O"), default="U", help="default U")
+    p.add_argument("--experimenter", action="append", metavar="NAME", help="repeatable")
+    p.add_argument("--institution")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_export)
 
 
 def _check_bootstrap(args: argparse.Namespace) -> None:
@@ -571,6 +631,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", metavar="FILE.h5", help="continue this session file at its next trial"
     )
     p.set_defaults(func=cmd_run)
+
+    _add_export_parser(sub)
 
     p = sub.add_parser("protocol", help="about the protocol state machine")
     proto = p.add_subparsers(dest="protocol_command", required=True)
