@@ -176,6 +176,7 @@ def recorded(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "rec.h5"
     rng = np.random.default_rng(1)
     cycles0 = rng.uniform(-0.1, 0.1, (300, 2)).astype(np.float32)
+    cycles0[:70] = cycles0[0]  # the handle held still: the trial's first samples recur
     cycles1 = rng.uniform(-0.1, 0.1, (400, 2)).astype(np.float32)
     table = {
         "design_index": np.arange(3),
@@ -247,6 +248,40 @@ def test_recorded_session_keeps_clock_times_events_rig_and_protocol(recorded, tm
         assert "left" in f.subject.description and "0.3300 m" in f.subject.description
         assert list(meta["trial_list"]["task"].data[:]) == ["static", "dynamic", "dynamic"]
         assert meta["apparatus"]["force_delay_s"].data[0] == 2e-4
+
+
+@needs_nwb
+def test_a_trial_missing_from_the_raw_stream_gives_a_synthetic_timeline(tmp_path):
+    from pynwb import NWBHDF5IO
+
+    from hapticlab.session.nwb import TRIAL_GAP_S, export_nwb
+
+    path = tmp_path / "lost.h5"
+    cycles = np.random.default_rng(2).uniform(-0.1, 0.1, (200, 2)).astype(np.float32)
+    info = ParticipantInfo("R02", "right", 0.3, 0.33, np.array([0.0, -0.45]))
+    app = Apparatus(np.eye(2) * 5.0, np.eye(2) * 20.0, np.eye(2) * 0.25)
+    table = {"design_index": np.arange(2), "task": np.array(["dynamic", "dynamic"])}
+    with SessionRecording.create(
+        path,
+        sample_rate_hz=RATE,
+        participant=info,
+        apparatus=app,
+        protocol_text=PROTOCOL,
+        protocol_file="p.yaml",
+        rig_text=RIG,
+        rig_file="r.yaml",
+        seed=1,
+        trial_list_table=table,
+        software_version="test",
+    ) as rec:
+        _record_segment(rec, cycles, 3.0)
+        rec.add_trial(_trial("dynamic", 0, 0, cycles[10:60], False))
+        rec.add_trial(_trial("dynamic", 1, 1, cycles[60:100] + 1.0, False))  # not in the stream
+    out = export_nwb(path, tmp_path / "lost.nwb", age="P30Y")
+    with NWBHDF5IO(out, "r") as io:
+        f = io.read()
+        assert f.processing["hapticlab"]["session"]["timeline"].data[0] == "synthetic"
+        np.testing.assert_allclose(f.trials["start_time"].data[:], [0.0, 50 / RATE + TRIAL_GAP_S])
 
 
 # --- the command line ----------------------------------------------------------------------

@@ -215,10 +215,18 @@ def _find_starts(f, session: Session, segments: list[dict[str, Any]]) -> dict:
     for trial in session.static + session.dynamic:
         x32 = trial.x.astype(np.float32)
         n = x32.shape[0]
+        # probe samples: the first, the first that differs from it, the middle, the last;
+        # candidates must match all of them before the whole record is compared
+        moved = np.flatnonzero((x32 != x32[0]).any(axis=1))
+        probes = sorted({0, int(moved[0]) if moved.size else 0, n // 2, n - 1})
         for t, rx, offset in streams:
             if rx.ndim != 2 or rx.shape[1] != 2 or rx.shape[0] < n:
                 continue
-            hits = np.flatnonzero((rx[: rx.shape[0] - n + 1] == x32[0]).all(axis=1))
+            last = rx.shape[0] - n + 1
+            ok = np.ones(last, dtype=bool)
+            for j in probes:
+                ok &= (rx[j : j + last] == x32[j]).all(axis=1)
+            hits = np.flatnonzero(ok)
             match = next((i for i in hits if np.array_equal(rx[i : i + n], x32)), None)
             if match is not None:
                 starts[(trial.task, trial.index)] = float(t[match]) + offset
@@ -280,10 +288,12 @@ def read_extras(path: str | os.PathLike, session: Session) -> RecordingExtras:
 
 
 def _start_time(created: str) -> datetime:
+    """``created`` as an aware datetime (UTC if it names no zone); ValueError if malformed."""
+    text = str(created).strip()
     try:
-        stamp = datetime.fromisoformat(created)
+        stamp = datetime.fromisoformat(text[:-1] + "+00:00" if text.endswith("Z") else text)
     except ValueError:
-        return datetime.now(timezone.utc)
+        raise ValueError(f"'created' = {created!r} is not an ISO 8601 time") from None
     return stamp if stamp.tzinfo is not None else stamp.replace(tzinfo=timezone.utc)
 
 
@@ -643,6 +653,9 @@ def to_nwb(
     if os.path.exists(path) and not overwrite:
         raise FileExistsError(path)
     extras = extras if extras is not None else RecordingExtras()
+    if not session.static and not session.dynamic:
+        raise ValueError("the session has no trials")
+    start_time = _start_time(session.created)
     order, t0, timeline = _timeline(session, extras.starts)
     n_static, n_dynamic = len(session.static), len(session.dynamic)
     nwbfile = pynwb.NWBFile(
@@ -652,7 +665,7 @@ def to_nwb(
             "(Boerner, Endo & Hirche 2020)"
         ),
         identifier=str(uuid.uuid4()),
-        session_start_time=_start_time(session.created),
+        session_start_time=start_time,
         session_id=session.participant_id.replace("/", "_"),
         experiment_description="Involuntary human-arm impedance by feedback jerk isolation: "
         "static posture and dynamic reaching tasks with force perturbations on a 2-DoF "
@@ -834,10 +847,13 @@ def read_nwb(path: str | os.PathLike) -> Session:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise SessionFormatError(path, "file not found")
+    io = None
     try:
         io = pynwb.NWBHDF5IO(path, "r")
         nwb = io.read()
     except Exception as exc:  # pynwb raises many types for a file it cannot read
+        if io is not None:
+            io.close()
         raise SessionFormatError(path, f"not a readable NWB file ({type(exc).__name__})") from None
     with io:
         if MODULE not in nwb.processing:
