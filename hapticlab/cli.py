@@ -196,7 +196,7 @@ def _read_nwb(path: str):
     from hapticlab.session.nwb import NWBUnavailableError, read_nwb
 
     try:
-        return read_nwb(path)
+        return read_nwb(path)  # with the truth: the summary cannot read it by path from NWB
     except NWBUnavailableError as exc:
         raise InputError(f"{path}: {exc}") from exc
 

@@ -72,6 +72,7 @@ def test_read_back_gives_the_same_session(simulated):
     assert b.path == nwb
     assert a.pi_truth is not None and a.dynamic[0].K_q_truth is not None
     assert_sessions_equal(a, b)
+    assert_sessions_equal(read_session(h5, with_truth=False), read_nwb(nwb, with_truth=False))
 
 
 @needs_nwb
@@ -81,7 +82,7 @@ def test_estimates_from_nwb_equal_those_from_hdf5_to_the_last_bit(simulated):
     _, h5, nwb = simulated
     config = AnalysisConfig(method="fji")
     ra = analyze_session(read_session(h5, with_truth=False), config)
-    rb = analyze_session(read_nwb(nwb), config)
+    rb = analyze_session(read_nwb(nwb, with_truth=False), config)
     for key in ("pi", "D_q", "K_q", "cutoff_hz"):
         np.testing.assert_array_equal(getattr(ra, key), getattr(rb, key), err_msg=key)
     assert np.all(np.isfinite(ra.pi))

@@ -736,7 +736,7 @@ def _text(value: Any) -> str:
     return value.decode("utf-8") if isinstance(value, bytes) else str(value)
 
 
-def _read_trials(nwb, module, path: str, rate: float) -> tuple[list[Trial], list[Trial]]:
+def _read_trials(nwb, module, path: str, with_truth: bool) -> tuple[list[Trial], list[Trial]]:
     from .writer import _check_trial
 
     table = nwb.trials
@@ -772,11 +772,8 @@ def _read_trials(nwb, module, path: str, rate: float) -> tuple[list[Trial], list
         }
     except KeyError as exc:
         raise SessionFormatError(path, f"missing series {exc}") from None
-    truth = {
-        key: module[key].data[:]
-        for key in ("K_q_truth", "D_q_truth")
-        if key in module.data_interfaces
-    }
+    names = [k for k in ("K_q_truth", "D_q_truth") if with_truth and k in module.data_interfaces]
+    truth = {key: module[key].data[:] for key in names}
     trials: dict[str, list[Trial]] = {task: [] for task in TASKS}
     for row in range(len(cols["task"])):
         task = _text(cols["task"][row])
@@ -821,12 +818,16 @@ def _read_trials(nwb, module, path: str, rate: float) -> tuple[list[Trial], list
     return trials["static"], trials["dynamic"]
 
 
-def read_nwb(path: str | os.PathLike) -> Session:
+def read_nwb(path: str | os.PathLike, *, with_truth: bool = True) -> Session:
     """Read an NWB file written by :func:`to_nwb` back into a ``Session``.
 
     Parameters
     ----------
     path : str or os.PathLike
+    with_truth : bool
+        Read the simulation truth series ``K_q_truth`` (N m/rad) and
+        ``D_q_truth`` (N m s/rad) into the trials; if False they stay None,
+        as with :func:`~hapticlab.session.read_session`.
 
     Returns
     -------
@@ -877,7 +878,7 @@ def read_nwb(path: str | os.PathLike) -> Session:
         pi_truth = None
         if "truth" in module.data_interfaces:
             pi_truth = _array(_one(module, "truth", "pi", path), (3,), "truth/pi", path)
-        static, dynamic = _read_trials(nwb, module, path, rate)
+        static, dynamic = _read_trials(nwb, module, path, with_truth)
         return Session(
             sample_rate_hz=rate,
             participant_id=_text(_one(module, "session", "participant", path)),
