@@ -508,13 +508,19 @@ def _metadata_module(nwbfile, session: Session, extras: RecordingExtras, timelin
             )
         )
     if extras.segments:
-        keys = ("segment", "offset_s", "started", "run_status", "run_detail")
+        keys = {
+            "segment": "NN of /raw/segment_NN and /events/segment_NN",
+            "offset_s": "added to the segment's clock times to put them on the session clock, s",
+            "started": "wall time the segment began, ISO 8601",
+            "run_status": "run status as last set in the segment",
+            "run_detail": "free text about that status",
+        }
         module.add(
             _table(
                 "segments",
                 "opens of the session file by a run; offset_s moves the segment's clock "
                 "onto the session clock, s",
-                [_column(k, k, [s[k] for s in extras.segments]) for k in keys],
+                [_column(k, d, [s[k] for s in extras.segments]) for k, d in keys.items()],
             )
         )
     if extras.events and extras.events["t"].size:
