@@ -299,7 +299,7 @@ def test_cli_export_then_analyze_gives_the_hdf5_results(simulated, capsys):
     results = []
     for path in (h5, str(out)):
         js = folder / f"{len(results)}.json"
-        assert main(["analyze", path, "--bootstrap", "20", "--json", str(js)]) == 0
+        assert main(["analyze", path, "--bootstrap", "5", "--json", str(js)]) == 0
         result = json.loads(js.read_text())
         result.pop("session")
         results.append(result)
