@@ -802,7 +802,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hapticlab.devices.lifecycle import DeviceError
     from hapticlab.protocols.operator import InputClosed, NoTerminal
     from hapticlab.protocols.preflight import RigMismatch
-    from hapticlab.protocols.session import run_session, write_error_kind
+    from hapticlab.protocols.session import describe_write_error, run_session
     from hapticlab.session.errors import SessionLocked, SessionOutputError, SessionWriteError
     from hapticlab.session.model import SessionFormatError
 
@@ -832,8 +832,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise InputError(f"output: {exc}") from exc
     except SessionWriteError as exc:
         return _run_stopped(
-            f"{write_error_kind(exc)}: {exc}; the session stopped safely (stages disabled, "
-            "every finished trial kept); continue with: hapticlab run --resume FILE"
+            f"{describe_write_error(exc)}; the session stopped safely (stages disabled); "
+            f"continue with: hapticlab run --resume {exc.path}"
         )
     except InputClosed as exc:
         return _run_stopped(f"{exc}: the session stopped before anything moved")

@@ -187,3 +187,19 @@ def test_a_truncated_file_is_one_line(stopped, tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert str(cut) in err
+
+
+def test_two_runs_with_the_same_automatic_name_get_two_files(tmp_path, monkeypatch):
+    """Runs started in the same second by the same participant never share a file."""
+    import hapticlab.protocols.session as session_module
+
+    protocol = tmp_path / "tiny.yaml"
+    protocol.write_text(TINY)
+    monkeypatch.setattr(session_module, "_file_name", lambda pid, name: f"{pid}_{name}.h5")
+    paths = [
+        run_session(protocol, SIMULATED, "P1", tmp_path, yes=True, operator=Recorder()).path
+        for _ in range(2)
+    ]
+    assert [p.name for p in paths] == ["P1_tiny.h5", "P1_tiny_1.h5"]
+    for path in paths:
+        assert len(read_session(path).static) == 3

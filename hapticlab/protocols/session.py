@@ -261,21 +261,16 @@ def run_session(
 def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries):
     """Create the session file with the participant, the sources and the trial list.
 
-    Interrupted half-way (Ctrl-C), the partial file is removed: it holds no
-    trial yet, and a file left ``running`` would look like a crashed session.
+    A taken name gets a numbered suffix (two runs started together never share a
+    file). Interrupted half-way (Ctrl-C), :meth:`SessionRecording.create` removes
+    the partial file: it holds no trial yet, and a file left ``running`` would
+    look like a crashed session.
     """
     M_adm, D_adm, M_handle = rig.spec.apparatus.matrices()
     participant = _simulated_participant(rig)
     pi_truth = None if participant is None else np.asarray(participant.truth()["pi"])
     path = Path(out_dir) / _file_name(info.participant_id, loaded.name)
-    try:
-        return _create_file(
-            loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth
-        )
-    except KeyboardInterrupt:
-        if path.exists():
-            path.unlink()
-        raise
+    return _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth)
 
 
 def _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth):
@@ -297,6 +292,7 @@ def _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle,
         trial_list_table=trial_list_table(entries),
         software_version=software_version(),
         pi_truth=pi_truth,
+        unique=True,
     )
 
 
@@ -348,7 +344,7 @@ def _run(loaded, rig, recording, operator, display, todo, total, seed) -> RunSum
         summary.status, summary.detail = STOPPED, "end of input at a prompt"
         raise
     except SessionWriteError as exc:
-        summary.status, summary.detail = "failed", f"{write_error_kind(exc)}: {exc}"
+        summary.status, summary.detail = "failed", describe_write_error(exc)
         raise
     finally:
         _finish(recording, summary, (samples, mocap))
@@ -382,6 +378,12 @@ def write_error_kind(exc: SessionWriteError) -> str:
     if isinstance(exc, SessionLocked):
         return "session file locked"
     return "cannot write the session file"
+
+
+def describe_write_error(exc: SessionWriteError) -> str:
+    """The error's message, led by its kind unless the message already names it."""
+    kind = write_error_kind(exc)
+    return str(exc) if kind in str(exc) else f"{kind}: {exc}"
 
 
 def format_summary(summary: RunSummary, path) -> str:

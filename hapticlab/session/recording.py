@@ -459,10 +459,13 @@ class SessionRecording:
                 file_lock=file_lock,
             )
         except BaseException:
+            # interrupted or failed before the metadata were complete: the file (created
+            # exclusively, so ours) holds no trial and is removed, while the lock still
+            # keeps every other writer away from it
             with contextlib.suppress(*H5_ERRORS):
                 file.close()
-            if tmp is not None and os.path.exists(tmp):
-                os.unlink(tmp)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp if tmp is not None else path)
             file_lock.release()
             raise
 
