@@ -22,6 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+from hapticlab.analysis.choices import (
+    DEFAULT_LEVEL,
+    DEFAULT_N_BOOT,
+    DEFAULT_SEED,
+    FORCE_SOURCES,
+    METHODS,
+)
+
 
 def _lazy(module: str, name: str) -> Callable:
     """``module.name`` as a function that imports ``module`` on its first call."""
@@ -42,12 +50,6 @@ json_safe = _lazy("hapticlab.analysis.summary", "json_safe")
 result_summary = _lazy("hapticlab.analysis.summary", "result_summary")
 read_session = _lazy("hapticlab.session", "read_session")
 
-METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin")
-"""``hapticlab.analysis.isolation.METHODS`` (tests/test_cli.py checks they agree)."""
-FORCE_SOURCES = ("admittance", "sensor")
-"""``hapticlab.analysis.conditioning.FORCE_SOURCES``."""
-DEFAULT_N_BOOT, DEFAULT_LEVEL, DEFAULT_SEED = 1000, 0.95, 0
-"""The defaults of ``hapticlab.analysis.bootstrap``."""
 
 EXIT_BAD_INPUT = 2
 

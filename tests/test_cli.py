@@ -105,26 +105,14 @@ def test_help_and_version_import_no_analysis_hdf5_or_plotting():
         "    pass\n"
         "heavy = ('scipy', 'h5py', 'matplotlib')\n"
         "print(sorted(m for m in sys.modules\n"
-        "             if m.split('.')[0] in heavy or m.startswith('hapticlab.analysis')))"
+        "             if m.split('.')[0] in heavy\n"
+        "             or m.startswith('hapticlab.analysis.') and m != 'hapticlab.analysis.choices'))"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"
     r = run("--version")
     assert r.returncode == 0 and r.stdout.startswith("hapticlab ")
-
-
-def test_the_cli_choices_are_the_analysis_ones():
-    from hapticlab import cli
-    from hapticlab.analysis import bootstrap, conditioning, isolation
-
-    assert cli.METHODS == isolation.METHODS
-    assert cli.FORCE_SOURCES == conditioning.FORCE_SOURCES
-    assert (cli.DEFAULT_N_BOOT, cli.DEFAULT_LEVEL, cli.DEFAULT_SEED) == (
-        bootstrap.DEFAULT_N_BOOT,
-        bootstrap.DEFAULT_LEVEL,
-        bootstrap.DEFAULT_SEED,
-    )
 
 
 def test_help_texts_of_run_simulate_and_demo(capsys):

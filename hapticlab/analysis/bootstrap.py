@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.analysis.choices import DEFAULT_LEVEL, DEFAULT_N_BOOT, DEFAULT_SEED
 from hapticlab.analysis.estimation import (
     N_STATIC_PARAMS,
     VariationalDynamics,
@@ -64,12 +65,6 @@ from hapticlab.analysis.kinematics import endpoint_impedance
 from hapticlab.analysis.pipeline import AnalysisResult, samples
 from hapticlab.analysis.rigid_body import inertia_matrix
 
-DEFAULT_N_BOOT = 1000
-"""Bootstrap replicates unless told otherwise."""
-DEFAULT_LEVEL = 0.95
-"""Confidence level of the percentile intervals."""
-DEFAULT_SEED = 0
-"""Seed of the replicate draws (reproducible intervals)."""
 MIN_TRIALS = 10
 """Fewest perturbed trials per task for intervals: n trials have only C(2n-1, n)
 distinct resamples, and resamples of a few distinct trials leave parts of zeta

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.analysis.choices import FORCE_SOURCES
 from hapticlab.analysis.savgol import POLYORDER, savgol_filter_batch, savgol_window_for_cutoff
 from hapticlab.session.model import Apparatus, Session, Trial
 
@@ -166,13 +167,6 @@ class ConditionedTask:
     def window_start(self) -> np.ndarray:
         """Record sample of window sample 0 for each perturbed trial."""
         return self.onset - self.lead
-
-
-FORCE_SOURCES = ("admittance", "sensor")
-"""Where the measured external force of admittance-mode trials comes from:
-``sensor`` the force sensor, ``-(f_sensor + M_handle xdd)`` (the default, D39);
-``admittance`` eq 25-26 on the measured kinematics (the paper's), exact only if
-the apparatus renders the admittance exactly."""
 
 
 def external_force(

@@ -60,6 +60,7 @@ import numpy as np
 from scipy import signal
 from scipy.integrate import cumulative_trapezoid
 
+from hapticlab.analysis.choices import METHODS
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics, unperturbed_force
 from hapticlab.analysis.plausibility import AnalysisWarning
 from hapticlab.analysis.spectra import JerkSpectra, cutoff_warnings, jerk_spectra
@@ -70,8 +71,6 @@ HP_ORDER = 10
 
 PAD_S = 1.0
 """Edge extension of records before the forward-backward high-pass, in s."""
-
-METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin")
 
 
 @dataclass
