@@ -106,7 +106,8 @@ def test_help_and_version_import_no_analysis_hdf5_or_plotting():
         "heavy = ('scipy', 'h5py', 'matplotlib')\n"
         "print(sorted(m for m in sys.modules\n"
         "             if m.split('.')[0] in heavy\n"
-        "             or m.startswith('hapticlab.analysis.') and m != 'hapticlab.analysis.choices'))"
+        "             or m.startswith('hapticlab.analysis.')\n"
+        "             and m != 'hapticlab.analysis.choices'))"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
