@@ -769,7 +769,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         default=".",
         metavar="DIR",
-        help="folder for the session file (default: the current folder)",
+        help="folder for the session file, named PARTICIPANT_PROTOCOL_STAMP.h5 "
+        "(default: the current folder)",
+    )
+    p.add_argument(
+        "--file",
+        metavar="FILE.h5",
+        help="the new session file's exact path, instead of a name in --out (must not exist)",
     )
     p.add_argument(
         "--yes",
@@ -820,6 +826,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             resume=args.resume,
             handedness=args.handedness,
             seed=args.seed,
+            file=args.file,
         )
     except (
         ConfigError,

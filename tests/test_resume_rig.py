@@ -203,3 +203,13 @@ def test_two_runs_with_the_same_automatic_name_get_two_files(tmp_path, monkeypat
     assert [p.name for p in paths] == ["P1_tiny.h5", "P1_tiny_1.h5"]
     for path in paths:
         assert len(read_session(path).static) == 3
+
+
+def test_a_named_session_file_is_created_exactly_or_refused_before_bring_up(tmp_path):
+    protocol = tmp_path / "tiny.yaml"
+    protocol.write_text(TINY)
+    target = tmp_path / "runs" / "P2.h5"
+    result = run_session(protocol, SIMULATED, "P2", yes=True, operator=Recorder(), file=target)
+    assert result.path == target and len(read_session(target).static) == 3
+    assert main(["run", str(protocol), "--participant", "P2", "--yes", "--file", str(target)]) == 2
+    assert len(read_session(target).static) == 3

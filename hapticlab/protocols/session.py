@@ -174,10 +174,13 @@ def run_session(
     display: Display | None = None,
     handedness: str | None = None,
     seed: int | None = None,
+    file: str | Path | None = None,
 ) -> RunResult:
     """Run a protocol (or continue a session file with ``resume``) and return the result.
 
     ``seed`` overrides the protocol's seed of the trial list (both are stored).
+    ``file`` names the new session file exactly (it must not exist); by default
+    it is ``PARTICIPANT_PROTOCOL_STAMP.h5`` in ``out_dir``, numbered if taken.
     Without ``operator`` and ``yes``, stdin must be a terminal.
 
     Raises
@@ -243,6 +246,10 @@ def run_session(
             check_against_rig(loaded, rig.spec, rig_file=str(rig.path))
             seed = resolve_seed(loaded.spec) if seed is None else int(seed)
             entries = todo = draw_trial_list(loaded.spec, seed)
+            if file is not None:
+                out_dir = Path(file).parent
+                if os.path.lexists(file):
+                    raise SessionOutputError(str(file), "exists; choose another session file")
             check_output(out_dir, _expected_bytes(loaded, rig, entries))
         for warning in rig.warnings:
             operator.info(f"warning: {warning}")
@@ -250,7 +257,7 @@ def run_session(
         if recording is None:
             info = _participant_info(rig, operator, participant_id, handedness)
             check_against_rig(loaded, rig.spec, shoulder=info.shoulder, rig_file=str(rig.path))
-            recording = _create(loaded, rig, info, out_dir, seed, entries)
+            recording = _create(loaded, rig, info, out_dir, seed, entries, file)
             operator.info(f"Session file: {recording.path}")
         summary = _run(loaded, rig, recording, operator, display, todo, len(entries), seed)
         return RunResult(Path(recording.path), summary)
@@ -258,22 +265,23 @@ def run_session(
         _close(rig, recording)
 
 
-def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries):
+def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries, file=None):
     """Create the session file with the participant, the sources and the trial list.
 
-    A taken name gets a numbered suffix (two runs started together never share a
-    file). Interrupted half-way (Ctrl-C), :meth:`SessionRecording.create` removes
-    the partial file: it holds no trial yet, and a file left ``running`` would
-    look like a crashed session.
+    An automatic name that is taken gets a numbered suffix (two runs started
+    together never share a file); a ``file`` named by the user is created
+    exclusively or not at all. Interrupted half-way (Ctrl-C),
+    :meth:`SessionRecording.create` removes the partial file: it holds no trial
+    yet, and a file left ``running`` would look like a crashed session.
     """
     M_adm, D_adm, M_handle = rig.spec.apparatus.matrices()
     participant = _simulated_participant(rig)
     pi_truth = None if participant is None else np.asarray(participant.truth()["pi"])
-    path = Path(out_dir) / _file_name(info.participant_id, loaded.name)
-    return _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth)
-
-
-def _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle, pi_truth):
+    path = (
+        Path(file)
+        if file is not None
+        else Path(out_dir) / _file_name(info.participant_id, loaded.name)
+    )
     return SessionRecording.create(
         path,
         sample_rate_hz=rig.spec.rate_hz,
@@ -292,7 +300,7 @@ def _create_file(loaded, rig, info, path, seed, entries, M_adm, D_adm, M_handle,
         trial_list_table=trial_list_table(entries),
         software_version=software_version(),
         pi_truth=pi_truth,
-        unique=True,
+        unique=file is None,
     )
 
 
