@@ -41,7 +41,6 @@ from hapticlab.analysis.estimation import (
     sliding_window_sums,
     solve_psd_closed_form,
 )
-from hapticlab.analysis.kinematics import endpoint_impedance
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
 from hapticlab.analysis.report import figure_ellipses, parameter_rows, summary_markdown
 from hapticlab.analysis.summary import (
@@ -51,6 +50,7 @@ from hapticlab.analysis.summary import (
     result_summary,
 )
 from hapticlab.cli import main
+from hapticlab.model.kinematics import endpoint_impedance
 from hapticlab.session import read_session
 
 # ----------------------------------------------------------------------------- synthetic data

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hapticlab.analysis.kinematics import (
+from hapticlab.model.kinematics import (
     endpoint_impedance,
     external_torque,
     forward_kinematics,

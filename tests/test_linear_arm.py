@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from hapticlab import design
-from hapticlab.analysis.kinematics import external_torque, inverse_kinematics, joint_kinematics
-from hapticlab.analysis.rigid_body import base_regressor
+from hapticlab.model.kinematics import external_torque, inverse_kinematics, joint_kinematics
+from hapticlab.model.rigid_body import base_regressor
 from hapticlab.perturbation import direction, force_profile, position_profile
 from hapticlab.sim.arm import ApparatusParameters
 from hapticlab.sim.linear_arm import (

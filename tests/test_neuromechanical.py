@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from hapticlab import design
-from hapticlab.analysis.kinematics import external_torque, joint_kinematics
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
-from hapticlab.analysis.rigid_body import base_regressor, inertia_matrix
 from hapticlab.analysis.summary import result_summary
+from hapticlab.model.kinematics import external_torque, joint_kinematics
+from hapticlab.model.rigid_body import base_regressor, inertia_matrix
 from hapticlab.perturbation import direction, force_profile, position_profile
 from hapticlab.session import read_session
 from hapticlab.sim.arm import ApparatusParameters

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hapticlab.analysis.rigid_body import (
+from hapticlab.model.rigid_body import (
     base_parameters,
     base_regressor,
     coriolis_matrix,

@@ -6,21 +6,18 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from hapticlab.analysis.kinematics import (
+from hapticlab.apparatus.config import ApparatusSection
+from hapticlab.devices.simulated.participant import NoiseStream
+from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
+from hapticlab.model.coupling import admittance_coupled_acceleration
+from hapticlab.model.kinematics import (
     forward_kinematics,
     inverse_kinematics,
     jacobian,
     jacobian_dot,
     solve2,
 )
-from hapticlab.analysis.rigid_body import (
-    admittance_coupled_acceleration,
-    coriolis_matrix,
-    inertia_matrix,
-)
-from hapticlab.apparatus.config import ApparatusSection
-from hapticlab.devices.simulated.participant import NoiseStream
-from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
+from hapticlab.model.rigid_body import coriolis_matrix, inertia_matrix
 from hapticlab.sim.linear_arm import ArmInputs, ArmState, simulate_admittance
 from hapticlab.sim.noise import brownian_noise
 
@@ -107,7 +104,7 @@ def test_scalar_dynamics_match_admittance_coupled_acceleration():
 def test_fast_linear_torque_matches_internal_torque():
     w = world()
     p = w.participant
-    assert p._fast
+    assert p.compiled
     p.reach((0.02, 0.05), 0.5)
     w.advance_to(0.3)  # feedback on after delta_v
     k = w.step_index
@@ -117,13 +114,13 @@ def test_fast_linear_torque_matches_internal_torque():
         p.prepare(k, q1, q2, w1, w2)
         fast_now = p.torque(q1, q2, w1, w2, False)
         fast_mid = p.torque(q1 + 0.01, q2, w1, w2 - 0.1, True)
-        p._fast = False
+        p.compiled = False
         p.prepare(k, q1, q2, w1, w2)
         slow_now = p.torque(q1, q2, w1, w2, False)
         slow_mid = p.torque(q1 + 0.01, q2, w1, w2 - 0.1, True)
         # and directly through LinearArm.internal_torque
         direct = p.arm.internal_torque(ArmState(np.array([[q1, q2]]), np.array([[w1, w2]])), p._now)
-        p._fast = True
+        p.compiled = True
         np.testing.assert_allclose(fast_now, slow_now, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(fast_mid, slow_mid, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(slow_now, direct[0], rtol=1e-15)

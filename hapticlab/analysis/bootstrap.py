@@ -60,9 +60,9 @@ from hapticlab.analysis.estimation import (
     remove_drift,
     static_observation_matrix,
 )
-from hapticlab.analysis.kinematics import endpoint_impedance
 from hapticlab.analysis.pipeline import AnalysisResult, samples
-from hapticlab.analysis.rigid_body import inertia_matrix
+from hapticlab.model.kinematics import endpoint_impedance
+from hapticlab.model.rigid_body import inertia_matrix
 
 DEFAULT_N_BOOT = 1000
 """Bootstrap replicates unless told otherwise."""

@@ -27,18 +27,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from hapticlab.analysis.conditioning import Kinematics
-from hapticlab.analysis.kinematics import (
+from hapticlab.model.coupling import admittance_coupled_acceleration
+from hapticlab.model.kinematics import (
     external_torque,
     forward_kinematics,
     jacobian,
     jacobian_dot,
     joint_kinematics,
 )
-from hapticlab.analysis.rigid_body import (
-    admittance_coupled_acceleration,
-    coriolis_matrix,
-    inertia_matrix,
-)
+from hapticlab.model.rigid_body import coriolis_matrix, inertia_matrix
 from hapticlab.session.model import Apparatus
 
 

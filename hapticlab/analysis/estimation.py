@@ -26,8 +26,8 @@ import numpy as np
 from scipy import linalg, optimize
 
 from hapticlab.analysis.conditioning import Kinematics
-from hapticlab.analysis.kinematics import external_torque, joint_kinematics
-from hapticlab.analysis.rigid_body import base_regressor
+from hapticlab.model.kinematics import external_torque, joint_kinematics
+from hapticlab.model.rigid_body import base_regressor
 
 N_STATIC_PARAMS = 11
 """Length of zeta, eq 30: pi (3), D (4), K (4)."""

@@ -23,9 +23,9 @@ import numpy as np
 
 from hapticlab.analysis.coupled_model import simulate_coupled_model
 from hapticlab.analysis.isolation import twin_reference
-from hapticlab.analysis.kinematics import external_torque, joint_kinematics
 from hapticlab.analysis.metrics import information_criteria, rss
 from hapticlab.analysis.pipeline import AnalysisResult, samples
+from hapticlab.model.kinematics import external_torque, joint_kinematics
 
 N_MODEL_PARAMS = 10
 """pi (3), D (4), symmetric K (3)."""

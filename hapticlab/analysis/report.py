@@ -34,9 +34,7 @@ from hapticlab.analysis.bootstrap import (
     endpoint_replicates,
 )
 from hapticlab.analysis.isolation import twin_reference
-from hapticlab.analysis.kinematics import endpoint_impedance
 from hapticlab.analysis.pipeline import AnalysisResult, samples
-from hapticlab.analysis.rigid_body import inertia_matrix
 from hapticlab.analysis.spectra import JerkSpectra
 from hapticlab.analysis.summary import (
     IntervalSweep,
@@ -47,6 +45,8 @@ from hapticlab.analysis.summary import (
     result_summary,
     t_est_sweep,
 )
+from hapticlab.model.kinematics import endpoint_impedance
+from hapticlab.model.rigid_body import inertia_matrix
 
 AXIS_COLORS = ("tab:blue", "tab:orange")
 """Colour of the x1 and x2 axis in every figure."""

@@ -20,10 +20,10 @@ from hapticlab.analysis.estimation import (
     estimate_static,
 )
 from hapticlab.analysis.isolation import twin_reference
-from hapticlab.analysis.kinematics import endpoint_impedance, inverse_kinematics
 from hapticlab.analysis.metrics import information_criteria, mean_sd, nae, nrmse
 from hapticlab.analysis.pipeline import AnalysisResult, samples
-from hapticlab.analysis.rigid_body import inertia_matrix
+from hapticlab.model.kinematics import endpoint_impedance, inverse_kinematics
+from hapticlab.model.rigid_body import inertia_matrix
 from hapticlab.session import read_truth_windows
 
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticlab.analysis.rigid_body import base_parameters
 from hapticlab.design import D_ADM, M_ADM
+from hapticlab.model.rigid_body import base_parameters
 
 
 @dataclass(frozen=True)

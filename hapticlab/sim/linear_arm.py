@@ -36,7 +36,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticlab.analysis.kinematics import (
+from hapticlab.design import DELTA_V
+from hapticlab.model.coupling import admittance_coupled_acceleration
+from hapticlab.model.impedance import impedance_torque
+from hapticlab.model.kinematics import (
     forward_kinematics,
     inverse_kinematics,
     jacobian,
@@ -44,12 +47,7 @@ from hapticlab.analysis.kinematics import (
     joint_kinematics,
     solve2,
 )
-from hapticlab.analysis.rigid_body import (
-    admittance_coupled_acceleration,
-    coriolis_matrix,
-    inertia_matrix,
-)
-from hapticlab.design import DELTA_V
+from hapticlab.model.rigid_body import coriolis_matrix, inertia_matrix
 from hapticlab.sim.arm import ApparatusParameters, ArmParameters
 from hapticlab.sim.models import DesiredPath, HoldRecord, ReachRecord, group_noise
 from hapticlab.sim.noise import brownian_noise
@@ -222,10 +220,24 @@ class LinearArm:
         p = self.params
         e = state.q - inputs.q_d
         ed = state.qd - inputs.qd_d
-        tau = inputs.tau_ff - e @ p.K_q.T - ed @ p.D_q.T + inputs.noise
-        if inputs.delayed_error is not None:
-            tau = tau - inputs.delayed_error[0] @ p.K_v.T - inputs.delayed_error[1] @ p.D_v.T
-        return tau
+        b = np.asarray(inputs.tau_ff + inputs.noise, dtype=float)
+        b1, b2 = b[..., 0], b[..., 1]
+        if inputs.delayed_error is not None:  # the same law with the voluntary gains
+            ev, edv = inputs.delayed_error
+            b1, b2 = impedance_torque(
+                ev[..., 0],
+                ev[..., 1],
+                edv[..., 0],
+                edv[..., 1],
+                b1,
+                b2,
+                _gains(p.K_v),
+                _gains(p.D_v),
+            )
+        tau1, tau2 = impedance_torque(
+            e[..., 0], e[..., 1], ed[..., 0], ed[..., 1], b1, b2, _gains(p.K_q), _gains(p.D_q)
+        )
+        return np.stack(np.broadcast_arrays(tau1, tau2), axis=-1)
 
     def admittance_acceleration(
         self, state: ArmState, tau_int: np.ndarray, u_pert: np.ndarray
@@ -273,6 +285,12 @@ class LinearArm:
         half = ArmState(q=state.q + h * state.qd, qd=state.qd + h * qdd)
         qdd_half = self.admittance_acceleration(half, self.internal_torque(half, mid), mid.u_pert)
         return qdd, ArmState(q=state.q + self.dt * half.qd, qd=state.qd + self.dt * qdd_half)
+
+
+def _gains(M: np.ndarray) -> tuple[float, float, float, float]:
+    """A (2, 2) gain matrix as the 4-tuple of :func:`hapticlab.model.impedance.impedance_torque`."""
+    M = np.asarray(M, dtype=float)
+    return float(M[0, 0]), float(M[0, 1]), float(M[1, 0]), float(M[1, 1])
 
 
 @dataclass

@@ -53,7 +53,7 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 
 from hapticlab import design as paper
-from hapticlab.analysis.kinematics import inverse_kinematics, jacobian, solve2
+from hapticlab.model.kinematics import inverse_kinematics, jacobian, solve2
 from hapticlab.sim.arm import ApparatusParameters, ArmParameters
 from hapticlab.sim.linear_arm import (
     K_Q_SIM,

@@ -24,7 +24,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import signal
 
-from hapticlab.analysis.kinematics import forward_kinematics, inverse_kinematics
+from hapticlab.model.impedance import impedance_torque
+from hapticlab.model.kernel import linear_torque_at
+from hapticlab.model.kinematics import forward_kinematics, inverse_kinematics
 from hapticlab.sim.arm import ApparatusParameters
 from hapticlab.sim.linear_arm import (
     ArmInputs,
@@ -238,14 +240,16 @@ class ArmParticipant:
         self._hist_len = self.delay_samples + 2
         # reach errors (e1, e2, ed1, ed2) of the last samples, a ring indexed by j % L
         self._hist: list[tuple] = [(0.0, 0.0, 0.0, 0.0)] * self._hist_len
-        # the scalar fast path: exactly LinearArm.internal_torque written out for one arm
-        self._fast = kind == "linear" and type(self.arm) is LinearArm
-        if self._fast:
+        self.compiled = kind == "linear"
+        """The arm's torque is the impedance law of the compiled kernel
+        (:func:`hapticlab.model.kernel.linear_torque_at`) with :attr:`kernel_inputs`."""
+        if self.compiled:
             p = self.arm.params
-            self._gains = tuple(
-                float(v) for M in (p.K_q, p.D_q, p.K_v, p.D_v) for v in np.asarray(M).ravel()
+            self._K, self._D, self._Kv, self._Dv = (
+                tuple(float(v) for v in np.asarray(M).ravel()) for M in (p.K_q, p.D_q, p.K_v, p.D_v)
             )
-            self._gains8 = self._gains[:8]  # K_q, D_q: the torque's own gains
+            self.kernel_inputs: tuple = ()
+            """``(now, mid, K, D)`` of the prepared sample (see :mod:`hapticlab.model.kernel`)."""
         self._mode = "follow"
         self._q_hold = self._zero
         self._movement: DesiredMovement | None = None
@@ -375,18 +379,27 @@ class ArmParticipant:
         later; records the reach error of sample ``k`` for the delayed feedback."""
         self._prepared = k
         mode = self._mode
-        if self._fast:  # the scalar form for the linear arm
+        if self.compiled:  # the scalar inputs of the kernel's impedance law
             n00, n01, n10, n11 = self._noise.values2(k)
             nm0, nm1 = 0.5 * (n00 + n10), 0.5 * (n01 + n11)
-            if mode == "follow":
-                self._fnow = (None, n00, n01)
-                self._fmid = (None, nm0, nm1)
+            if mode == "follow":  # no impedance: only the noise
+                z = (0.0, 0.0, 0.0, 0.0)
+                self.kernel_inputs = (
+                    (0.0, 0.0, 0.0, 0.0, n00, n01),
+                    (0.0, 0.0, 0.0, 0.0, nm0, nm1),
+                    z,
+                    z,
+                )
                 return
             if mode == "hold":
                 qh = self._q_hold
                 h1, h2 = float(qh[0, 0]), float(qh[0, 1])
-                self._fnow = (h1, h2, 0.0, 0.0, n00, n01)
-                self._fmid = (h1, h2, 0.0, 0.0, nm0, nm1)
+                self.kernel_inputs = (
+                    (h1, h2, 0.0, 0.0, n00, n01),
+                    (h1, h2, 0.0, 0.0, nm0, nm1),
+                    self._K,
+                    self._D,
+                )
                 return
             q_f, qd_f, tau_f, qm_f, qdm_f, taum_f = self._mv_flat
             j = k - self._k0
@@ -399,21 +412,23 @@ class ArmParticipant:
             b0, b1 = tau_f[i] + n00, tau_f[i1] + n01
             bm0, bm1 = taum_f[i] + nm0, taum_f[i1] + nm1
             d = self.delay_samples
-            if j >= d:
-                g = self._gains
+            if j >= d:  # the delayed voluntary feedback, the same law with K_v, D_v
+                Kv, Dv = self._Kv, self._Dv
                 e1, e2, ed1, ed2 = hist[(j - d) % L]
-                b0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
-                b1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
+                b0, b1 = impedance_torque(e1, e2, ed1, ed2, b0, b1, Kv, Dv)
                 if d >= 1:
                     c1, c2, cd1, cd2 = hist[(j + 1 - d) % L]
                     e1 = 0.5 * (e1 + c1)
                     e2 = 0.5 * (e2 + c2)
                     ed1 = 0.5 * (ed1 + cd1)
                     ed2 = 0.5 * (ed2 + cd2)
-                    bm0 -= g[8] * e1 + g[9] * e2 + g[12] * ed1 + g[13] * ed2
-                    bm1 -= g[10] * e1 + g[11] * e2 + g[14] * ed1 + g[15] * ed2
-            self._fnow = (qd1, qd2, wd1, wd2, b0, b1)
-            self._fmid = (qm_f[i], qm_f[i1], qdm_f[i], qdm_f[i1], bm0, bm1)
+                    bm0, bm1 = impedance_torque(e1, e2, ed1, ed2, bm0, bm1, Kv, Dv)
+            self.kernel_inputs = (
+                (qd1, qd2, wd1, wd2, b0, b1),
+                (qm_f[i], qm_f[i1], qdm_f[i], qdm_f[i1], bm0, bm1),
+                self._K,
+                self._D,
+            )
             return
         n_now, n_mid = self._noise.rows(k)
         self._n_now, self._n_mid = n_now, n_mid
@@ -462,17 +477,8 @@ class ArmParticipant:
     def torque(self, q1: float, q2: float, w1: float, w2: float, mid: bool) -> tuple[float, float]:
         """``tau_int`` (N m) for the state ``q``, ``qd`` with the prepared inputs of the
         sample (``mid=False``) or of half a sample later (``mid=True``)."""
-        if self._fast:  # LinearArm.internal_torque written out for one arm
-            c = self._fmid if mid else self._fnow
-            if c[0] is None:  # follow: only the noise
-                return c[1], c[2]
-            qd1, qd2, wd1, wd2, b0, b1 = c
-            e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
-            g = self._gains
-            return (
-                b0 - (g[0] * e1 + g[1] * e2) - (g[4] * ed1 + g[5] * ed2),
-                b1 - (g[2] * e1 + g[3] * e2) - (g[6] * ed1 + g[7] * ed2),
-            )
+        if self.compiled:
+            return linear_torque_at(q1, q2, w1, w2, 1.0 if mid else 0.0, *self.kernel_inputs)
         q = np.array([[q1, q2]])
         qd = np.array([[w1, w2]])
         inputs = self._mid if mid else self._now
@@ -497,34 +503,14 @@ class ArmParticipant:
         lam : float
             Time after the sample in units of half a sample.
         """
-        if not self._fast:
-            if lam == 1.0:
-                return self.torque(q1, q2, w1, w2, True)
-            t01, t02 = self.torque(q1, q2, w1, w2, False)
-            if lam == 0.0:
-                return t01, t02
-            t11, t12 = self.torque(q1, q2, w1, w2, True)
-            return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
-        # the same values as above: torque() of the fast path written out for both inputs
-        c, m = self._fnow, self._fmid
-        if c[0] is None:  # follow: only the noise
-            t01, t02, t11, t12 = c[1], c[2], m[1], m[2]
-        else:
-            g0, g1, g2, g3, g4, g5, g6, g7 = self._gains8
-            qd1, qd2, wd1, wd2, b0, b1 = m
-            e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
-            t11 = b0 - (g0 * e1 + g1 * e2) - (g4 * ed1 + g5 * ed2)
-            t12 = b1 - (g2 * e1 + g3 * e2) - (g6 * ed1 + g7 * ed2)
-            if lam == 1.0:
-                return t11, t12
-            qd1, qd2, wd1, wd2, b0, b1 = c
-            e1, e2, ed1, ed2 = q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2
-            t01 = b0 - (g0 * e1 + g1 * e2) - (g4 * ed1 + g5 * ed2)
-            t02 = b1 - (g2 * e1 + g3 * e2) - (g6 * ed1 + g7 * ed2)
+        if self.compiled:
+            return linear_torque_at(q1, q2, w1, w2, lam, *self.kernel_inputs)
         if lam == 1.0:
-            return t11, t12
+            return self.torque(q1, q2, w1, w2, True)
+        t01, t02 = self.torque(q1, q2, w1, w2, False)
         if lam == 0.0:
             return t01, t02
+        t11, t12 = self.torque(q1, q2, w1, w2, True)
         return t01 + lam * (t11 - t01), t02 + lam * (t12 - t02)
 
     # ------------------------------------------------------------------ internals

@@ -18,11 +18,15 @@ Physics (per stage axis i, carriage and handle rigidly joined through the sensor
 
 With an arm (hand on the handle, ``x = shoulder + FK(q)``) the joint
 accelerations follow from eq 1 with the handle as load
-(:func:`hapticlab.analysis.rigid_body.admittance_coupled_acceleration` with
+(:func:`hapticlab.model.coupling.coupled_acceleration` with
 ``M_a = diag(m_tot)``, ``D = diag(b + Kd enabled)``,
 ``u = Kp (x_r - x) + Kd v_r + f_ext``). The sensor measures the force of the
 handle on it: ``f_sensor = f_hand + f_ext - M_handle xdd`` with
 ``f_hand = -u_ext`` the hand's force on the handle.
+
+The per-sample physics is :mod:`hapticlab.model.kernel` (compiled): the
+linear arm's whole sample is one kernel call; the neuromechanical arm, whose
+muscle torques are Python, calls the compiled evaluation per stage.
 """
 
 from __future__ import annotations
@@ -34,12 +38,14 @@ from typing import Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, model_validator
 
-from hapticlab.analysis.kinematics import inverse_kinematics
 from hapticlab.apparatus.config import ApparatusSection
 from hapticlab.clock import Clock
 from hapticlab.config.types import Position, Seed, integer, real
 from hapticlab.devices.readings import RigidBodyPose
 from hapticlab.devices.simulated.participant import ArmParticipant
+from hapticlab.model import kernel
+from hapticlab.model.kinematics import inverse_kinematics
+from hapticlab.model.setpoint import hold_segment, quintic_segment, servo_force
 
 Pair = tuple[float, float]
 _StageMass = real(gt=0.0, le=100.0)
@@ -201,7 +207,8 @@ class SimulatedWorld:
             else max(1, math.ceil(omega * self.dt / MAX_SERVO_STEP - 1e-9))
         )
         """Midpoint steps per physics sample while a servo axis is on."""
-        self._substep_plan = self._plan_substeps(self.substeps, self.dt)
+        self._plan_on = self._plan_substeps(self.substeps, self.dt)
+        self._plan_off = self._plan_substeps(1, self.dt)
         self._Ma = (float(m_tot[0]), float(m_tot[1]))
         self._Mh = (float(M_h[0]), float(M_h[1]))
         self._kp = (float(self.Kp[0]), float(self.Kp[1]))
@@ -222,8 +229,8 @@ class SimulatedWorld:
         self._t_adv = -math.inf  # largest time advanced to
         # evaluation of the present sample (accelerations..., record), None when stale
         self._present_val: tuple | None = None
-        # its part independent of the servo inputs (arm kinematics, participant torque)
-        self._present_arm: tuple | None = None
+        # the participant's inputs of the present sample are prepared
+        self._prepared = False
         self._servo: list[tuple] = [(), ()]
         self._ring_len = max(int(math.ceil(BUFFER_S * self.rate_hz)) + 1, 16)
         self._ring: list[tuple | None] = [None] * self._ring_len
@@ -238,11 +245,16 @@ class SimulatedWorld:
             p = self.participant
             q0 = inverse_kinematics(start - self.shoulder, p.l1, p.l2)
             self._state = (float(q0[0]), float(q0[1]), 0.0, 0.0)
-            self._pi = tuple(float(v) for v in p.segments.pi)
-            self._l1, self._l2 = p.l1, p.l2
-            pi0, pi1, pi2 = self._pi
-            # constants of the written-out arm dynamics (_arm_part, _step_arm)
-            self._arm_const = (p.l1, p.l2, pi0 + pi1, pi1, pi2, self._sh1, self._sh2, *self._Ma)
+            self._arm = (
+                p.l1,
+                p.l2,
+                self._sh1,
+                self._sh2,
+                *(float(v) for v in p.segments.pi),
+                *self._Ma,
+                *self._Mh,
+            )
+            """Constants of the kernel (:mod:`hapticlab.model.kernel`)."""
         self._inputs_changed()
 
     @classmethod
@@ -357,8 +369,7 @@ class SimulatedWorld:
         if self._fault[axis] is not None:
             raise RuntimeError(f"axis {axis} is in fault: {self._fault[axis]}")
         rec = self._present()[2]
-        x = rec[1 + axis]
-        self._segment[axis] = (self.time, 0.0, x, 0.0, 0.0, 0.0, 0.0, 0.0, x, 0.0, 0.0)
+        self._segment[axis] = hold_segment(self.time, rec[1 + axis])
         self._enabled[axis] = True
         self._servo_changed(axis)
 
@@ -403,17 +414,7 @@ class SimulatedWorld:
                 T = MAX_INTERPOLATION_S
         else:
             T = max(float(interpolation_s), self.dt)
-        x0, v0, a0 = self._reference_state(seg, t0)
-        a1 = (v1 - seg[9]) / T  # the setpoints' own acceleration
-        # quintic from (x0, v0, a0) to (p1, v1, a1): continuous acceleration too
-        d = p1 - (x0 + v0 * T + 0.5 * a0 * T * T)
-        dv = v1 - (v0 + a0 * T)
-        da = a1 - a0
-        T2 = T * T
-        c3 = (20.0 * d - 8.0 * dv * T + da * T2) / (2.0 * T2 * T)
-        c4 = (-30.0 * d + 14.0 * dv * T - 2.0 * da * T2) / (2.0 * T2 * T2)
-        c5 = (12.0 * d - 6.0 * dv * T + da * T2) / (2.0 * T2 * T2 * T)
-        self._segment[axis] = (t0, T, x0, v0, 0.5 * a0, c3, c4, c5, p1, v1, a1)
+        self._segment[axis] = quintic_segment(seg, t0, T, p1, v1)
         self._servo_changed(axis)
 
     def axis_enabled(self, axis: int) -> bool:
@@ -503,7 +504,7 @@ class SimulatedWorld:
         intention): the present sample is evaluated again."""
         self._servo_changed(0)
         self._servo_changed(1)
-        self._present_arm = None
+        self._prepared = False
 
     def _servo_changed(self, axis: int) -> None:
         """Recompute the servo constants of ``axis`` (setpoint, enable, fault, external
@@ -515,44 +516,14 @@ class SimulatedWorld:
             kd,
             self._f_ext[axis],
             self._fr[axis] + kd,
-            self._segment[axis],
         )
         self._present_val = None
 
-    @staticmethod
-    def _reference(segment: tuple, t: float) -> tuple[float, float]:
-        """Servo reference position and velocity at ``t`` (see :meth:`set_setpoint`)."""
-        t0, T, p0, v0, h, c3, c4, c5, p1, v1, _ = segment
-        s = t - t0
-        if s < T:
-            if s < 0.0:  # a setpoint given between physics samples starts at its time
-                s = 0.0
-            x = p0 + s * (v0 + s * (h + s * (c3 + s * (c4 + s * c5))))
-            v = v0 + s * (2.0 * h + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
-            return x, v
-        return p1 + v1 * (s - T), v1
-
-    @staticmethod
-    def _reference_state(segment: tuple, t: float) -> tuple[float, float, float]:
-        """Servo reference position, velocity and acceleration at ``t`` (the position
-        and velocity are :meth:`_reference`'s)."""
-        t0, T, p0, v0, h, c3, c4, c5, p1, v1, a1 = segment
-        s = t - t0
-        if s < T:
-            if s < 0.0:
-                s = 0.0
-            x = p0 + s * (v0 + s * (h + s * (c3 + s * (c4 + s * c5))))
-            v = v0 + s * (2.0 * h + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
-            return x, v, 2.0 * h + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
-        return p1 + v1 * (s - T), v1, a1
-
-    def _servo_force(self, servo: tuple, t: float, x: float) -> float:
-        """u = Kp (x_r - x) + Kd v_r + f_ext of one axis."""
-        kp, kd, fe, _, segment = servo
-        if kp == 0.0 and kd == 0.0:
-            return fe
-        xr, vr = self._reference(segment, t)
-        return kp * (xr - x) + kd * vr + fe
+    def _prepare(self) -> None:
+        """The participant's inputs of the present sample (once per sample)."""
+        if not self._prepared:
+            self.participant.prepare(self._k, *self._state)
+            self._prepared = True
 
     def _present(self) -> tuple:
         """Evaluation of the present sample: (accelerations..., record), cached until
@@ -560,315 +531,109 @@ class SimulatedWorld:
         v = self._present_val
         if v is not None:
             return v
-        k = self._k
-        t = k * self.dt
-        Mh1, Mh2 = self._Mh
-        fe1, fe2 = self._f_ext
-        if self.participant is not None:
-            arm = self._present_arm
-            if arm is None:  # independent of the servo inputs: once per sample
-                q1, q2, w1, w2 = self._state
-                p = self.participant
-                p.prepare(k, q1, q2, w1, w2)
-                tau1, tau2 = p.torque(q1, q2, w1, w2, False)
-                arm = self._present_arm = self._arm_part(q1, q2, w1, w2, tau1, tau2)
-            # the rest of _arm_eval, the same operations in the same order
-            (x1, x2, v1, v2, jq1, jq2, mj1, mj2, J11, J12, J21, J22,
-             M11, M12, M21, M22, det, b1, b2) = arm  # fmt: skip
-            s1_, s2_ = self._servo
-            D1, D2 = s1_[3], s2_[3]
-            u1 = self._servo_force(s1_, t, x1)
-            u2 = self._servo_force(s2_, t, x2)
-            f1 = u1 - mj1 - D1 * v1
-            f2 = u2 - mj2 - D2 * v2
-            r1 = b1 + J11 * f1 + J21 * f2
-            r2 = b2 + J12 * f1 + J22 * f2
-            qdd1 = (M22 * r1 - M12 * r2) / det
-            qdd2 = (M11 * r2 - M21 * r1) / det
-            a1 = J11 * qdd1 + J12 * qdd2 + jq1
-            a2 = J21 * qdd1 + J22 * qdd2 + jq2
-            Ma1, Ma2 = self._Ma
-            fh1 = Ma1 * a1 - u1 + D1 * v1  # force of the hand on the handle
-            fh2 = Ma2 * a2 - u2 + D2 * v2
-            v = (
-                qdd1,
-                qdd2,
-                (t, x1, x2, v1, v2, a1, a2, fh1 + fe1 - Mh1 * a1, fh2 + fe2 - Mh2 * a2),
-            )
-        else:
+        t = self._k * self.dt
+        (s1, s2), (g1, g2) = self._servo, self._segment
+        p = self.participant
+        if p is None:
             x1, x2, v1, v2 = self._state
             a1, a2 = self._free_eval(x1, x2, v1, v2, t)
+            Mh1, Mh2 = self._Mh
+            fe1, fe2 = self._f_ext
             fh = 0.0  # no hand (kept as a term: the same rounding and signed zeros)
             v = (a1, a2, (t, x1, x2, v1, v2, a1, a2, fh + fe1 - Mh1 * a1, fh + fe2 - Mh2 * a2))
+        else:
+            self._prepare()
+            if p.compiled:
+                v = kernel.linear_arm_sample(
+                    self._state, t, self._arm, s1, g1, s2, g2, *p.kernel_inputs
+                )
+            else:
+                tau1, tau2 = p.torque(*self._state, False)
+                v = kernel.arm_sample(self._state, t, tau1, tau2, self._arm, s1, g1, s2, g2)
         self._present_val = v
         return v
 
     def _free_eval(self, x1, x2, v1, v2, t) -> tuple[float, float]:
         """Handle accelerations without an arm: M_a xdd = u - D xd."""
-        s1_, s2_ = self._servo
+        (s1, s2), (g1, g2) = self._servo, self._segment
         Ma1, Ma2 = self._Ma
-        u1 = self._servo_force(s1_, t, x1)
-        u2 = self._servo_force(s2_, t, x2)
-        return (u1 - s1_[3] * v1) / Ma1, (u2 - s2_[3] * v2) / Ma2
+        u1 = servo_force(s1[0], s1[1], s1[2], g1, t, x1)
+        u2 = servo_force(s2[0], s2[1], s2[2], g2, t, x2)
+        return (u1 - s1[3] * v1) / Ma1, (u2 - s2[3] * v2) / Ma2
 
     def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
-        """Coupled arm + handle at one instant (scalar form of admittance_coupled_acceleration).
+        """The coupled arm + handle at one instant with the present servo inputs.
 
         Returns (qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2): joint accelerations,
         handle position, velocity and acceleration (apparatus frame), and the
-        force u = Kp (x_r - x) + Kd v_r + f_ext driving the handle.
+        force u = Kp (x_r - x) + Kd v_r + f_ext driving the handle
+        (:func:`hapticlab.model.kernel.evaluate`).
         """
-        l1, l2 = self._l1, self._l2
-        pi0, pi1, pi2 = self._pi
-        s1_, s2_ = self._servo
-        D1, D2 = s1_[3], s2_[3]
-        Ma1, Ma2 = self._Ma
-        q12, w12 = q1 + q2, w1 + w2
-        s1, co1, s12, co12 = math.sin(q1), math.cos(q1), math.sin(q12), math.cos(q12)
-        J11, J12 = -l1 * s1 - l2 * s12, -l2 * s12  # J, eq 23
-        J21, J22 = l1 * co1 + l2 * co12, l2 * co12
-        x1 = self._sh1 + l1 * co1 + l2 * co12
-        x2 = self._sh2 + l1 * s1 + l2 * s12
-        v1, v2 = J11 * w1 + J12 * w2, J21 * w1 + J22 * w2
-        w1s, w12s = w1 * w1, w12 * w12
-        jq1 = -l1 * co1 * w1s - l2 * co12 * w12s  # Jd qd
-        jq2 = -l1 * s1 * w1s - l2 * s12 * w12s
-        u1 = self._servo_force(s1_, t, x1)
-        u2 = self._servo_force(s2_, t, x2)
-        f1 = u1 - Ma1 * jq1 - D1 * v1
-        f2 = u2 - Ma2 * jq2 - D2 * v2
-        A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * J22  # M_a J
-        p2c = pi2 * math.cos(q2)
-        M11 = pi0 + pi1 + 2.0 * p2c + J11 * A11 + J21 * A21  # M_q + J^T M_a J
-        M12 = pi1 + p2c + J11 * A12 + J21 * A22
-        M21 = pi1 + p2c + J12 * A11 + J22 * A21
-        M22 = pi1 + J12 * A12 + J22 * A22
-        h = pi2 * math.sin(q2)  # C qd = h [-w2 (w1 + w12), w1^2]
-        r1 = tau1 + h * w2 * (w1 + w12) + J11 * f1 + J21 * f2
-        r2 = tau2 - h * w1s + J12 * f1 + J22 * f2
-        det = M11 * M22 - M12 * M21
-        qdd1 = (M22 * r1 - M12 * r2) / det
-        qdd2 = (M11 * r2 - M21 * r1) / det
-        a1 = J11 * qdd1 + J12 * qdd2 + jq1
-        a2 = J21 * qdd1 + J22 * qdd2 + jq2
-        return qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2
-
-    # The hot paths below are _arm_eval written out: the same floating-point
-    # operations in the same order (common products shared where that is exact:
-    # -l1 * s1 == -(l1 * s1)), so the results are bit for bit those of _arm_eval.
-
-    def _arm_part(self, q1, q2, w1, w2, tau1, tau2) -> tuple:
-        """The part of :meth:`_arm_eval` that does not depend on the servo inputs.
-
-        Returns (x1, x2, v1, v2, jq1, jq2, Ma1 jq1, Ma2 jq2, J11, J12, J21, J22,
-        M11, M12, M21, M22, det, b1, b2) with ``b`` the right-hand side without
-        the handle force.
-        """
-        l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
-        q12, w12 = q1 + q2, w1 + w2
-        ls1, lc1 = l1 * math.sin(q1), l1 * math.cos(q1)
-        ls12, lc12 = l2 * math.sin(q12), l2 * math.cos(q12)
-        J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
-        w1s, w12s = w1 * w1, w12 * w12
-        jq1 = -lc1 * w1s - lc12 * w12s
-        jq2 = -ls1 * w1s - ls12 * w12s
-        A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
-        p2c = pi2 * math.cos(q2)
-        pp = pi1 + p2c
-        M11 = pi01 + 2.0 * p2c + J11 * A11 + J21 * A21
-        M12 = pp + J11 * A12 + J21 * A22
-        M21 = pp + J12 * A11 + lc12 * A21
-        M22 = pi1 + J12 * A12 + lc12 * A22
-        h = pi2 * math.sin(q2)
-        return (
-            sh1 + lc1 + lc12,
-            sh2 + ls1 + ls12,
-            J11 * w1 + J12 * w2,
-            J21 * w1 + lc12 * w2,
-            jq1,
-            jq2,
-            Ma1 * jq1,
-            Ma2 * jq2,
-            J11,
-            J12,
-            J21,
-            lc12,
-            M11,
-            M12,
-            M21,
-            M22,
-            M11 * M22 - M12 * M21,
-            tau1 + h * w2 * (w1 + w12),
-            tau2 - h * w1s,
-        )
-
-    def _step_arm(self) -> None:
-        """One midpoint step of the arm (from the present sample with the inputs as they are)."""
-        qdd1, qdd2, rec = self._present_val or self._present()
-        k = self._k
-        self._ring[k % self._ring_len] = rec
-        servo = self._servo
-        if self.substeps > 1 and (servo[0][0] != 0.0 or servo[1][0] != 0.0):  # _servo_on()
-            self._substeps_arm(qdd1, qdd2, rec[0])
-            self._k = k + 1
-            self._present_val = self._present_arm = None
-            return
-        dt = self.dt
-        h = 0.5 * dt
-        q1, q2, w1, w2 = self._state
-        hq1, hq2 = q1 + h * w1, q2 + h * w2
-        hw1, hw2 = w1 + h * qdd1, w2 + h * qdd2
-        tau1, tau2 = self.participant.torque(hq1, hq2, hw1, hw2, True)
-        # _arm_eval at the midpoint, for the joint accelerations only
-        l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
-        s1_, s2_ = self._servo
-        D1, D2 = s1_[3], s2_[3]
-        tm = rec[0] + h
-        q12, w12 = hq1 + hq2, hw1 + hw2
-        ls1, lc1 = l1 * math.sin(hq1), l1 * math.cos(hq1)
-        ls12, lc12 = l2 * math.sin(q12), l2 * math.cos(q12)
-        J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
-        w1s, w12s = hw1 * hw1, w12 * w12
-        u1 = self._servo_force(s1_, tm, sh1 + lc1 + lc12)
-        u2 = self._servo_force(s2_, tm, sh2 + ls1 + ls12)
-        f1 = u1 - Ma1 * (-lc1 * w1s - lc12 * w12s) - D1 * (J11 * hw1 + J12 * hw2)
-        f2 = u2 - Ma2 * (-ls1 * w1s - ls12 * w12s) - D2 * (J21 * hw1 + lc12 * hw2)
-        A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
-        p2c = pi2 * math.cos(hq2)
-        pp = pi1 + p2c
-        M11 = pi01 + 2.0 * p2c + J11 * A11 + J21 * A21
-        M12 = pp + J11 * A12 + J21 * A22
-        M21 = pp + J12 * A11 + lc12 * A21
-        M22 = pi1 + J12 * A12 + lc12 * A22
-        hs = pi2 * math.sin(hq2)
-        r1 = tau1 + hs * hw2 * (hw1 + w12) + J11 * f1 + J21 * f2
-        r2 = tau2 - hs * w1s + J12 * f1 + lc12 * f2
-        det = M11 * M22 - M12 * M21
-        self._state = (
-            q1 + dt * hw1,
-            q2 + dt * hw2,
-            w1 + dt * ((M22 * r1 - M12 * r2) / det),
-            w2 + dt * ((M11 * r2 - M21 * r1) / det),
-        )
-        self._k = k + 1
-        self._present_val = self._present_arm = None
+        (s1, s2), (g1, g2) = self._servo, self._segment
+        return kernel.evaluate(q1, q2, w1, w2, t, tau1, tau2, self._arm, s1, g1, s2, g2)
 
     def _servo_on(self) -> bool:
         """A servo axis is on (its stiffness acts): the step needs substeps."""
         return self._servo[0][0] != 0.0 or self._servo[1][0] != 0.0
 
-    @staticmethod
-    def _plan_substeps(n: int, dt: float) -> tuple[float, float, tuple]:
-        """The evaluations of one physics sample as ``n`` midpoint steps of ``dt / n``.
+    def _step_arm(self) -> None:
+        """One physics sample of the arm from the present sample with the inputs as they
+        are: ``substeps`` midpoint steps while a servo axis is on, else one."""
+        k = self._k
+        t = k * self.dt
+        hs, hh, lams, lam_list = self._plan_on if self._servo_on() else self._plan_off
+        (s1, s2), (g1, g2) = self._servo, self._segment
+        p = self.participant
+        self._prepare()
+        if p.compiled:
+            rec, self._state = kernel.linear_arm_step(
+                self._state, t, hs, hh, lams, self._arm, s1, g1, s2, g2, *p.kernel_inputs
+            )
+        else:  # the same stages as linear_arm_step, the torque from Python
+            qdd1, qdd2, rec = self._present()
+            arm, evaluate, torque_at = self._arm, kernel.evaluate, p.torque_at
+            q1, q2, w1, w2 = self._state
+            for j in range(len(lam_list) // 2 + 1):
+                s = j * hs
+                if j:
+                    tau1, tau2 = torque_at(q1, q2, w1, w2, lam_list[2 * j - 1])
+                    ev = evaluate(q1, q2, w1, w2, t + s, tau1, tau2, arm, s1, g1, s2, g2)
+                    qdd1, qdd2 = ev[0], ev[1]
+                e1, e2 = q1 + hh * w1, q2 + hh * w2
+                ew1, ew2 = w1 + hh * qdd1, w2 + hh * qdd2
+                tau1, tau2 = torque_at(e1, e2, ew1, ew2, lam_list[2 * j])
+                ev = evaluate(e1, e2, ew1, ew2, t + s + hh, tau1, tau2, arm, s1, g1, s2, g2)
+                q1, q2 = q1 + hs * ew1, q2 + hs * ew2
+                w1, w2 = w1 + hs * ev[0], w2 + hs * ev[1]
+            self._state = (q1, q2, w1, w2)
+        self._ring[k % self._ring_len] = rec
+        self._k = k + 1
+        self._present_val = None
+        self._prepared = False
 
-        Returns ``(hs, hh, evaluations)``: the substep and its half, and per
-        evaluation of the joint accelerations after the sample's own
-        ``(mid, s, lam)``: whether it is a substep's midpoint (else the start
-        of substep ``s / hs``), the substep's start after the sample (s) and
-        the participant's interpolation fraction
-        (:meth:`ArmParticipant.torque_at`). The sample's own evaluation (the
-        start of substep 0) is the present sample's.
+    @staticmethod
+    def _plan_substeps(n: int, dt: float) -> tuple[float, float, np.ndarray, tuple]:
+        """One physics sample as ``n`` midpoint steps of ``dt / n``.
+
+        Returns ``(hs, hh, lams, lams as a tuple)``: the substep and its half,
+        and the participant's interpolation fraction
+        (:meth:`ArmParticipant.torque_at`, time after the sample in half
+        samples) of each evaluation after the sample's own: substep 0's
+        midpoint, substep 1's start, its midpoint, ... One step evaluates its
+        midpoint with the inputs of half a sample later (``lam = 1``).
         """
         hs = dt / n
         hh = 0.5 * hs
         scale = 2.0 / dt  # time after the sample -> lam
-        evaluations = []
+        lams = []
         for j in range(n):
             s = j * hs
             if j:
-                evaluations.append((False, s, s * scale))
-            evaluations.append((True, s, (s + hh) * scale))
-        return hs, hh, tuple(evaluations)
-
-    @staticmethod
-    def _servo_terms(servo: tuple, times: list[float]) -> list[tuple[float, float]] | None:
-        """``(x_r, Kd v_r)`` of one axis at each of ``times``, for
-        ``u = Kp (x_r - x) + Kd v_r + f_ext``; None when the axis exerts no servo
-        force (``u = f_ext``). :meth:`_reference` at each time, written out."""
-        kp, kd, _, _, segment = servo
-        if kp == 0.0 and kd == 0.0:
-            return None
-        t0, T, p0, v0, h, c3, c4, c5, p1, v1, _ = segment
-        h2, c33, c44 = 2.0 * h, 3.0 * c3, 4.0 * c4  # the same products at every time
-        out = []
-        for t in times:
-            s = t - t0
-            if s < T:
-                if s < 0.0:
-                    s = 0.0
-                x = p0 + s * (v0 + s * (h + s * (c3 + s * (c4 + s * c5))))
-                v = v0 + s * (h2 + s * (c33 + s * (c44 + s * 5.0 * c5)))
-            else:
-                x, v = p1 + v1 * (s - T), v1
-            out.append((x, kd * v))
-        return out
-
-    def _substeps_arm(self, qdd1: float, qdd2: float, t: float) -> None:
-        """One physics sample of the arm as ``substeps`` midpoint steps (servo on).
-
-        The first stage is the present sample's evaluation (``qdd``); the
-        participant's inputs between the sample and its midpoint follow
-        :meth:`ArmParticipant.torque_at`. Each evaluation is :meth:`_arm_eval`
-        written out for the joint accelerations (the same operations in the
-        same order, as in :meth:`_step_arm`); the servo references of the
-        sample's evaluation times are computed first (they do not depend on
-        the state).
-        """
-        hs, hh, evaluations = self._substep_plan
-        l1, l2, pi01, pi1, pi2, sh1, sh2, Ma1, Ma2 = self._arm_const
-        s1_, s2_ = self._servo
-        kp1, _, fe1, D1, _ = s1_
-        kp2, _, fe2, D2, _ = s2_
-        times = [t + s + hh if mid else t + s for mid, s, _ in evaluations]
-        ref1 = self._servo_terms(s1_, times)
-        ref2 = self._servo_terms(s2_, times)
-        torque_at = self.participant.torque_at
-        sin, cos = math.sin, math.cos
-        q1, q2, w1, w2 = self._state
-        for i, (mid, _, lam) in enumerate(evaluations):
-            if mid:  # the midpoint of the substep from (q, w)
-                e1, e2 = q1 + hh * w1, q2 + hh * w2
-                ew1, ew2 = w1 + hh * qdd1, w2 + hh * qdd2
-            else:  # the start of the next substep
-                e1, e2, ew1, ew2 = q1, q2, w1, w2
-            tau1, tau2 = torque_at(e1, e2, ew1, ew2, lam)
-            # _arm_eval at (e, ew), for the joint accelerations only
-            q12, w12 = e1 + e2, ew1 + ew2
-            ls1, lc1 = l1 * sin(e1), l1 * cos(e1)
-            ls12, lc12 = l2 * sin(q12), l2 * cos(q12)
-            J11, J12, J21 = -ls1 - ls12, -ls12, lc1 + lc12
-            w1s, w12s = ew1 * ew1, w12 * w12
-            if ref1 is None:
-                u1 = fe1
-            else:
-                xr, kv = ref1[i]
-                u1 = kp1 * (xr - (sh1 + lc1 + lc12)) + kv + fe1
-            if ref2 is None:
-                u2 = fe2
-            else:
-                xr, kv = ref2[i]
-                u2 = kp2 * (xr - (sh2 + ls1 + ls12)) + kv + fe2
-            f1 = u1 - Ma1 * (-lc1 * w1s - lc12 * w12s) - D1 * (J11 * ew1 + J12 * ew2)
-            f2 = u2 - Ma2 * (-ls1 * w1s - ls12 * w12s) - D2 * (J21 * ew1 + lc12 * ew2)
-            A11, A12, A21, A22 = Ma1 * J11, Ma1 * J12, Ma2 * J21, Ma2 * lc12
-            p2c = pi2 * cos(e2)
-            pp = pi1 + p2c
-            M11 = pi01 + 2.0 * p2c + J11 * A11 + J21 * A21
-            M12 = pp + J11 * A12 + J21 * A22
-            M21 = pp + J12 * A11 + lc12 * A21
-            M22 = pi1 + J12 * A12 + lc12 * A22
-            hc = pi2 * sin(e2)
-            r1 = tau1 + hc * ew2 * (ew1 + w12) + J11 * f1 + J21 * f2
-            r2 = tau2 - hc * w1s + J12 * f1 + lc12 * f2
-            det = M11 * M22 - M12 * M21
-            a1 = (M22 * r1 - M12 * r2) / det
-            a2 = (M11 * r2 - M21 * r1) / det
-            if mid:  # the substep
-                q1, q2 = q1 + hs * ew1, q2 + hs * ew2
-                w1, w2 = w1 + hs * a1, w2 + hs * a2
-            else:
-                qdd1, qdd2 = a1, a2
-        self._state = (q1, q2, w1, w2)
+                lams.append(s * scale)
+            lams.append((s + hh) * scale)
+        if n == 1:
+            lams = [1.0]
+        return hs, hh, np.array(lams), tuple(lams)
 
     def _step_free(self) -> None:
         a1, a2, rec = self._present()

@@ -6,11 +6,46 @@ the right of the shoulder-hand line, as for a right arm). Positions are in m,
 angles in rad, forces in N, torques in N m. All functions broadcast over
 leading axes, so a whole stack of trials ``(n_trials, n_samples, 2)`` is
 transformed at once.
+
+The equations are written once, on the components (``arm_trig``,
+``jacobian_of_trig``, ``hand_of_trig``, ``jacobian_dot_qd_of_trig``): plain
+arithmetic that runs on floats or NumPy arrays from Python and compiles inside
+numba kernels (``register_jitable``), so the vectorised functions here and the
+simulated world's compiled kernel (:mod:`hapticlab.model.kernel`) share them.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba.extending import register_jitable
+
+
+@register_jitable
+def arm_trig(q1, q2):
+    """``sin q1, cos q1, sin(q1 + q2), cos(q1 + q2)`` (floats or arrays)."""
+    q12 = q1 + q2
+    return np.sin(q1), np.cos(q1), np.sin(q12), np.cos(q12)
+
+
+@register_jitable
+def hand_of_trig(s1, c1, s12, c12, l1, l2, o1, o2):
+    """Endpoint position (m) in a frame whose origin is at ``-o`` in the shoulder frame:
+    ``o + FK(q)`` (``o = 0``: the shoulder frame)."""
+    return o1 + l1 * c1 + l2 * c12, o2 + l1 * s1 + l2 * s12
+
+
+@register_jitable
+def jacobian_of_trig(s1, c1, s12, c12, l1, l2):
+    """Endpoint Jacobian ``J = dx/dq`` as ``(J11, J12, J21, J22)`` in m/rad."""
+    return -l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12
+
+
+@register_jitable
+def jacobian_dot_qd_of_trig(s1, c1, s12, c12, w1, w2, l1, l2):
+    """``Jd(q, qd) qd`` (m/s^2), the velocity part of the endpoint acceleration."""
+    w1s, w12 = w1 * w1, w1 + w2
+    w12s = w12 * w12
+    return -l1 * c1 * w1s - l2 * c12 * w12s, -l1 * s1 * w1s - l2 * s12 * w12s
 
 
 def inverse_kinematics(x: np.ndarray, l1: float, l2: float) -> np.ndarray:
@@ -41,10 +76,8 @@ def inverse_kinematics(x: np.ndarray, l1: float, l2: float) -> np.ndarray:
 
 def forward_kinematics(q: np.ndarray, l1: float, l2: float) -> np.ndarray:
     """Endpoint position in the shoulder frame (m) from joint angles (rad)."""
-    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
-    return np.stack(
-        [l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12)], axis=-1
-    )
+    q = np.asarray(q, dtype=float)
+    return np.stack(hand_of_trig(*arm_trig(q[..., 0], q[..., 1]), l1, l2, 0.0, 0.0), axis=-1)
 
 
 def elbow_position(q: np.ndarray, l1: float) -> np.ndarray:
@@ -54,17 +87,13 @@ def elbow_position(q: np.ndarray, l1: float) -> np.ndarray:
 
 def _trig(q: np.ndarray) -> tuple[np.ndarray, ...]:
     """sin q1, cos q1, sin(q1 + q2), cos(q1 + q2)."""
-    q12 = q[..., 0] + q[..., 1]
-    return np.sin(q[..., 0]), np.cos(q[..., 0]), np.sin(q12), np.cos(q12)
+    return arm_trig(q[..., 0], q[..., 1])
 
 
 def _jacobian_from_trig(trig, l1: float, l2: float) -> np.ndarray:
-    s1, c1, s12, c12 = trig
-    J = np.empty(s1.shape + (2, 2))
-    J[..., 0, 0] = -l1 * s1 - l2 * s12
-    J[..., 0, 1] = -l2 * s12
-    J[..., 1, 0] = l1 * c1 + l2 * c12
-    J[..., 1, 1] = l2 * c12
+    J11, J12, J21, J22 = jacobian_of_trig(*trig, l1, l2)
+    J = np.empty(np.shape(J11) + (2, 2))
+    J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1] = J11, J12, J21, J22
     return J
 
 
