@@ -14,15 +14,24 @@ quote the cost per simulated second in a minute. The wall time is that of
 ``run_session`` (rig, devices, session file and the loop), without the
 interpreter's start and imports.
 
+``--world`` measures the simulated world alone instead: physics steps per
+wall second for each participant, the servo on (a reach, both stages
+enabled) and off (follow), and the cost of the first run, in a fresh process,
+with numba's cache empty (it compiles the kernel) and filled (it loads it).
+
 Usage:  python benchmarks/session.py [--repeats 1] [--protocol protocols/experiment.yaml]
         python benchmarks/session.py --quick [--repeats 3]
+        python benchmarks/session.py --world [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -40,10 +49,12 @@ QUICK_PROTOCOL = ROOT / "protocols" / "small.yaml"
 
 
 class Run(NamedTuple):
-    """One benchmark run: wall time (s), simulated time (s), control cycles, completed
-    trials, file size (MB) and the session's status."""
+    """One benchmark run: wall time (s), CPU time of the process (s, all threads),
+    simulated time (s), control cycles, completed trials, file size (MB) and the
+    session's status."""
 
     wall: float
+    cpu: float
     simulated: float
     cycles: int
     trials: int
@@ -53,18 +64,78 @@ class Run(NamedTuple):
 
 def one_run(protocol: Path, rig: Path, seed: int | None) -> Run:
     with tempfile.TemporaryDirectory() as tmp:
-        wall = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         result = run_session(
             protocol, rig, "BENCH", tmp, yes=True, operator=AutoOperator(io.StringIO()), seed=seed
         )
-        wall = time.perf_counter() - wall
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         with h5py.File(result.path) as f:
             t = f["raw/segment_00/samples/t"]
             simulated = float(t[-1] - t[0])
             cycles = int(t.shape[0])
         size_mb = result.path.stat().st_size / 1e6
         summary = result.summary
-        return Run(wall, simulated, cycles, summary.completed, size_mb, summary.status)
+        return Run(wall, cpu, simulated, cycles, summary.completed, size_mb, summary.status)
+
+
+FIRST_RUN = """
+import time
+t = time.perf_counter()
+from hapticlab.devices.simulated.world import SimulatedWorld
+w = SimulatedWorld()
+w.enable_axis(0)
+w.advance_to(0.01)
+print(time.perf_counter() - t)
+"""
+"""Import the world, build it and run 10 ms with a servo on: the first-run cost."""
+
+
+def world_speed(participant: str, servo: bool, seconds: float = 2.0) -> float:
+    """Physics steps per wall second of the world alone (4 kHz, noise on)."""
+    from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
+
+    w = SimulatedWorld(SimulationSection(participant=participant))
+    if servo:
+        w.enable_axis(0)
+        w.enable_axis(1)
+        if w.participant is not None:
+            w.participant.reach((0.0, 0.0), 0.8)
+    w.advance_to(0.05)  # compiled or loaded, the reach under way
+    k0, wall = w.step_index, time.perf_counter()
+    w.advance_to(0.05 + seconds)
+    return (w.step_index - k0) / (time.perf_counter() - wall)
+
+
+def first_run_s(cache_dir: str) -> float:
+    """Wall time of :data:`FIRST_RUN` in a fresh interpreter with numba's cache in
+    ``cache_dir``."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    out = subprocess.run(
+        [sys.executable, "-c", FIRST_RUN], env=env, cwd=ROOT, capture_output=True, text=True
+    )
+    if out.returncode:
+        raise SystemExit(out.stderr.strip().splitlines()[-1])
+    return float(out.stdout.split()[-1])
+
+
+def world_main(repeats: int) -> None:
+    for participant in ("linear", "neuromechanical", "none"):
+        for servo in (True, False):
+            rates = [world_speed(participant, servo) for _ in range(repeats)]
+            print(
+                f"{participant:16s} servo {'on ' if servo else 'off'}: "
+                f"{statistics.median(rates):9.0f} steps/s (median of {repeats})"
+            )
+    cold, warm = [], []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as cache:
+            cold.append(first_run_s(cache))
+            warm.append(first_run_s(cache))
+    print(
+        f"first run (import, build, 10 ms): {statistics.median(cold):.2f} s with an empty "
+        f"numba cache (compiles), {statistics.median(warm):.2f} s with it filled "
+        f"(median of {repeats})"
+    )
 
 
 def main() -> None:
@@ -74,13 +145,18 @@ def main() -> None:
     p.add_argument("--rig", type=Path, default=ROOT / "devices" / "simulated.yaml")
     p.add_argument("--quick", action="store_true", help="the 8-trial protocol instead")
     p.add_argument("--seed", type=int, default=1, help="seed of the trial list (as the e2e test)")
+    p.add_argument("--world", action="store_true", help="the simulated world alone")
     a = p.parse_args()
+    if a.world:
+        world_main(a.repeats)
+        return
     protocol = QUICK_PROTOCOL if a.quick else a.protocol
     runs = [one_run(protocol, a.rig, a.seed) for _ in range(a.repeats)]
     for r in runs:
         print(
             f"{r.status}: wall {r.wall:7.1f} s, simulated {r.simulated:7.1f} s "
-            f"({r.simulated / 60:.1f} min), speed-up {r.simulated / r.wall:5.2f}x, "
+            f"({r.simulated / 60:.1f} min), speed-up {r.simulated / r.wall:5.2f}x "
+            f"(CPU {r.cpu:.1f} s: {r.simulated / r.cpu:5.2f}x), "
             f"{1e6 * r.wall / r.cycles:5.1f} us/cycle, {r.wall / r.simulated:.3f} s per "
             f"simulated s, {r.wall / max(r.trials, 1):.2f} s per trial ({r.trials} trials), "
             f"{r.cycles} cycles, file {r.size_mb:.0f} MB"
@@ -89,9 +165,11 @@ def main() -> None:
     per_s = statistics.median(r.wall / r.simulated for r in runs)
     per_trial = statistics.median(r.wall / max(r.trials, 1) for r in runs)
     sim = statistics.median(r.simulated for r in runs)
+    cpu = statistics.median(r.cpu for r in runs)
     print(
         f"median of {len(runs)}: wall {wall:.1f} s for {sim / 60:.1f} min of experiment: "
-        f"{sim / wall:.2f}x real time; {per_s:.3f} s wall per simulated s, "
+        f"{sim / wall:.2f}x real time (CPU {cpu:.1f} s: {sim / cpu:.2f}x); "
+        f"{per_s:.3f} s wall per simulated s, "
         f"{per_trial:.2f} s per trial"
     )
 

@@ -101,7 +101,8 @@ def test_scalar_dynamics_match_admittance_coupled_acceleration():
         np.testing.assert_allclose([a1, a2], a, rtol=1e-9, atol=1e-9)
 
 
-def test_fast_linear_torque_matches_internal_torque():
+def test_compiled_linear_torque_matches_internal_torque():
+    """The kernel's impedance law with the prepared inputs is LinearArm.internal_torque."""
     w = world()
     p = w.participant
     assert p.compiled
@@ -159,8 +160,8 @@ def test_rendered_admittance_world_equals_simulate_admittance(kind):
 
 
 def test_cached_present_and_step_are_arm_eval_exactly():
-    """The present sample is cached per physics sample and re-evaluated (only its servo
-    part) when the inputs change; both it and the midpoint step equal _arm_eval bit for bit."""
+    """The present sample is cached per physics sample and re-evaluated when the inputs
+    change; both it and the midpoint step (the kernel) equal _arm_eval bit for bit."""
     w = world(seed=2, physics_substeps=1)  # one midpoint step per sample
     p = w.participant
     p.reach((0.02, 0.03), 0.5)
@@ -208,9 +209,9 @@ def _torque_at_reference(p, q1, q2, w1, w2, lam):
 
 @pytest.mark.parametrize("mode", ["follow", "reach", "neuromechanical"])
 def test_substeps_are_arm_eval_exactly(mode):
-    """The substeps of a sample with a servo on (the written-out _substeps_arm, its
-    plan, servo references and the participant's torque_at) equal the midpoint steps
-    of _arm_eval bit for bit, one servo axis on or both."""
+    """The substeps of a sample with a servo on (the kernel, or the Python loop for the
+    neuromechanical arm, with its plan and the participant's torque_at) equal the
+    midpoint steps of _arm_eval bit for bit, one servo axis on or both."""
     w = world(seed=4, participant="neuromechanical" if mode == "neuromechanical" else "linear")
     p = w.participant
     if mode != "follow":
@@ -229,7 +230,7 @@ def test_substeps_are_arm_eval_exactly(mode):
         w.record_at(t)  # the present sample, prepared and cached
         qdd1, qdd2, _ = w._present()
         q1, q2, w1, w2 = w._state
-        for i in range(n):  # the substeps before the written-out form (_arm_eval)
+        for i in range(n):  # the substeps from _arm_eval
             s = i * hs
             if i:
                 tau = _torque_at_reference(p, q1, q2, w1, w2, s * scale)
