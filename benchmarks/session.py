@@ -15,8 +15,9 @@ quote the cost per simulated second in a minute. The wall time is that of
 interpreter's start and imports.
 
 ``--world`` measures the simulated world alone instead: physics steps per
-wall second for each participant, the servo on (a reach, both stages
-enabled) and off (follow), and the cost of the first run, in a fresh process,
+wall second for each participant, the servo on (both stages hold the
+handle, the arm holds its posture) and off (the arm reaches with the free
+handle), and the cost of the first run, in a fresh process,
 with numba's cache empty (it compiles the kernel) and filled (it loads it).
 
 Usage:  python benchmarks/session.py [--repeats 1] [--protocol protocols/experiment.yaml]
@@ -83,11 +84,12 @@ import time
 t = time.perf_counter()
 from hapticlab.devices.simulated.world import SimulatedWorld
 w = SimulatedWorld()
+t1 = time.perf_counter()
 w.enable_axis(0)
 w.advance_to(0.01)
-print(time.perf_counter() - t)
+print(t1 - t, time.perf_counter() - t1)
 """
-"""Import the world, build it and run 10 ms with a servo on: the first-run cost."""
+"""Import the world and build it, then run 10 ms with a servo on: the first-run cost."""
 
 
 def world_speed(participant: str, servo: bool, seconds: float = 2.0) -> float:
@@ -95,27 +97,30 @@ def world_speed(participant: str, servo: bool, seconds: float = 2.0) -> float:
     from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
 
     w = SimulatedWorld(SimulationSection(participant=participant))
-    if servo:
+    if servo:  # the stages hold the handle, the arm holds its posture (the static task)
         w.enable_axis(0)
         w.enable_axis(1)
         if w.participant is not None:
-            w.participant.reach((0.0, 0.0), 0.8)
-    w.advance_to(0.05)  # compiled or loaded, the reach under way
+            w.participant.hold(w.present().position)
+    elif w.participant is not None:  # the arm reaches with the free handle
+        w.participant.reach((0.0, 0.0), seconds)
+    w.advance_to(0.05)  # compiled or loaded
     k0, wall = w.step_index, time.perf_counter()
     w.advance_to(0.05 + seconds)
     return (w.step_index - k0) / (time.perf_counter() - wall)
 
 
-def first_run_s(cache_dir: str) -> float:
-    """Wall time of :data:`FIRST_RUN` in a fresh interpreter with numba's cache in
-    ``cache_dir``."""
+def first_run_s(cache_dir: str) -> tuple[float, float]:
+    """Wall times of :data:`FIRST_RUN` in a fresh interpreter with numba's cache in
+    ``cache_dir``: import and build, the first 10 ms (s)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
     out = subprocess.run(
         [sys.executable, "-c", FIRST_RUN], env=env, cwd=ROOT, capture_output=True, text=True
     )
     if out.returncode:
         raise SystemExit(out.stderr.strip().splitlines()[-1])
-    return float(out.stdout.split()[-1])
+    build, first = out.stdout.split()[-2:]
+    return float(build), float(first)
 
 
 def world_main(repeats: int) -> None:
@@ -131,11 +136,11 @@ def world_main(repeats: int) -> None:
         with tempfile.TemporaryDirectory() as cache:
             cold.append(first_run_s(cache))
             warm.append(first_run_s(cache))
-    print(
-        f"first run (import, build, 10 ms): {statistics.median(cold):.2f} s with an empty "
-        f"numba cache (compiles), {statistics.median(warm):.2f} s with it filled "
-        f"(median of {repeats})"
-    )
+    for name, runs in (("empty numba cache (compiles)", cold), ("filled cache", warm)):
+        print(
+            f"first run, {name}: import and build {statistics.median(r[0] for r in runs):.2f} s, "
+            f"first 10 ms {statistics.median(r[1] for r in runs):.2f} s (median of {repeats})"
+        )
 
 
 def main() -> None:

@@ -150,7 +150,7 @@ class NoiseStream:
         return now, 0.5 * (now + self._rows[i + 1 : i + 2])
 
     def values(self, k: int) -> tuple[list[float], list[float]]:
-        """Rows ``k`` and ``k + 1`` as lists of floats (for the scalar fast path)."""
+        """Rows ``k`` and ``k + 1`` as lists of floats (for the compiled kernel's inputs)."""
         c = self.channels
         o = self._index(k) * c
         return self._flat[o : o + c], self._flat[o + c : o + 2 * c]
@@ -311,7 +311,7 @@ class ArmParticipant:
         self._q_mid = 0.5 * (mv.q + mv.q[nxt])
         self._qd_mid = 0.5 * (mv.qd + mv.qd[nxt])
         self._tau_mid = 0.5 * (mv.tau_ff + mv.tau_ff[nxt])
-        # the movement as flat lists of floats for the scalar fast path
+        # the movement as flat lists of floats for the compiled kernel's inputs
         # (row i at [2 i], [2 i + 1]; flat: no list per row to wake the garbage collector)
         self._mv_flat = tuple(
             np.asarray(v).ravel().tolist()
