@@ -173,3 +173,54 @@ def linear_arm_step(state, t, hs, hh, lams, arm, servo1, seg1, servo2, seg2, now
         q1, q2 = q1 + hs * ew1, q2 + hs * ew2
         w1, w2 = w1 + hs * ev[0], w2 + hs * ev[1]
     return rec, (q1, q2, w1, w2)
+
+
+@register_jitable
+def _free_evaluate(x1, x2, v1, v2, t, arm, servo1, seg1, servo2, seg2):
+    """The handle without an arm, ``m_tot xdd = u - D xd``: ``(a1, a2)``."""
+    u1 = servo_force(servo1[0], servo1[1], servo1[2], seg1, t, x1)
+    u2 = servo_force(servo2[0], servo2[1], servo2[2], seg2, t, x2)
+    return (u1 - servo1[3] * v1) / arm[7], (u2 - servo2[3] * v2) / arm[8]
+
+
+@register_jitable
+def _free_record(t, x1, x2, v1, v2, a1, a2, arm, servo1, servo2):
+    """The sample of the free handle: the sensor force is ``f_ext - M_handle xdd``."""
+    fh = 0.0  # no hand (kept as a term: the same rounding and signed zeros)
+    return (
+        t,
+        x1,
+        x2,
+        v1,
+        v2,
+        a1,
+        a2,
+        fh + servo1[2] - arm[9] * a1,
+        fh + servo2[2] - arm[10] * a2,
+    )
+
+
+@njit(cache=True)
+def free_handle_sample(state, t, arm, servo1, seg1, servo2, seg2):
+    """The present sample of the handle without an arm: ``(a1, a2, record)``."""
+    x1, x2, v1, v2 = state
+    a1, a2 = _free_evaluate(x1, x2, v1, v2, t, arm, servo1, seg1, servo2, seg2)
+    return a1, a2, _free_record(t, x1, x2, v1, v2, a1, a2, arm, servo1, servo2)
+
+
+@njit(cache=True)
+def free_handle_step(state, t, hs, hh, n, arm, servo1, seg1, servo2, seg2):
+    """One physics sample of the handle without an arm, ``n`` midpoint steps of ``hs``:
+    ``(record, next_state)``; ``arm`` holds only the handle's constants here."""
+    x1, x2, v1, v2 = state
+    a1, a2 = _free_evaluate(x1, x2, v1, v2, t, arm, servo1, seg1, servo2, seg2)
+    rec = _free_record(t, x1, x2, v1, v2, a1, a2, arm, servo1, servo2)
+    for j in range(n):
+        s = j * hs
+        if j:
+            a1, a2 = _free_evaluate(x1, x2, v1, v2, t + s, arm, servo1, seg1, servo2, seg2)
+        hx1, hx2 = x1 + hh * v1, x2 + hh * v2
+        hv1, hv2 = v1 + hh * a1, v2 + hh * a2
+        m1, m2 = _free_evaluate(hx1, hx2, hv1, hv2, t + s + hh, arm, servo1, seg1, servo2, seg2)
+        x1, x2, v1, v2 = x1 + hs * hv1, x2 + hs * hv2, v1 + hs * m1, v2 + hs * m2
+    return rec, (x1, x2, v1, v2)

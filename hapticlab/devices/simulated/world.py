@@ -45,7 +45,7 @@ from hapticlab.devices.readings import RigidBodyPose
 from hapticlab.devices.simulated.participant import ArmParticipant
 from hapticlab.model import kernel
 from hapticlab.model.kinematics import inverse_kinematics
-from hapticlab.model.setpoint import hold_segment, quintic_segment, servo_force
+from hapticlab.model.setpoint import hold_segment, quintic_segment
 
 Pair = tuple[float, float]
 _StageMass = real(gt=0.0, le=100.0)
@@ -238,6 +238,8 @@ class SimulatedWorld:
         if sim.participant == "none":
             self.participant: ArmParticipant | None = None
             self._state = (float(start[0]), float(start[1]), 0.0, 0.0)
+            # the kernel's constants: only the handle's
+            self._arm = (0.0, 0.0, self._sh1, self._sh2, 0.0, 0.0, 0.0, *self._Ma, *self._Mh)
         else:
             self.participant = ArmParticipant(
                 sim.participant, self, noise=sim.participant_noise, seed=sim.seed
@@ -535,12 +537,7 @@ class SimulatedWorld:
         (s1, s2), (g1, g2) = self._servo, self._segment
         p = self.participant
         if p is None:
-            x1, x2, v1, v2 = self._state
-            a1, a2 = self._free_eval(x1, x2, v1, v2, t)
-            Mh1, Mh2 = self._Mh
-            fe1, fe2 = self._f_ext
-            fh = 0.0  # no hand (kept as a term: the same rounding and signed zeros)
-            v = (a1, a2, (t, x1, x2, v1, v2, a1, a2, fh + fe1 - Mh1 * a1, fh + fe2 - Mh2 * a2))
+            v = kernel.free_handle_sample(self._state, t, self._arm, s1, g1, s2, g2)
         else:
             self._prepare()
             if p.compiled:
@@ -552,14 +549,6 @@ class SimulatedWorld:
                 v = kernel.arm_sample(self._state, t, tau1, tau2, self._arm, s1, g1, s2, g2)
         self._present_val = v
         return v
-
-    def _free_eval(self, x1, x2, v1, v2, t) -> tuple[float, float]:
-        """Handle accelerations without an arm: M_a xdd = u - D xd."""
-        (s1, s2), (g1, g2) = self._servo, self._segment
-        Ma1, Ma2 = self._Ma
-        u1 = servo_force(s1[0], s1[1], s1[2], g1, t, x1)
-        u2 = servo_force(s2[0], s2[1], s2[2], g2, t, x2)
-        return (u1 - s1[3] * v1) / Ma1, (u2 - s2[3] * v2) / Ma2
 
     def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
         """The coupled arm + handle at one instant with the present servo inputs.
@@ -636,33 +625,13 @@ class SimulatedWorld:
         return hs, hh, np.array(lams), tuple(lams)
 
     def _step_free(self) -> None:
-        a1, a2, rec = self._present()
+        """One physics sample of the handle without an arm (substeps as the arm's)."""
         k = self._k
+        hs, hh, lams, _ = self._plan_on if self._servo_on() else self._plan_off
+        (s1, s2), (g1, g2) = self._servo, self._segment
+        rec, self._state = kernel.free_handle_step(
+            self._state, k * self.dt, hs, hh, len(lams) // 2 + 1, self._arm, s1, g1, s2, g2
+        )
         self._ring[k % self._ring_len] = rec
-        if self.substeps > 1 and self._servo_on():
-            n = self.substeps
-            hs = self.dt / n
-            hh = 0.5 * hs
-            t = rec[0]
-            x1, x2, v1, v2 = self._state
-            for j in range(n):
-                s = j * hs
-                if j:
-                    a1, a2 = self._free_eval(x1, x2, v1, v2, t + s)
-                hx1, hx2 = x1 + hh * v1, x2 + hh * v2
-                hv1, hv2 = v1 + hh * a1, v2 + hh * a2
-                m1, m2 = self._free_eval(hx1, hx2, hv1, hv2, t + s + hh)
-                x1, x2, v1, v2 = x1 + hs * hv1, x2 + hs * hv2, v1 + hs * m1, v2 + hs * m2
-            self._state = (x1, x2, v1, v2)
-            self._k = k + 1
-            self._present_val = None
-            return
-        dt = self.dt
-        h = 0.5 * dt
-        x1, x2, v1, v2 = self._state
-        hx1, hx2 = x1 + h * v1, x2 + h * v2
-        hv1, hv2 = v1 + h * a1, v2 + h * a2
-        m1, m2 = self._free_eval(hx1, hx2, hv1, hv2, rec[0] + h)
-        self._state = (x1 + dt * hv1, x2 + dt * hv2, v1 + dt * m1, v2 + dt * m2)
         self._k = k + 1
         self._present_val = None
