@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 import h5py
 
+import hapticlab
 from hapticlab.protocols.operator import AutoOperator
 from hapticlab.protocols.session import run_session
 
@@ -113,9 +114,10 @@ def world_speed(participant: str, servo: bool, seconds: float = 2.0) -> float:
 def first_run_s(cache_dir: str) -> tuple[float, float]:
     """Wall times of :data:`FIRST_RUN` in a fresh interpreter with numba's cache in
     ``cache_dir``: import and build, the first 10 ms (s)."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    code = str(Path(hapticlab.__file__).resolve().parents[1])  # this process's code
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PYTHONPATH=code)
     out = subprocess.run(
-        [sys.executable, "-c", FIRST_RUN], env=env, cwd=ROOT, capture_output=True, text=True
+        [sys.executable, "-c", FIRST_RUN], env=env, cwd=cache_dir, capture_output=True, text=True
     )
     if out.returncode:
         raise SystemExit(out.stderr.strip().splitlines()[-1])
