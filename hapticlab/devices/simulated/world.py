@@ -510,7 +510,8 @@ class SimulatedWorld:
 
     def _servo_changed(self, axis: int) -> None:
         """Recompute the servo constants of ``axis`` (setpoint, enable, fault, external
-        force); the present sample is evaluated again (its arm part stays valid)."""
+        force); the present sample is evaluated again (the participant's prepared inputs
+        stay valid)."""
         on = self._enabled[axis] and self._fault[axis] is None
         kd = self._kd[axis] if on else 0.0
         self._servo[axis] = (
