@@ -61,9 +61,9 @@ from hapticlab.analysis.estimation import (
     remove_drift,
     static_observation_matrix,
 )
-from hapticlab.analysis.kinematics import endpoint_impedance
 from hapticlab.analysis.pipeline import AnalysisResult, samples
-from hapticlab.analysis.rigid_body import inertia_matrix
+from hapticlab.model.kinematics import endpoint_impedance
+from hapticlab.model.rigid_body import inertia_matrix
 
 MIN_TRIALS = 10
 """Fewest perturbed trials per task for intervals: n trials have only C(2n-1, n)
