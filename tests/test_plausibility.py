@@ -3,7 +3,7 @@
 import numpy as np
 
 from hapticlab.analysis.plausibility import impedance_warnings, inertia_warnings
-from hapticlab.analysis.rigid_body import base_parameters
+from hapticlab.model.rigid_body import base_parameters
 
 D_OK = np.array([[2.4, 1.2], [1.2, 1.4]])
 K_OK = np.array([[29.0, 14.4], [14.4, 17.1]])

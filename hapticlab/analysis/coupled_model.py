@@ -7,7 +7,7 @@ unperturbed one by the involuntary impedance (eq 17),
     ``tau_int = tau*_int - K (q - q*) - D (qd - qd*)``,
 
 holding the handle of the admittance (eq 25-26,
-:func:`hapticlab.analysis.rigid_body.admittance_coupled_acceleration`).
+:func:`hapticlab.model.coupling.admittance_coupled_acceleration`).
 ``tau*_int`` is the torque that moves the model along the given unperturbed
 reference (inverse dynamics, eq 1). Started from the reference's state at
 window sample 0 (where the variational state is zero) and driven by the

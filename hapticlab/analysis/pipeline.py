@@ -34,7 +34,6 @@ from hapticlab.analysis.estimation import (
     variational_dynamics,
 )
 from hapticlab.analysis.isolation import Isolation, isolate, onset_reference, twin_reference
-from hapticlab.analysis.kinematics import inverse_kinematics
 from hapticlab.analysis.model_corrected import (
     HORIZON_S,
     MAX_ITERATIONS,
@@ -46,6 +45,7 @@ from hapticlab.analysis.plausibility import (
     impedance_warnings,
     inertia_warnings,
 )
+from hapticlab.model.kinematics import inverse_kinematics
 from hapticlab.session.model import Session
 
 
