@@ -151,6 +151,8 @@ class HDF5StreamSink:
     """
 
     CHUNK_BYTES = 64 * 1024
+    FLETCHER32 = False
+    """Whether every dataset carries HDF5's Fletcher32 checksum filter."""
 
     def __init__(self, target: str | os.PathLike[str] | h5py.Group, group: str) -> None:
         if not group or not str(group).strip("/"):
@@ -187,9 +189,10 @@ class HDF5StreamSink:
                         maxshape=(None, *c.shape),
                         dtype=c.dtype,
                         chunks=(rows, *(max(1, s) for s in c.shape)),
+                        fletcher32=self.FLETCHER32,
                     )
                 self._group = grp
-                self._file.flush()
+                self._flush()
             except BaseException:
                 self._release()
                 raise
@@ -215,6 +218,10 @@ class HDF5StreamSink:
                     self._file.flush()
             finally:
                 self._release()
+
+    def _flush(self) -> None:
+        """Flush the file (a subclass may guard it)."""
+        self._file.flush()
 
     def _release(self) -> None:
         if self._owns_file and self._file is not None:

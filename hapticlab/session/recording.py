@@ -21,7 +21,6 @@ All quantities are in SI units (m, N, s, rad, kg).
 from __future__ import annotations
 
 import contextlib
-import math
 import operator
 import os
 import re
@@ -206,33 +205,14 @@ class _SessionStreamSink(HDF5StreamSink):
     metadata.
     """
 
+    FLETCHER32 = True
+
     def __init__(self, file: h5py.File, group: str, path: str) -> None:
         super().__init__(file, group)
         self._path = path
-        self._channels: Sequence[Channel] = ()
 
-    def open(self, channels: Sequence[Channel]) -> None:
-        self._channels = channels
-        with self.lock:
-            root = self.target
-            self._file = root.file
-            grp = root.require_group(self.group_name)
-            for c in channels:
-                if c.name in grp:
-                    raise ValueError(f"{grp.name}/{c.name} exists already")
-            for c in channels:
-                row_bytes = c.dtype.itemsize * max(1, math.prod(c.shape))
-                rows = max(1, self.CHUNK_BYTES // row_bytes)
-                self._datasets[c.name] = grp.create_dataset(
-                    c.name,
-                    shape=(0, *c.shape),
-                    maxshape=(None, *c.shape),
-                    dtype=c.dtype,
-                    chunks=(rows, *(max(1, s) for s in c.shape)),
-                    fletcher32=True,
-                )
-            self._group = grp
-            guard_write(self._path, self._file.flush)
+    def _flush(self) -> None:
+        guard_write(self._path, self._file.flush)
 
     def write_chunk(self, arrays: Mapping[str, np.ndarray], n: int) -> None:
         need = sum(np.asarray(a[:n]).nbytes for a in arrays.values()) * 2

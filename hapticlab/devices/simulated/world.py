@@ -258,6 +258,30 @@ class SimulatedWorld:
             )
             """Constants of the kernel (:mod:`hapticlab.model.kernel`)."""
         self._inputs_changed()
+        self._load_kernel()
+
+    def _load_kernel(self) -> None:
+        """Load the compiled kernel's functions now, for the types this world passes.
+
+        numba compiles a function on its first call (then loads it from its cache,
+        still a fraction of a second). Done here, when the rig is loaded, that cost
+        does not fall on the first physics step, which often runs inside an
+        emulator's answer to a bus request with a deadline. The calls are pure:
+        nothing of the world changes.
+        """
+        (s1, s2), (g1, g2) = self._servo, self._segment
+        hs, hh, lams, _ = self._plan_on
+        state, arm = self._state, self._arm
+        if self.participant is None:
+            kernel.free_handle_sample(state, 0.0, arm, s1, g1, s2, g2)
+            kernel.free_handle_step(state, 0.0, hs, hh, len(lams) // 2 + 1, arm, s1, g1, s2, g2)
+            return
+        kernel.evaluate(*state, 0.0, 0.0, 0.0, arm, s1, g1, s2, g2)
+        kernel.arm_sample(state, 0.0, 0.0, 0.0, arm, s1, g1, s2, g2)
+        if self.participant.compiled:
+            inputs = ((0.0,) * 6, (0.0,) * 6, (0.0,) * 4, (0.0,) * 4)
+            kernel.linear_arm_sample(state, 0.0, arm, s1, g1, s2, g2, *inputs)
+            kernel.linear_arm_step(state, 0.0, hs, hh, lams, arm, s1, g1, s2, g2, *inputs)
 
     @classmethod
     def from_context(cls, context) -> SimulatedWorld:
