@@ -343,7 +343,7 @@ def test_summary_json_and_markdown_carry_the_intervals(result, boot):
     assert "not the isolation's bias" in text
     assert "not the isolation's bias" not in summary_markdown(result, off, [])
     fig = figure_ellipses(result, s, boot)
-    labels = [t.get_text() for t in fig.axes[2].get_legend().get_texts()]
+    labels = [t.get_text() for legend in fig.legends for t in legend.get_texts()]
     assert "bootstrap replicates (50 of 300)" in labels
 
 

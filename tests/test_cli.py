@@ -124,7 +124,7 @@ def test_help_texts_of_run_simulate_and_demo(capsys):
             main([command, "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "participant identifier (required for a new session)" in text
-    assert "folder for the session file (default: the current folder)" in text
+    assert "(default: the current folder)" in text and "--file FILE.h5" in text
     assert "replace OUT.h5 if it exists" in text
     assert "seed of the simulation" in text and "twins (default)" in text
     assert "comma-separated isolation methods to compare" in text

@@ -58,6 +58,7 @@ from hapticlab.session.errors import (
 )
 from hapticlab.session.model import Apparatus
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
+from hapticlab.session.safety import check_unlocked
 
 TYPICAL_L1, TYPICAL_L2 = 0.29, 0.34
 """Defaults offered when arm lengths are typed, m."""
@@ -207,6 +208,7 @@ def run_session(
     recording: SessionRecording | None = None
     stored = None
     if resume is not None:
+        check_unlocked(resume)  # a live run's file: say so before anything else
         stored = read_stored(resume)
         loaded = parse_protocol(stored.protocol_text, stored.protocol_file)
         entries = trial_list_from_table(stored.trial_list_table)
@@ -389,9 +391,10 @@ def write_error_kind(exc: SessionWriteError) -> str:
 
 
 def describe_write_error(exc: SessionWriteError) -> str:
-    """The error's message, led by its kind unless the message already names it."""
+    """``KIND: FILE: what happened``, the kind said once (the message may start with it)."""
     kind = write_error_kind(exc)
-    return str(exc) if kind in str(exc) else f"{kind}: {exc}"
+    body = str(exc).removeprefix(f"{exc.path}: ").removeprefix(f"{kind}: ")
+    return f"{kind}: {exc.path}: {body}"
 
 
 def format_summary(summary: RunSummary, path) -> str:
