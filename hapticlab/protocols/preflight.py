@@ -27,7 +27,14 @@ from hapticlab.control.recorder import Channel
 from hapticlab.rig import RigFile
 from hapticlab.session.errors import SessionOutputError
 from hapticlab.session.model import Apparatus, SessionFormatError
-from hapticlab.session.reader import _as_bool, _as_int, _as_str, _Context, _read_apparatus
+from hapticlab.session.reader import (
+    _as_bool,
+    _as_int,
+    _as_str,
+    _Context,
+    _read_apparatus,
+    open_session_file,
+)
 from hapticlab.session.reader import _read_root as _read_root_attrs
 from hapticlab.session.recording import TRIAL_LIST, _read_table
 
@@ -168,13 +175,9 @@ def read_stored(path: str | Path) -> StoredSession:
         The file is missing, not HDF5 or not a recorded hapticlab session.
     """
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise SessionFormatError(path, "file not found")
-    if not h5py.is_hdf5(path):
-        raise SessionFormatError(path, "not an HDF5 file")
     ctx = _Context(path)
     try:
-        with h5py.File(path, "r") as f:
+        with open_session_file(path) as f:
             rate, _, _ = _read_root_attrs(f, ctx)
             apparatus = _read_apparatus(f, ctx)
             texts = {}

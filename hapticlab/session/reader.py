@@ -28,6 +28,7 @@ from .model import (
     SessionFormatError,
     Trial,
 )
+from .safety import lock_holder
 
 SUPPORTED_VERSIONS = (1,)
 SAMPLE_DATASETS = ("x", "f_sensor", "u_pert")
@@ -79,8 +80,6 @@ def open_error(path: str, exc: BaseException) -> SessionFormatError:
     """A SessionFormatError for an HDF5 file that cannot be opened."""
     text = str(exc)
     if "unable to lock file" in text.lower():
-        from .safety import lock_holder
-
         holder = lock_holder(path) or "another process"
         return SessionFormatError(
             path, f"{holder} is writing it; wait for its run to end (or read a copy)"
@@ -442,7 +441,7 @@ def _check_twins(trials: list[Trial], path: str) -> None:
 # --- entry point -------------------------------------------------------------------------
 
 
-def _open(path: str) -> h5py.File:
+def open_session_file(path: str) -> h5py.File:
     """Open ``path`` read-only, turning h5py errors into SessionFormatError."""
     if not os.path.exists(path):
         raise SessionFormatError(path, "file not found")
@@ -461,8 +460,6 @@ def _warnings(f: h5py.File, path: str) -> list[str]:
     if isinstance(status, bytes):
         status = status.decode("utf-8", "replace")
     if status == "running":
-        from .safety import lock_holder  # safety imports nothing of the reader
-
         holder = lock_holder(path)
         if holder:
             out.append(
@@ -504,7 +501,7 @@ def read_session(path: str | os.PathLike, *, with_truth: bool = True) -> Session
     """
     path = os.fspath(path)
     ctx = _Context(path)
-    with _open(path) as f:
+    with open_session_file(path) as f:
         try:
             rate, participant, created = _read_root(f, ctx)
             apparatus = _read_apparatus(f, ctx)
@@ -555,7 +552,7 @@ def read_truth_windows(
     """
     path = os.fspath(path)
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
-    with _open(path) as f:
+    with open_session_file(path) as f:
         for index, start, stop in windows:
             name = f"/{task}/trials/{index:04d}"
             ctx = _Context(path, name)

@@ -28,11 +28,11 @@ from .reader import (
     TRIAL_NAME,
     _Context,
     _h5_message,
-    _open,
     _read_apparatus,
     _read_arm,
     _read_pi_truth,
     _read_root,
+    open_session_file,
     read_trial,
 )
 from .safety import FileLock, check_free_space, create_exclusive, unique_path
@@ -91,7 +91,7 @@ def _padded_copy(path: str, exc: OSError, folder: str) -> str | None:
 
 def _open_source(path: str, folder: str) -> h5py.File:
     try:
-        return _open(path)
+        return open_session_file(path)
     except SessionFormatError as err:
         try:
             h5py.File(path, "r").close()
