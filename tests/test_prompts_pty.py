@@ -13,6 +13,7 @@ from pathlib import Path
 
 import h5py
 import pytest
+from tiny_protocol import tiny_protocol
 
 from hapticlab.protocols.operator import AutoOperator
 from hapticlab.protocols.session import run_session
@@ -22,17 +23,7 @@ SIMULATED = ROOT / "devices" / "simulated.yaml"
 WAIT_S = 120.0
 """Longest wait for an expected line (a guard against a hang, not a timing assertion)."""
 
-TINY = """\
-protocol: tiny
-seed: 3
-tasks: [static]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105, 195]
-  random_wait: [0.2, 0.3]
-  settle: 2.0
-  record_after: 0.5
-"""
+TINY = tiny_protocol(settle_s=2.0)
 """Three static trials, each long enough (2 s settling) to press Ctrl-C during the next."""
 
 

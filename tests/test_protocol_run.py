@@ -10,6 +10,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from tiny_protocol import tiny_protocol
 
 from hapticlab.cli import main
 from hapticlab.protocols.operator import AutoOperator
@@ -236,17 +237,7 @@ def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(small, tmp_
     assert completed_design_indices(result.path) == list(range(8))
 
 
-TINY = """\
-protocol: tiny
-seed: 3
-tasks: [static]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105, 195]
-  random_wait: [0.2, 0.3]
-  settle: 0.1
-  record_after: 0.5
-"""
+TINY = tiny_protocol()
 
 
 def test_a_full_disk_mid_session_stops_safely_in_one_line(tmp_path, capsys, monkeypatch):

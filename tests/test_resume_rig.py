@@ -9,6 +9,7 @@ from pathlib import Path
 
 import h5py
 import pytest
+from tiny_protocol import tiny_protocol
 
 from hapticlab.cli import main
 from hapticlab.protocols.operator import AutoOperator
@@ -21,17 +22,7 @@ from hapticlab.session import read_session
 ROOT = Path(__file__).resolve().parents[1]
 SIMULATED = ROOT / "devices" / "simulated.yaml"
 
-TINY = """\
-protocol: tiny
-seed: 3
-tasks: [static]
-static:
-  postures: [[0.0, 0.45]]
-  angles_deg: [15, 105, 195]
-  random_wait: [0.2, 0.3]
-  settle: 0.1
-  record_after: 0.5
-"""
+TINY = tiny_protocol()
 """Three static trials: a session of a few seconds on the simulated rig."""
 
 
