@@ -163,6 +163,23 @@ def _trial(task: str, index: int, design_index: int, x: np.ndarray, perturbed: b
     )
 
 
+def _recording(path, info, app, table, protocol_file, rig_file, seed) -> SessionRecording:
+    """A new recording of the test protocol and rig."""
+    return SessionRecording.create(
+        path,
+        sample_rate_hz=RATE,
+        participant=info,
+        apparatus=app,
+        protocol_text=PROTOCOL,
+        protocol_file=protocol_file,
+        rig_text=RIG,
+        rig_file=rig_file,
+        seed=seed,
+        trial_list_table=table,
+        software_version="test",
+    )
+
+
 def _record_segment(rec: SessionRecording, cycles: np.ndarray, t0: float) -> None:
     """Raw samples (t, x) of ``cycles`` cycles starting at clock time ``t0``."""
     raw = rec.raw_recorder("samples", [Channel("t", ()), Channel("x", (2,), np.float32)])
@@ -186,19 +203,7 @@ def recorded(tmp_path_factory):
     }
     info = ParticipantInfo("R01", "left", 0.3, 0.33, np.array([0.0, -0.45]), 0.002, 0.003)
     app = Apparatus(np.diag([5.0, 5.0]), np.diag([20.0, 20.0]), np.diag([0.25, 0.25]), 2e-4)
-    with SessionRecording.create(
-        path,
-        sample_rate_hz=RATE,
-        participant=info,
-        apparatus=app,
-        protocol_text=PROTOCOL,
-        protocol_file="protocols/tiny.yaml",
-        rig_text=RIG,
-        rig_file="devices/test.yaml",
-        seed=5,
-        trial_list_table=table,
-        software_version="test",
-    ) as rec:
+    with _recording(path, info, app, table, "protocols/tiny.yaml", "devices/test.yaml", 5) as rec:
         _record_segment(rec, cycles0, 10.0)
         rec.log_event(10.05, "idle", "static_wait", "start")
         rec.add_trial(_trial("static", 0, 0, cycles0[50:150], True))
@@ -262,19 +267,7 @@ def test_a_trial_missing_from_the_raw_stream_gives_a_synthetic_timeline(tmp_path
     info = ParticipantInfo("R02", "right", 0.3, 0.33, np.array([0.0, -0.45]))
     app = Apparatus(np.eye(2) * 5.0, np.eye(2) * 20.0, np.eye(2) * 0.25)
     table = {"design_index": np.arange(2), "task": np.array(["dynamic", "dynamic"])}
-    with SessionRecording.create(
-        path,
-        sample_rate_hz=RATE,
-        participant=info,
-        apparatus=app,
-        protocol_text=PROTOCOL,
-        protocol_file="p.yaml",
-        rig_text=RIG,
-        rig_file="r.yaml",
-        seed=1,
-        trial_list_table=table,
-        software_version="test",
-    ) as rec:
+    with _recording(path, info, app, table, "p.yaml", "r.yaml", 1) as rec:
         _record_segment(rec, cycles, 3.0)
         rec.add_trial(_trial("dynamic", 0, 0, cycles[10:60], False))
         rec.add_trial(_trial("dynamic", 1, 1, cycles[60:100] + 1.0, False))  # not in the stream
