@@ -230,6 +230,7 @@ def test_substeps_are_arm_eval_exactly(mode):
         w.record_at(t)  # the present sample, prepared and cached
         qdd1, qdd2, _ = w._present()
         q1, q2, w1, w2 = w._state
+        p.prepare(k, q1, q2, w1, w2)  # the inputs the world formed (idempotent)
         for i in range(n):  # the substeps from _arm_eval
             s = i * hs
             if i:
@@ -342,7 +343,7 @@ def test_results_do_not_depend_on_how_the_world_is_advanced():
 def test_noise_stream_is_brownian_noise_without_seams():
     n = 5000
     stream = NoiseStream(np.random.default_rng(7), 1, FS, 12.5, 2.0, 0.25, 0.0, chunk_s=0.3)
-    got = np.array([stream.values(k)[0][0] for k in range(n)])
+    got = np.array([stream.rows(k)[0][0, 0] for k in range(n)])
     ref = 0.25 * brownian_noise(np.random.default_rng(7), (1, n), FS, 12.5, 2.0)[0]
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-14)
     off = NoiseStream(np.random.default_rng(7), 6, FS, 12.5, 2.0, 0.1, 1.0, enabled=False)

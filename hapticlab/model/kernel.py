@@ -23,6 +23,14 @@ vectorised model functions, compiled. Argument conventions (tuples of floats):
   ``(q_d1, q_d2, qd_d1, qd_d2, b1, b2)`` (:func:`hapticlab.model.impedance.impedance_torque`),
   ``K``, ``D``: its joint stiffness and damping (zero while it follows the handle).
 
+The world keeps all of these in one float64 array, the *buffer* (layout:
+:data:`STATE`, :data:`ARM`, :data:`SERVO1`, ...): a compiled function called
+from Python with arrays is dispatched in a fraction of a microsecond, with
+tuples in several. :func:`linear_arm_advance` and :func:`free_handle_advance`
+step any number of physics samples in one call, forming the linear arm's
+inputs of each sample (:func:`linear_inputs`) and writing each sample into the
+world's ring of records, then evaluate the present sample.
+
 numba compiles each function on first use and keeps the machine code in its
 cache (``__pycache__`` next to this file, or ``NUMBA_CACHE_DIR``): the first
 run in a fresh install compiles, later ones load. numba tracks only this file
@@ -38,7 +46,56 @@ from numba.extending import register_jitable
 from hapticlab.model.coupling import coupled_acceleration
 from hapticlab.model.impedance import impedance_torque
 from hapticlab.model.kinematics import arm_trig, hand_of_trig
-from hapticlab.model.setpoint import servo_force
+from hapticlab.model.setpoint import quintic_segment, servo_force
+
+# ---------------------------------------------------------------------- buffer layout
+STATE = 0
+"""Offset of the state in the world's buffer: ``(q1, q2, w1, w2)`` with an arm,
+``(x1, x2, v1, v2)`` for the free handle."""
+ARM = 4
+"""Offset of the 11 constants ``arm`` (see above)."""
+SERVO1 = 15
+"""Offset of ``servo1`` (4 values); ``servo2`` follows at :data:`SERVO2`."""
+SERVO2 = 19
+SEG1 = 23
+"""Offset of ``seg1`` (11 values, :mod:`hapticlab.model.setpoint`); ``seg2`` at :data:`SEG2`."""
+SEG2 = 34
+INPUTS = 45
+"""Offset of the linear arm's inputs of the present sample: ``now`` (6), ``mid``
+(6), ``K`` (4), ``D`` (4)."""
+BUFFER_SIZE = 65
+
+RECORD = 9
+"""Values of a record ``(t, x1, x2, v1, v2, a1, a2, f1, f2)``."""
+PRESENT = 2 + RECORD
+"""Values of a present evaluation: ``(qdd1, qdd2)`` (or ``(a1, a2)``) and the record."""
+
+# ---------------------------------------------------------------------- participant layout
+P_MODE = 0
+"""Index of the linear participant's intention in its parameter vector:
+:data:`FOLLOW`, :data:`HOLD` or :data:`REACH`."""
+FOLLOW, HOLD, REACH = 0.0, 1.0, 2.0
+P_K0 = 1
+"""Physics sample at which the present reach started."""
+P_N_MV = 2
+"""Samples of the reach's desired movement."""
+P_DELAY = 3
+"""Delay of the voluntary feedback, samples."""
+P_HIST = 4
+"""Length of the ring of reach errors."""
+P_NOISE_BASE = 5
+"""Physics sample of row 0 of the noise rows."""
+P_NOISE_ON = 6
+"""1: the noise rows are a stream; 0: two constant rows."""
+P_HOLD = 7
+"""The held posture (2 values)."""
+P_K = 9
+"""Joint stiffness K_q (4, row-major), then D_q at :data:`P_D`, the voluntary
+feedback's K_v at :data:`P_KV` and D_v at :data:`P_DV`."""
+P_D = 13
+P_KV = 17
+P_DV = 21
+P_SIZE = 25
 
 
 @register_jitable
@@ -224,3 +281,224 @@ def free_handle_step(state, t, hs, hh, n, arm, servo1, seg1, servo2, seg2):
         m1, m2 = _free_evaluate(hx1, hx2, hv1, hv2, t + s + hh, arm, servo1, seg1, servo2, seg2)
         x1, x2, v1, v2 = x1 + hs * hv1, x2 + hs * hv2, v1 + hs * m1, v2 + hs * m2
     return rec, (x1, x2, v1, v2)
+
+
+# ---------------------------------------------------------------------- the buffer's functions
+@njit(cache=True)
+def set_segment(buf, axis, t0, interpolation, p1, v1, dt, max_interpolation):
+    """Start the setpoint segment of ``axis`` toward ``(p1, v1)`` at ``t0``
+    (:func:`hapticlab.model.setpoint.quintic_segment`).
+
+    The interpolation time is ``interpolation`` (at least ``dt``) or, when it is
+    negative, the time since the previous setpoint, between ``dt`` and
+    ``max_interpolation``.
+    """
+    o = SEG1 if axis == 0 else SEG2
+    seg = buf[o : o + 11]
+    if interpolation < 0.0:
+        T = t0 - seg[0]
+        if dt > T:
+            T = dt
+        if max_interpolation < T:
+            T = max_interpolation
+    else:
+        T = max(interpolation, dt)
+    new = quintic_segment(seg, t0, T, p1, v1)
+    for i in range(11):
+        buf[o + i] = new[i]
+
+
+@register_jitable
+def linear_inputs(k, q1, q2, w1, w2, P, noise, mv, hist, inp):
+    """The linear arm's inputs of physics sample ``k`` in state ``q``, ``qd``, written
+    to ``inp`` (``now``, ``mid``, ``K``, ``D``, 20 values); a reach also records the
+    sample's error in ``hist`` for the delayed voluntary feedback.
+
+    ``P`` is the participant's parameter vector (:data:`P_MODE`, ...),
+    ``noise`` its torque-noise rows (row ``k - P[P_NOISE_BASE]``, N m, two
+    channels), ``mv`` the reach's desired movement, one row per sample:
+    ``q_d (2), qd_d (2), tau_ff (2)`` and the same half a sample later.
+    ``now`` and ``mid`` are ``(q_d1, q_d2, qd_d1, qd_d2, b1, b2)`` at the sample
+    and half a sample later: the desired state and the torque ``b`` the
+    impedance (eq 5-6) adds to: feedforward, noise (the mean of two rows
+    half a sample later) and the delayed voluntary feedback
+    ``K_v e(t - delta_v) + D_v ed(t - delta_v)``.
+    """
+    if P[P_NOISE_ON] != 0.0:
+        r = k - int(P[P_NOISE_BASE])
+    else:
+        r = 0
+    n00, n01 = noise[r, 0], noise[r, 1]
+    n10, n11 = noise[r + 1, 0], noise[r + 1, 1]
+    nm0, nm1 = 0.5 * (n00 + n10), 0.5 * (n01 + n11)
+    mode = P[P_MODE]
+    if mode == FOLLOW:  # no impedance: only the noise
+        for i in range(20):
+            inp[i] = 0.0
+        inp[4], inp[5] = n00, n01
+        inp[10], inp[11] = nm0, nm1
+        return
+    for i in range(4):
+        inp[12 + i] = P[P_K + i]
+        inp[16 + i] = P[P_D + i]
+    if mode == HOLD:
+        h1, h2 = P[P_HOLD], P[P_HOLD + 1]
+        inp[0], inp[1], inp[2], inp[3], inp[4], inp[5] = h1, h2, 0.0, 0.0, n00, n01
+        inp[6], inp[7], inp[8], inp[9], inp[10], inp[11] = h1, h2, 0.0, 0.0, nm0, nm1
+        return
+    j = k - int(P[P_K0])
+    i = min(j, int(P[P_N_MV]) - 1)
+    qd1, qd2, wd1, wd2 = mv[i, 0], mv[i, 1], mv[i, 2], mv[i, 3]
+    L = int(P[P_HIST])
+    h = j % L
+    hist[h, 0], hist[h, 1] = q1 - qd1, q2 - qd2
+    hist[h, 2], hist[h, 3] = w1 - wd1, w2 - wd2
+    b0, b1 = mv[i, 4] + n00, mv[i, 5] + n01
+    bm0, bm1 = mv[i, 10] + nm0, mv[i, 11] + nm1
+    d = int(P[P_DELAY])
+    if j >= d:  # the delayed voluntary feedback, the same law with K_v, D_v
+        Kv = P[P_KV : P_KV + 4]
+        Dv = P[P_DV : P_DV + 4]
+        a = (j - d) % L
+        e1, e2, ed1, ed2 = hist[a, 0], hist[a, 1], hist[a, 2], hist[a, 3]
+        b0, b1 = impedance_torque(e1, e2, ed1, ed2, b0, b1, Kv, Dv)
+        if d >= 1:
+            c = (j + 1 - d) % L
+            e1 = 0.5 * (e1 + hist[c, 0])
+            e2 = 0.5 * (e2 + hist[c, 1])
+            ed1 = 0.5 * (ed1 + hist[c, 2])
+            ed2 = 0.5 * (ed2 + hist[c, 3])
+            bm0, bm1 = impedance_torque(e1, e2, ed1, ed2, bm0, bm1, Kv, Dv)
+    inp[0], inp[1], inp[2], inp[3], inp[4], inp[5] = qd1, qd2, wd1, wd2, b0, b1
+    inp[6], inp[7], inp[8], inp[9] = mv[i, 6], mv[i, 7], mv[i, 8], mv[i, 9]
+    inp[10], inp[11] = bm0, bm1
+
+
+@njit(cache=True)
+def linear_inputs_of(k, q1, q2, w1, w2, P, noise, mv, hist, inp):
+    """:func:`linear_inputs` for a caller in Python."""
+    linear_inputs(k, q1, q2, w1, w2, P, noise, mv, hist, inp)
+
+
+@register_jitable
+def _store_present(present, a1, a2, rec):
+    present[0], present[1] = a1, a2
+    for i in range(RECORD):
+        present[2 + i] = rec[i]
+
+
+@njit(cache=True)
+def linear_arm_advance(buf, k, n, dt, on, off, P, noise, mv, hist, ring, present):
+    """Step the linear arm from physics sample ``k`` by ``n`` samples, then evaluate the
+    present sample ``k + n`` into ``present`` (:data:`PRESENT` values).
+
+    Each sample forms the arm's inputs (:func:`linear_inputs`), is taken as
+    :func:`linear_arm_step` with the substep plan ``on`` while a servo axis is
+    on, else ``off`` (plans: ``(hs, hh, lam...)``), and is stored in
+    ``ring[sample % len(ring)]``. The servo and setpoints are those of the
+    buffer throughout (they change only between calls).
+    """
+    arm = buf[ARM : ARM + 11]
+    servo1 = buf[SERVO1 : SERVO1 + 4]
+    servo2 = buf[SERVO2 : SERVO2 + 4]
+    seg1 = buf[SEG1 : SEG1 + 11]
+    seg2 = buf[SEG2 : SEG2 + 11]
+    inp = buf[INPUTS : INPUTS + 20]
+    now, mid, K, D = inp[0:6], inp[6:12], inp[12:16], inp[16:20]
+    plan = on if (servo1[0] != 0.0 or servo2[0] != 0.0) else off
+    hs, hh, lams = plan[0], plan[1], plan[2:]
+    L = ring.shape[0]
+    state = (buf[0], buf[1], buf[2], buf[3])
+    for j in range(n):
+        kk = k + j
+        linear_inputs(kk, state[0], state[1], state[2], state[3], P, noise, mv, hist, inp)
+        rec, state = linear_arm_step(
+            state, kk * dt, hs, hh, lams, arm, servo1, seg1, servo2, seg2, now, mid, K, D
+        )
+        r = ring[kk % L]
+        for i in range(RECORD):
+            r[i] = rec[i]
+    buf[0], buf[1], buf[2], buf[3] = state
+    kk = k + n
+    linear_inputs(kk, state[0], state[1], state[2], state[3], P, noise, mv, hist, inp)
+    qdd1, qdd2, rec = linear_arm_sample(
+        state, kk * dt, arm, servo1, seg1, servo2, seg2, now, mid, K, D
+    )
+    _store_present(present, qdd1, qdd2, rec)
+
+
+@njit(cache=True)
+def free_handle_advance(buf, k, n, dt, on, off, ring, present):
+    """Step the handle without an arm from sample ``k`` by ``n`` samples (as
+    :func:`linear_arm_advance`), then evaluate the present sample into ``present``."""
+    arm = buf[ARM : ARM + 11]
+    servo1 = buf[SERVO1 : SERVO1 + 4]
+    servo2 = buf[SERVO2 : SERVO2 + 4]
+    seg1 = buf[SEG1 : SEG1 + 11]
+    seg2 = buf[SEG2 : SEG2 + 11]
+    plan = on if (servo1[0] != 0.0 or servo2[0] != 0.0) else off
+    hs, hh, steps = plan[0], plan[1], (len(plan) - 2) // 2 + 1
+    L = ring.shape[0]
+    state = (buf[0], buf[1], buf[2], buf[3])
+    for j in range(n):
+        kk = k + j
+        rec, state = free_handle_step(
+            state, kk * dt, hs, hh, steps, arm, servo1, seg1, servo2, seg2
+        )
+        r = ring[kk % L]
+        for i in range(RECORD):
+            r[i] = rec[i]
+    buf[0], buf[1], buf[2], buf[3] = state
+    a1, a2, rec = free_handle_sample(state, (k + n) * dt, arm, servo1, seg1, servo2, seg2)
+    _store_present(present, a1, a2, rec)
+
+
+@njit(cache=True)
+def arm_present(buf, t, tau1, tau2, present):
+    """The present sample of an arm whose torque ``tau`` comes from Python, into
+    ``present``."""
+    q1, q2, w1, w2 = buf[0], buf[1], buf[2], buf[3]
+    arm = buf[ARM : ARM + 11]
+    servo1 = buf[SERVO1 : SERVO1 + 4]
+    servo2 = buf[SERVO2 : SERVO2 + 4]
+    ev = _evaluate(
+        q1,
+        q2,
+        w1,
+        w2,
+        t,
+        tau1,
+        tau2,
+        arm,
+        servo1,
+        buf[SEG1 : SEG1 + 11],
+        servo2,
+        buf[SEG2 : SEG2 + 11],
+    )
+    _store_present(present, ev[0], ev[1], _record(t, ev, arm, servo1, servo2))
+
+
+@njit(cache=True)
+def arm_evaluate(buf, q1, q2, w1, w2, t, tau1, tau2):
+    """:func:`_evaluate` with the buffer's constants, servo and setpoints (an arm whose
+    torque is not compiled)."""
+    return _evaluate(
+        q1,
+        q2,
+        w1,
+        w2,
+        t,
+        tau1,
+        tau2,
+        buf[ARM : ARM + 11],
+        buf[SERVO1 : SERVO1 + 4],
+        buf[SEG1 : SEG1 + 11],
+        buf[SERVO2 : SERVO2 + 4],
+        buf[SEG2 : SEG2 + 11],
+    )
+
+
+@njit(cache=True)
+def arm_record(buf, t, ev):
+    """The record of an evaluation :func:`arm_evaluate` returned."""
+    return _record(t, ev, buf[ARM : ARM + 11], buf[SERVO1 : SERVO1 + 4], buf[SERVO2 : SERVO2 + 4])

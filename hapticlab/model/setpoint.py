@@ -36,6 +36,7 @@ def reference_state(segment, t):
     return p1 + v1 * (s - T), v1, a1
 
 
+@register_jitable
 def quintic_segment(segment, t0: float, T: float, p1: float, v1: float) -> tuple:
     """The segment from the reference of ``segment`` at ``t0`` to the setpoint
     ``(p1, v1)`` over ``T`` seconds.

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import signal
 
-from hapticlab.model.impedance import impedance_torque
+from hapticlab.model import kernel
 from hapticlab.model.kernel import linear_torque_at
 from hapticlab.model.kinematics import forward_kinematics, inverse_kinematics
 from hapticlab.sim.arm import ApparatusParameters
@@ -120,16 +120,12 @@ class NoiseStream:
         self._chunk = max(int(round(chunk_s * sample_rate_hz)), 2)
         self._base = 0
         self._rows = np.full((0 if enabled else 2, channels), self._offset)
-        # the rows flattened, as floats: one list (no list per row, which would
-        # wake the garbage collector when a chunk is made)
-        self._flat: list[float] = self._rows.ravel().tolist()
 
     def _extend(self, i: int) -> None:
         white = self._rng.standard_normal((self.channels, self._chunk))
         y, self._zi = signal.sosfilt(self._sos, self._white_gain * white, axis=-1, zi=self._zi)
         new = self._offset + self._scale * y.T
         self._rows = np.concatenate([self._rows[i:], new])
-        self._flat = self._rows.ravel().tolist()
         self._base += i
 
     def _index(self, k: int) -> int:
@@ -149,18 +145,18 @@ class NoiseStream:
         now = self._rows[i : i + 1]
         return now, 0.5 * (now + self._rows[i + 1 : i + 2])
 
-    def values(self, k: int) -> tuple[list[float], list[float]]:
-        """Rows ``k`` and ``k + 1`` as lists of floats (for the compiled kernel's inputs)."""
-        c = self.channels
-        o = self._index(k) * c
-        return self._flat[o : o + c], self._flat[o + c : o + 2 * c]
-
-    def values2(self, k: int) -> list[float]:
-        """Rows ``k`` and ``k + 1`` of a 2-channel stream as four floats."""
-        o = 2 * (k - self._base)
-        if not (self.enabled and 0 <= o and o + 4 <= len(self._flat)):
-            o = 2 * self._index(k)  # (extends the stream, or raises)
-        return self._flat[o : o + 4]
+    def cover(self, first: int, last: int) -> tuple[np.ndarray, int]:
+        """The rows and the sample of row 0, extended so that rows ``first`` to
+        ``last + 1`` are there (the rows before ``first`` may be dropped)."""
+        if self.enabled:
+            while last + 1 - self._base >= self._rows.shape[0]:
+                i = first - self._base
+                if i < 0:
+                    raise ValueError(
+                        f"noise sample {first} was already dropped (samples go forward)"
+                    )
+                self._extend(i)
+        return self._rows, self._base
 
 
 class ArmParticipant:
@@ -239,17 +235,29 @@ class ArmParticipant:
         self._zero = np.zeros((1, 2))
         self._hist_len = self.delay_samples + 2
         # reach errors (e1, e2, ed1, ed2) of the last samples, a ring indexed by j % L
-        self._hist: list[tuple] = [(0.0, 0.0, 0.0, 0.0)] * self._hist_len
+        # (one array: the compiled kernel writes to it too)
+        self._hist = np.zeros((self._hist_len, 4))
         self.compiled = kind == "linear"
         """The arm's torque is the impedance law of the compiled kernel
-        (:func:`hapticlab.model.kernel.linear_torque_at`) with :attr:`kernel_inputs`."""
+        (:func:`hapticlab.model.kernel.linear_torque_at`); the world steps it with
+        :func:`hapticlab.model.kernel.linear_arm_advance` and :meth:`kernel_arrays`."""
         if self.compiled:
             p = self.arm.params
-            self._K, self._D, self._Kv, self._Dv = (
-                tuple(float(v) for v in np.asarray(M).ravel()) for M in (p.K_q, p.D_q, p.K_v, p.D_v)
+            P = self._P = np.zeros(kernel.P_SIZE)
+            P[kernel.P_DELAY] = self.delay_samples
+            P[kernel.P_HIST] = self._hist_len
+            P[kernel.P_NOISE_ON] = 1.0 if self._noise.enabled else 0.0
+            for at, M in ((kernel.P_K, p.K_q), (kernel.P_D, p.D_q)):
+                P[at : at + 4] = np.asarray(M, dtype=float).ravel()
+            for at, M in ((kernel.P_KV, p.K_v), (kernel.P_DV, p.D_v)):
+                P[at : at + 4] = np.asarray(M, dtype=float).ravel()
+            self._mv_a = np.zeros((1, 12))
+            self._inputs = np.zeros(20)
+            self.kernel_inputs: tuple = tuple(
+                self._inputs[a:b] for a, b in ((0, 6), (6, 12), (12, 16), (16, 20))
             )
-            self.kernel_inputs: tuple = ()
-            """``(now, mid, K, D)`` of the prepared sample (see :mod:`hapticlab.model.kernel`)."""
+            """``(now, mid, K, D)`` of the sample :meth:`prepare` formed (views of one
+            array; see :mod:`hapticlab.model.kernel`)."""
         self._mode = "follow"
         self._q_hold = self._zero
         self._movement: DesiredMovement | None = None
@@ -272,6 +280,8 @@ class ArmParticipant:
         self._mode = "follow"
         self._movement = None
         self._cache_zero_feedforward()
+        if self.compiled:
+            self._P[kernel.P_MODE] = kernel.FOLLOW
         self._world._inputs_changed()
 
     def hold(self, posture) -> None:
@@ -282,6 +292,9 @@ class ArmParticipant:
         self._mode = "hold"
         self._movement = None
         self._cache_zero_feedforward()
+        if self.compiled:
+            self._P[kernel.P_HOLD : kernel.P_HOLD + 2] = self._q_hold[0]
+            self._P[kernel.P_MODE] = kernel.HOLD
         self._world._inputs_changed()
 
     def reach(self, goal, duration: float) -> None:
@@ -311,11 +324,10 @@ class ArmParticipant:
         self._q_mid = 0.5 * (mv.q + mv.q[nxt])
         self._qd_mid = 0.5 * (mv.qd + mv.qd[nxt])
         self._tau_mid = 0.5 * (mv.tau_ff + mv.tau_ff[nxt])
-        # the movement as flat lists of floats for the compiled kernel's inputs
-        # (row i at [2 i], [2 i + 1]; flat: no list per row to wake the garbage collector)
-        self._mv_flat = tuple(
-            np.asarray(v).ravel().tolist()
-            for v in (mv.q, mv.qd, mv.tau_ff, self._q_mid, self._qd_mid, self._tau_mid)
+        # the movement as the compiled kernel's rows (linear_inputs)
+        self._mv_a = np.ascontiguousarray(
+            np.hstack([mv.q, mv.qd, mv.tau_ff, self._q_mid, self._qd_mid, self._tau_mid]),
+            dtype=float,
         )
         if isinstance(self.arm, NeuromechanicalArm):
             self.arm.cache_feedforward(mv)
@@ -325,6 +337,10 @@ class ArmParticipant:
         self._duration = float(duration)
         self._goal = np.asarray(goal, dtype=float).copy()
         self._mode = "reach"
+        if self.compiled:
+            self._P[kernel.P_K0] = self._k0
+            self._P[kernel.P_N_MV] = n
+            self._P[kernel.P_MODE] = kernel.REACH
         w._inputs_changed()
 
     @property
@@ -379,56 +395,9 @@ class ArmParticipant:
         later; records the reach error of sample ``k`` for the delayed feedback."""
         self._prepared = k
         mode = self._mode
-        if self.compiled:  # the scalar inputs of the kernel's impedance law
-            n00, n01, n10, n11 = self._noise.values2(k)
-            nm0, nm1 = 0.5 * (n00 + n10), 0.5 * (n01 + n11)
-            if mode == "follow":  # no impedance: only the noise
-                z = (0.0, 0.0, 0.0, 0.0)
-                self.kernel_inputs = (
-                    (0.0, 0.0, 0.0, 0.0, n00, n01),
-                    (0.0, 0.0, 0.0, 0.0, nm0, nm1),
-                    z,
-                    z,
-                )
-                return
-            if mode == "hold":
-                qh = self._q_hold
-                h1, h2 = float(qh[0, 0]), float(qh[0, 1])
-                self.kernel_inputs = (
-                    (h1, h2, 0.0, 0.0, n00, n01),
-                    (h1, h2, 0.0, 0.0, nm0, nm1),
-                    self._K,
-                    self._D,
-                )
-                return
-            q_f, qd_f, tau_f, qm_f, qdm_f, taum_f = self._mv_flat
-            j = k - self._k0
-            i = 2 * min(j, self._n_mv - 1)
-            i1 = i + 1
-            qd1, qd2, wd1, wd2 = q_f[i], q_f[i1], qd_f[i], qd_f[i1]
-            L = self._hist_len
-            hist = self._hist
-            hist[j % L] = (q1 - qd1, q2 - qd2, w1 - wd1, w2 - wd2)
-            b0, b1 = tau_f[i] + n00, tau_f[i1] + n01
-            bm0, bm1 = taum_f[i] + nm0, taum_f[i1] + nm1
-            d = self.delay_samples
-            if j >= d:  # the delayed voluntary feedback, the same law with K_v, D_v
-                Kv, Dv = self._Kv, self._Dv
-                e1, e2, ed1, ed2 = hist[(j - d) % L]
-                b0, b1 = impedance_torque(e1, e2, ed1, ed2, b0, b1, Kv, Dv)
-                if d >= 1:
-                    c1, c2, cd1, cd2 = hist[(j + 1 - d) % L]
-                    e1 = 0.5 * (e1 + c1)
-                    e2 = 0.5 * (e2 + c2)
-                    ed1 = 0.5 * (ed1 + cd1)
-                    ed2 = 0.5 * (ed2 + cd2)
-                    bm0, bm1 = impedance_torque(e1, e2, ed1, ed2, bm0, bm1, Kv, Dv)
-            self.kernel_inputs = (
-                (qd1, qd2, wd1, wd2, b0, b1),
-                (qm_f[i], qm_f[i1], qdm_f[i], qdm_f[i1], bm0, bm1),
-                self._K,
-                self._D,
-            )
+        if self.compiled:  # the kernel's inputs (linear_inputs)
+            P, noise, mv, hist = self.kernel_arrays(k, k)
+            kernel.linear_inputs_of(k, q1, q2, w1, w2, P, noise, mv, hist, self._inputs)
             return
         n_now, n_mid = self._noise.rows(k)
         self._n_now, self._n_mid = n_now, n_mid
@@ -473,6 +442,18 @@ class ArmParticipant:
             n_mid,
             z,
         )
+
+    def kernel_arrays(
+        self, first: int, last: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(P, noise, mv, hist)`` of the compiled kernel for physics samples ``first``
+        to ``last`` (:func:`hapticlab.model.kernel.linear_inputs`): the parameter
+        vector, the torque-noise rows covering them, the reach's rows and the ring
+        of reach errors (the kernel writes to it)."""
+        noise, base = self._noise.cover(first, last)
+        P = self._P
+        P[kernel.P_NOISE_BASE] = base
+        return P, noise, self._mv_a, self._hist
 
     def torque(self, q1: float, q2: float, w1: float, w2: float, mid: bool) -> tuple[float, float]:
         """``tau_int`` (N m) for the state ``q``, ``qd`` with the prepared inputs of the

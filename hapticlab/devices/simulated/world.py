@@ -25,8 +25,11 @@ handle on it: ``f_sensor = f_hand + f_ext - M_handle xdd`` with
 ``f_hand = -u_ext`` the hand's force on the handle.
 
 The per-sample physics is :mod:`hapticlab.model.kernel` (compiled): the
-linear arm's whole sample is one kernel call; the neuromechanical arm, whose
-muscle torques are Python, calls the compiled evaluation per stage.
+world's state, constants, servo and setpoints live in one float64 buffer and
+its samples in a ring array, so stepping the linear arm or the free handle by
+any number of samples, with the present sample's evaluation, is one kernel
+call; the neuromechanical arm, whose muscle torques are Python, calls the
+compiled evaluation per stage.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ from hapticlab.devices.readings import RigidBodyPose
 from hapticlab.devices.simulated.participant import ArmParticipant
 from hapticlab.model import kernel
 from hapticlab.model.kinematics import inverse_kinematics
-from hapticlab.model.setpoint import hold_segment, quintic_segment
+from hapticlab.model.setpoint import hold_segment
 
 Pair = tuple[float, float]
 _StageMass = real(gt=0.0, le=100.0)
@@ -209,6 +212,12 @@ class SimulatedWorld:
         """Midpoint steps per physics sample while a servo axis is on."""
         self._plan_on = self._plan_substeps(self.substeps, self.dt)
         self._plan_off = self._plan_substeps(1, self.dt)
+        # the plans as the kernel takes them: (hs, hh, lam...)
+        self._plan_on_a = np.array([*self._plan_on[:2], *self._plan_on[2]])
+        self._plan_off_a = np.array([*self._plan_off[:2], *self._plan_off[2]])
+        self._buf = np.zeros(kernel.BUFFER_SIZE)
+        """State, constants, servo and setpoints (layout: :mod:`hapticlab.model.kernel`)."""
+        self._present_buf = np.zeros(kernel.PRESENT)
         self._Ma = (float(m_tot[0]), float(m_tot[1]))
         self._Mh = (float(M_h[0]), float(M_h[1]))
         self._kp = (float(self.Kp[0]), float(self.Kp[1]))
@@ -216,10 +225,6 @@ class SimulatedWorld:
         self._fr = (float(self.friction[0]), float(self.friction[1]))
         self._enabled = [False, False]
         self._fault: list[str | None] = [None, None]
-        self._segment = [(0.0,) * 11] * 2
-        """Per axis (t0, T, p0, v0, a0/2, c3, c4, c5, p1, v1, a1): the reference is the
-        quintic p0 + v0 s + a0/2 s^2 + c3 s^3 + c4 s^4 + c5 s^5 for s = t - t0 < T,
-        then p1 + v1 (s - T)."""
         self._f_ext = [0.0, 0.0]
         self.lock = threading.RLock()
         """Held by code that uses the world from another thread (the emulators behind
@@ -231,15 +236,15 @@ class SimulatedWorld:
         self._present_val: tuple | None = None
         # the participant's inputs of the present sample are prepared
         self._prepared = False
-        self._servo: list[tuple] = [(), ()]
         self._ring_len = max(int(math.ceil(BUFFER_S * self.rate_hz)) + 1, 16)
-        self._ring: list[tuple | None] = [None] * self._ring_len
+        self._ring = np.zeros((self._ring_len, kernel.RECORD))
+        """Physics samples: row ``k % len`` is sample ``k``'s record."""
         start = np.asarray(sim.start_position, dtype=float)
         if sim.participant == "none":
             self.participant: ArmParticipant | None = None
             self._state = (float(start[0]), float(start[1]), 0.0, 0.0)
             # the kernel's constants: only the handle's
-            self._arm = (0.0, 0.0, self._sh1, self._sh2, 0.0, 0.0, 0.0, *self._Ma, *self._Mh)
+            arm = (0.0, 0.0, self._sh1, self._sh2, 0.0, 0.0, 0.0, *self._Ma, *self._Mh)
         else:
             self.participant = ArmParticipant(
                 sim.participant, self, noise=sim.participant_noise, seed=sim.seed
@@ -247,7 +252,7 @@ class SimulatedWorld:
             p = self.participant
             q0 = inverse_kinematics(start - self.shoulder, p.l1, p.l2)
             self._state = (float(q0[0]), float(q0[1]), 0.0, 0.0)
-            self._arm = (
+            arm = (
                 p.l1,
                 p.l2,
                 self._sh1,
@@ -256,7 +261,7 @@ class SimulatedWorld:
                 *self._Ma,
                 *self._Mh,
             )
-            """Constants of the kernel (:mod:`hapticlab.model.kernel`)."""
+        self._buf[kernel.ARM : kernel.ARM + 11] = arm
         self._inputs_changed()
         self._load_kernel()
 
@@ -266,22 +271,42 @@ class SimulatedWorld:
         numba compiles a function on its first call (then loads it from its cache,
         still a fraction of a second). Done here, when the rig is loaded, that cost
         does not fall on the first physics step, which often runs inside an
-        emulator's answer to a bus request with a deadline. The calls are pure:
-        nothing of the world changes.
+        emulator's answer to a bus request with a deadline. The calls work on
+        copies: nothing of the world changes.
         """
-        (s1, s2), (g1, g2) = self._servo, self._segment
-        hs, hh, lams, _ = self._plan_on
-        state, arm = self._state, self._arm
-        if self.participant is None:
-            kernel.free_handle_sample(state, 0.0, arm, s1, g1, s2, g2)
-            kernel.free_handle_step(state, 0.0, hs, hh, len(lams) // 2 + 1, arm, s1, g1, s2, g2)
-            return
-        kernel.evaluate(*state, 0.0, 0.0, 0.0, arm, s1, g1, s2, g2)
-        kernel.arm_sample(state, 0.0, 0.0, 0.0, arm, s1, g1, s2, g2)
-        if self.participant.compiled:
-            inputs = ((0.0,) * 6, (0.0,) * 6, (0.0,) * 4, (0.0,) * 4)
-            kernel.linear_arm_sample(state, 0.0, arm, s1, g1, s2, g2, *inputs)
-            kernel.linear_arm_step(state, 0.0, hs, hh, lams, arm, s1, g1, s2, g2, *inputs)
+        buf, ring, present = self._buf.copy(), self._ring[:2].copy(), self._present_buf.copy()
+        on, off = self._plan_on_a, self._plan_off_a
+        kernel.set_segment(buf, 0, 0.0, -1.0, 0.0, 0.0, self.dt, MAX_INTERPOLATION_S)
+        p = self.participant
+        if p is None:
+            kernel.free_handle_advance(buf, 0, 0, self.dt, on, off, ring, present)
+        elif p.compiled:
+            P, noise, mv, hist = p.kernel_arrays(0, 0)
+            kernel.linear_arm_advance(
+                buf, 0, 0, self.dt, on, off, P.copy(), noise, mv, hist.copy(), ring, present
+            )
+            kernel.linear_inputs_of(
+                0, 0.0, 0.0, 0.0, 0.0, P.copy(), noise, mv, hist.copy(), np.zeros(20)
+            )
+        else:
+            ev = kernel.arm_evaluate(buf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            kernel.arm_record(buf, 0.0, ev)
+            kernel.arm_present(buf, 0.0, 0.0, 0.0, present)
+
+    @property
+    def _state(self) -> tuple[float, float, float, float]:
+        """``(q1, q2, w1, w2)`` of the arm (``(x1, x2, v1, v2)`` of the free handle) at the
+        present sample."""
+        return tuple(self._buf[:4].tolist())
+
+    @_state.setter
+    def _state(self, state) -> None:
+        self._buf[:4] = state
+
+    def segment(self, axis: int) -> tuple[float, ...]:
+        """The setpoint segment of ``axis`` (:mod:`hapticlab.model.setpoint`)."""
+        o = kernel.SEG1 if axis == 0 else kernel.SEG2
+        return tuple(self._buf[o : o + 11].tolist())
 
     @classmethod
     def from_context(cls, context) -> SimulatedWorld:
@@ -320,7 +345,7 @@ class SimulatedWorld:
         k = self._k
         if k == 0:
             return None
-        return self._ring[(k - 1) % self._ring_len]
+        return tuple(self._ring[(k - 1) % self._ring_len].tolist())
 
     def advance_to(self, t: float) -> None:
         """Step the physics up to time ``t`` (never backwards).
@@ -336,12 +361,29 @@ class SimulatedWorld:
             self._advance(target)
 
     def _advance(self, target: int) -> None:
-        if self.participant is not None:
+        p = self.participant
+        if p is not None and not p.compiled:
             for _ in range(target - self._k):
                 self._step_arm()
+            return
+        self._run_kernel(target)
+
+    def _run_kernel(self, target: int) -> None:
+        """Step to sample ``target`` (>= the present) and evaluate it, in one kernel call
+        (the linear arm or the free handle)."""
+        k, p, out = self._k, self.participant, self._present_buf
+        on, off = self._plan_on_a, self._plan_off_a
+        if p is None:
+            kernel.free_handle_advance(self._buf, k, target - k, self.dt, on, off, self._ring, out)
         else:
-            for _ in range(target - self._k):
-                self._step_free()
+            P, noise, mv, hist = p.kernel_arrays(k, target)
+            kernel.linear_arm_advance(
+                self._buf, k, target - k, self.dt, on, off, P, noise, mv, hist, self._ring, out
+            )
+        self._k = target
+        v = out.tolist()
+        self._present_val = (v[0], v[1], tuple(v[2:]))
+        self._prepared = False
 
     # ------------------------------------------------------------------ samples
     def record_at(self, t: float) -> tuple[float, ...]:
@@ -365,7 +407,7 @@ class SimulatedWorld:
                 return self._present()[2]
         if idx < k - self._ring_len:
             raise LookupError(f"physics sample at t={t} s is older than the {BUFFER_S} s buffer")
-        return self._ring[idx % self._ring_len]
+        return tuple(self._ring[idx % self._ring_len].tolist())
 
     def sample_at(self, t: float) -> PhysicsSample:
         """The newest physics sample with time <= ``t`` (advances first if needed)."""
@@ -385,8 +427,8 @@ class SimulatedWorld:
         if self.participant is None:
             raise RuntimeError("the simulated world has no participant (participant: none)")
         self.sync()
-        q1, q2, w1, w2 = self._state
-        return np.array([q1, q2]), np.array([w1, w2])
+        b = self._buf
+        return b[0:2].copy(), b[2:4].copy()
 
     # ------------------------------------------------------------------ stages
     def enable_axis(self, axis: int) -> None:
@@ -395,7 +437,8 @@ class SimulatedWorld:
         if self._fault[axis] is not None:
             raise RuntimeError(f"axis {axis} is in fault: {self._fault[axis]}")
         rec = self._present()[2]
-        self._segment[axis] = hold_segment(self.time, rec[1 + axis])
+        o = kernel.SEG1 if axis == 0 else kernel.SEG2
+        self._buf[o : o + 11] = hold_segment(self.time, rec[1 + axis])
         self._enabled[axis] = True
         self._servo_changed(axis)
 
@@ -425,23 +468,21 @@ class SimulatedWorld:
         if axis != 0 and axis != 1:
             self._check_axis(axis)
         t0 = self._k * self.dt if t is None else float(t)
-        p1, v1 = float(position), float(velocity)
         # the drive interpolates (quintic) from its present reference to the new
         # setpoint over one setpoint period, as CSP drives do: the reference stays
         # continuous in position, velocity and acceleration, so a stiff servo
         # sees no jumps
-        seg = self._segment[axis]
-        if interpolation_s is None:
-            # min(max(t0 - seg[0], dt), MAX_INTERPOLATION_S) without the builtins' calls
-            T = t0 - seg[0]
-            if self.dt > T:
-                T = self.dt
-            if MAX_INTERPOLATION_S < T:
-                T = MAX_INTERPOLATION_S
-        else:
-            T = max(float(interpolation_s), self.dt)
-        self._segment[axis] = quintic_segment(seg, t0, T, p1, v1)
-        self._servo_changed(axis)
+        kernel.set_segment(
+            self._buf,
+            axis,
+            t0,
+            -1.0 if interpolation_s is None else float(interpolation_s),
+            float(position),
+            float(velocity),
+            self.dt,
+            MAX_INTERPOLATION_S,
+        )
+        self._present_val = None
 
     def axis_enabled(self, axis: int) -> bool:
         """Power stage of the axis on."""
@@ -538,7 +579,8 @@ class SimulatedWorld:
         stay valid)."""
         on = self._enabled[axis] and self._fault[axis] is None
         kd = self._kd[axis] if on else 0.0
-        self._servo[axis] = (
+        o = kernel.SERVO1 if axis == 0 else kernel.SERVO2
+        self._buf[o : o + 4] = (
             self._kp[axis] if on else 0.0,
             kd,
             self._f_ext[axis],
@@ -558,21 +600,16 @@ class SimulatedWorld:
         v = self._present_val
         if v is not None:
             return v
-        t = self._k * self.dt
-        (s1, s2), (g1, g2) = self._servo, self._segment
         p = self.participant
-        if p is None:
-            v = kernel.free_handle_sample(self._state, t, self._arm, s1, g1, s2, g2)
-        else:
-            self._prepare()
-            if p.compiled:
-                v = kernel.linear_arm_sample(
-                    self._state, t, self._arm, s1, g1, s2, g2, *p.kernel_inputs
-                )
-            else:
-                tau1, tau2 = p.torque(*self._state, False)
-                v = kernel.arm_sample(self._state, t, tau1, tau2, self._arm, s1, g1, s2, g2)
-        self._present_val = v
+        if p is None or p.compiled:
+            self._run_kernel(self._k)  # no step: the evaluation only
+            return self._present_val
+        self._prepare()
+        tau1, tau2 = p.torque(*self._state, False)
+        out = self._present_buf
+        kernel.arm_present(self._buf, self._k * self.dt, tau1, tau2, out)
+        v = out.tolist()
+        v = self._present_val = (v[0], v[1], tuple(v[2:]))
         return v
 
     def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
@@ -583,43 +620,39 @@ class SimulatedWorld:
         force u = Kp (x_r - x) + Kd v_r + f_ext driving the handle
         (:func:`hapticlab.model.kernel.evaluate`).
         """
-        (s1, s2), (g1, g2) = self._servo, self._segment
-        return kernel.evaluate(q1, q2, w1, w2, t, tau1, tau2, self._arm, s1, g1, s2, g2)
+        return kernel.arm_evaluate(self._buf, q1, q2, w1, w2, t, tau1, tau2)
 
     def _servo_on(self) -> bool:
         """A servo axis is on (its stiffness acts): the step needs substeps."""
-        return self._servo[0][0] != 0.0 or self._servo[1][0] != 0.0
+        b = self._buf
+        return b[kernel.SERVO1] != 0.0 or b[kernel.SERVO2] != 0.0
 
     def _step_arm(self) -> None:
-        """One physics sample of the arm from the present sample with the inputs as they
-        are: ``substeps`` midpoint steps while a servo axis is on, else one."""
+        """One physics sample of an arm whose torque is Python (the neuromechanical arm)
+        from the present sample with the inputs as they are: ``substeps`` midpoint
+        steps while a servo axis is on, else one (the stages of
+        :func:`hapticlab.model.kernel.linear_arm_step`)."""
         k = self._k
         t = k * self.dt
-        hs, hh, lams, lam_list = self._plan_on if self._servo_on() else self._plan_off
-        (s1, s2), (g1, g2) = self._servo, self._segment
+        hs, hh, _, lam_list = self._plan_on if self._servo_on() else self._plan_off
         p = self.participant
         self._prepare()
-        if p.compiled:
-            rec, self._state = kernel.linear_arm_step(
-                self._state, t, hs, hh, lams, self._arm, s1, g1, s2, g2, *p.kernel_inputs
-            )
-        else:  # the same stages as linear_arm_step, the torque from Python
-            qdd1, qdd2, rec = self._present()
-            arm, evaluate, torque_at = self._arm, kernel.evaluate, p.torque_at
-            q1, q2, w1, w2 = self._state
-            for j in range(len(lam_list) // 2 + 1):
-                s = j * hs
-                if j:
-                    tau1, tau2 = torque_at(q1, q2, w1, w2, lam_list[2 * j - 1])
-                    ev = evaluate(q1, q2, w1, w2, t + s, tau1, tau2, arm, s1, g1, s2, g2)
-                    qdd1, qdd2 = ev[0], ev[1]
-                e1, e2 = q1 + hh * w1, q2 + hh * w2
-                ew1, ew2 = w1 + hh * qdd1, w2 + hh * qdd2
-                tau1, tau2 = torque_at(e1, e2, ew1, ew2, lam_list[2 * j])
-                ev = evaluate(e1, e2, ew1, ew2, t + s + hh, tau1, tau2, arm, s1, g1, s2, g2)
-                q1, q2 = q1 + hs * ew1, q2 + hs * ew2
-                w1, w2 = w1 + hs * ev[0], w2 + hs * ev[1]
-            self._state = (q1, q2, w1, w2)
+        qdd1, qdd2, rec = self._present()
+        buf, evaluate, torque_at = self._buf, kernel.arm_evaluate, p.torque_at
+        q1, q2, w1, w2 = self._state
+        for j in range(len(lam_list) // 2 + 1):
+            s = j * hs
+            if j:
+                tau1, tau2 = torque_at(q1, q2, w1, w2, lam_list[2 * j - 1])
+                ev = evaluate(buf, q1, q2, w1, w2, t + s, tau1, tau2)
+                qdd1, qdd2 = ev[0], ev[1]
+            e1, e2 = q1 + hh * w1, q2 + hh * w2
+            ew1, ew2 = w1 + hh * qdd1, w2 + hh * qdd2
+            tau1, tau2 = torque_at(e1, e2, ew1, ew2, lam_list[2 * j])
+            ev = evaluate(buf, e1, e2, ew1, ew2, t + s + hh, tau1, tau2)
+            q1, q2 = q1 + hs * ew1, q2 + hs * ew2
+            w1, w2 = w1 + hs * ev[0], w2 + hs * ev[1]
+        self._state = (q1, q2, w1, w2)
         self._ring[k % self._ring_len] = rec
         self._k = k + 1
         self._present_val = None
@@ -648,15 +681,3 @@ class SimulatedWorld:
         if n == 1:
             lams = [1.0]
         return hs, hh, np.array(lams), tuple(lams)
-
-    def _step_free(self) -> None:
-        """One physics sample of the handle without an arm (substeps as the arm's)."""
-        k = self._k
-        hs, hh, lams, _ = self._plan_on if self._servo_on() else self._plan_off
-        (s1, s2), (g1, g2) = self._servo, self._segment
-        rec, self._state = kernel.free_handle_step(
-            self._state, k * self.dt, hs, hh, len(lams) // 2 + 1, self._arm, s1, g1, s2, g2
-        )
-        self._ring[k % self._ring_len] = rec
-        self._k = k + 1
-        self._present_val = None
