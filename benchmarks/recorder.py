@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from hapticlab.clock import RealTimeClock
-from hapticlab.control import Channel, ControlLoop, HDF5StreamSink, SampleRecorder
+from hapticlab.control import ControlLoop
+from hapticlab.session import Channel, HDF5StreamSink, SampleRecorder
 
 CHANNELS = (
     Channel("t"),

@@ -100,7 +100,7 @@ def recording_manipulandum(rig: Rig):
     """Bring the rig up; its manipulandum tared and enabled, recording every cycle into
     memory. Returns ``(manipulandum, recorder, sink)``."""
     from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, manipulandum_from_rig
-    from hapticlab.control.recorder import MemorySink, SampleRecorder
+    from hapticlab.session.recorder import MemorySink, SampleRecorder
 
     rig.bring_up()
     sink = MemorySink()

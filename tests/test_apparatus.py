@@ -13,7 +13,7 @@ from hapticlab.apparatus.admittance import step_response
 from hapticlab.apparatus.exercise import ReachingExercise
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Mode, manipulandum_from_rig
 from hapticlab.control.loop import ControlLoop
-from hapticlab.control.recorder import MemorySink, SampleRecorder
+from hapticlab.session.recorder import MemorySink, SampleRecorder
 from hapticlab.rig import Rig
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -228,7 +228,7 @@ def test_eq_25_holds_over_the_buses_during_a_perturbation(held):
     from scipy.signal import savgol_filter
 
     from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
-    from hapticlab.control.recorder import MemorySink, SampleRecorder
+    from hapticlab.session.recorder import MemorySink, SampleRecorder
     from hapticlab.perturbation import direction, force_profile
 
     rig, m, loop = held

@@ -12,7 +12,7 @@ import pytest
 
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
 from hapticlab.cli import main
-from hapticlab.control.recorder import Channel
+from hapticlab.session.recorder import Channel
 from hapticlab.session import Apparatus, Trial, read_session
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 from hapticlab.sim.session import SimulationConfig, simulate_session

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from hapticlab.clock import SimulatedClock
-from hapticlab.control import (
+from hapticlab.control import ControlLoop
+from hapticlab.session.recorder import (
     Channel,
-    ControlLoop,
     HDF5StreamSink,
     MemorySink,
     RecorderError,
@@ -242,7 +242,7 @@ CRASH_SCRIPT = textwrap.dedent(
     """
     import os, signal, sys
     import numpy as np
-    from hapticlab.control import Channel, HDF5StreamSink, SampleRecorder
+    from hapticlab.session.recorder import Channel, HDF5StreamSink, SampleRecorder
 
     channels = (Channel("t"), Channel("x", (2,)), Channel("k", (), np.int64))
     rec = SampleRecorder(HDF5StreamSink(sys.argv[1], "crash"), channels, chunk_samples=100)

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from hapticlab.control.recorder import Channel
+from hapticlab.session.recorder import Channel
 from hapticlab.session import Apparatus, SessionFormatError, Trial, read_session
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 
@@ -372,7 +372,7 @@ import os, signal, sys
 import numpy as np
 sys.path.insert(0, {tests!r})
 from test_recording import create, make_trial
-from hapticlab.control.recorder import Channel
+from hapticlab.session.recorder import Channel
 
 rec = create({path!r})
 for design_index in (0, 1, 4):

@@ -7,8 +7,9 @@ refusal: it returns a :class:`RealtimeStatus` that says what was granted and,
 if not, why and how to allow it. :func:`restore_scheduling` undoes it.
 
 On Linux the scheduling policy belongs to a thread, and threads inherit it
-from the thread that creates them; :func:`normal_scheduling_for_this_thread`
-lets helper threads (the recorder's writer) drop back to ``SCHED_OTHER``.
+from the thread that creates them; the session recorder's writer thread drops
+back to ``SCHED_OTHER``
+(:func:`hapticlab.session.recorder.normal_scheduling_for_this_thread`).
 """
 
 from __future__ import annotations
@@ -195,16 +196,3 @@ def restore_scheduling(previous: RealtimeStatus) -> None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except (OSError, AttributeError):
             pass
-
-
-def normal_scheduling_for_this_thread() -> None:
-    """Put the calling thread under ``SCHED_OTHER`` if it runs real-time.
-
-    Lowering one's own policy needs no privilege. Used by helper threads that
-    must never compete with the control loop. Never raises.
-    """
-    try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (OSError, AttributeError):
-        pass

@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 
 from hapticlab.config import ConfigError, parse_yaml, validate
-from hapticlab.control.recorder import Channel
+from hapticlab.session.recorder import Channel
 from hapticlab.rig import RigFile
 from hapticlab.session.errors import SessionOutputError
 from hapticlab.session.model import Apparatus, SessionFormatError

@@ -24,7 +24,7 @@ import numpy as np
 
 from hapticlab.apparatus.arm_geometry import ArmMeasurement, ArmMeasurementError, measure_arm
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, manipulandum_from_rig
-from hapticlab.control.recorder import Channel
+from hapticlab.session.recorder import Channel
 from hapticlab.protocols.design import (
     draw_trial_list,
     resolve_seed,

@@ -1,4 +1,5 @@
-"""Session files: in-memory model, writer and validating reader (format version 1).
+"""Session files: in-memory model, writer, validating reader (format version 1) and the
+sample recorder that streams a live run into the file.
 
 See ``docs/data-format.md`` for the on-disk layout.
 """
@@ -13,13 +14,27 @@ from .model import (
     Trial,
 )
 from .reader import read_session, read_truth_windows
+from .recorder import (
+    Channel,
+    HDF5StreamSink,
+    MemorySink,
+    RecorderError,
+    SampleRecorder,
+    SampleSink,
+)
 from .writer import SessionWriter, write_session
 
 __all__ = [
+    "Channel",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "Apparatus",
     "ArmGeometry",
+    "HDF5StreamSink",
+    "MemorySink",
+    "RecorderError",
+    "SampleRecorder",
+    "SampleSink",
     "Session",
     "SessionFormatError",
     "SessionWriter",

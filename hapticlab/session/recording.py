@@ -35,7 +35,6 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..control.recorder import Channel, HDF5StreamSink, RecorderError, SampleRecorder
 from .errors import SessionDiskFull, SessionFileLost, SessionLocked, SessionWriteError
 from .model import FORMAT_NAME, TASKS, Apparatus, ArmGeometry, SessionFormatError, Trial
 from .reader import (
@@ -51,6 +50,7 @@ from .reader import (
     open_error,
 )
 from .reader import _read_root as _read_root_attrs
+from .recorder import Channel, HDF5StreamSink, RecorderError, SampleRecorder
 from .safety import (
     LIBVER,
     FileIdentity,
@@ -264,7 +264,7 @@ class SessionRecording:
     ``log_event`` may be called from any thread (it only appends to a
     thread-safe buffer). The other methods are meant for the thread that runs
     the session; a raw recorder's ``write``/``flush``/``close`` for the
-    thread that runs the loop (see :class:`~hapticlab.control.recorder.SampleRecorder`).
+    thread that runs the loop (see :class:`~hapticlab.session.recorder.SampleRecorder`).
     """
 
     def __init__(

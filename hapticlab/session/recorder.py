@@ -31,7 +31,18 @@ import h5py
 import numpy as np
 from numpy.typing import DTypeLike
 
-from .realtime import normal_scheduling_for_this_thread
+
+def normal_scheduling_for_this_thread() -> None:
+    """Put the calling thread under ``SCHED_OTHER`` if it runs real-time.
+
+    Lowering one's own policy needs no privilege. Used by helper threads that
+    must never compete with the control loop. Never raises.
+    """
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
 
 
 class RecorderError(RuntimeError):
