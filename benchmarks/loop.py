@@ -30,8 +30,8 @@ import yaml
 from hapticlab.apparatus.exercise import ReachingExercise
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, manipulandum_from_rig
 from hapticlab.control.loop import ControlLoop
-from hapticlab.session.recorder import MemorySink, SampleRecorder
 from hapticlab.rig import Rig
+from hapticlab.session.recorder import MemorySink, SampleRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 

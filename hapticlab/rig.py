@@ -7,6 +7,12 @@ validates the backend's options against its ``Options`` model and builds the
 device front-ends, all sharing one clock and one
 :class:`~hapticlab.devices.registry.BackendContext`. Nothing is opened before
 :meth:`Rig.bring_up`.
+
+The rig is built from explicit objects: its simulated world (:attr:`Rig.world`,
+None on a real rig), its emulators (:attr:`Rig.emulators`) and its devices.
+It knows no simulation code: backends, emulators and the world are looked up
+by name in the registries of :mod:`hapticlab.devices.registry` and imported
+only when the file names them.
 """
 
 from __future__ import annotations
@@ -21,16 +27,28 @@ from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.clock import Clock, make_clock
 from hapticlab.config import ConfigError, YamlSource, load_yaml, parse_yaml, validate
 from hapticlab.config.types import RateHz, real
+from hapticlab.devices.backends import RigCheck, WorldUser
+from hapticlab.devices.can.bus import (
+    BusOverloadError,
+    CanBusSection,
+    check_load,
+    rig_bus_loads,
+)
 from hapticlab.devices.force_sensor import ForceSensor
 from hapticlab.devices.lifecycle import Device, DeviceError, DeviceFault
 from hapticlab.devices.motion_capture import MotionCapture
 from hapticlab.devices.registry import (
+    DEFAULT_WORLD,
+    EMULATOR_KINDS,
+    WORLDS,
     BackendContext,
     UnknownBackendError,
     backend_class,
+    grid_context,
     known_backends,
 )
 from hapticlab.devices.stage import ServoStage
+from hapticlab.registry import UnknownChoiceError
 
 DeviceKind = Literal["stage", "force_sensor", "motion_capture"]
 
@@ -105,13 +123,13 @@ class RigFile(BaseModel):
     apparatus : ApparatusSection
     safety : SafetySection
     simulation : dict or None
-        The simulated world's settings, validated by
-        ``hapticlab.devices.simulated.world.SimulationSection`` when present.
+        The simulated world's settings: ``world`` names the world in
+        :data:`~hapticlab.devices.registry.WORLDS` (default ``simulated``), the
+        other keys are validated by that world's ``Options`` model.
     buses : dict or None
         CAN buses by name (:class:`hapticlab.devices.can.bus.CanBusSection`).
     emulators : dict or None
-        Emulators started before the devices
-        (:class:`hapticlab.devices.emulators.EmulatorEntry`).
+        Emulators started before the devices (:class:`EmulatorEntry`).
     devices : dict of str to DeviceEntry
         The devices by name, in file order.
     """
@@ -129,28 +147,58 @@ class RigFile(BaseModel):
     devices: dict[str, DeviceEntry]
 
 
+class EmulatorEntry(BaseModel):
+    """One entry of the ``emulators:`` section.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`~hapticlab.devices.registry.EMULATOR_KINDS`.
+    bus : str or None
+        The ``buses:`` entry it sits on (CAN emulators).
+    options : dict
+        The emulator's options, validated against its ``Options`` model.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: str = Field(min_length=1)
+    bus: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
 class _NoOptions(BaseModel):
     """Options of a backend class that declares none."""
 
     model_config = ConfigDict(extra="forbid")
 
 
+def _world_class(spec: RigFile, source: YamlSource) -> type:
+    """The world class named by ``simulation.world`` (default: :data:`DEFAULT_WORLD`)."""
+    name = (spec.simulation or {}).get("world", DEFAULT_WORLD)
+    path = ("simulation", "world") if source.get(("simulation", "world")) is not None else ()
+    try:
+        return WORLDS.load(name)
+    except UnknownChoiceError:
+        raise source.error(
+            path or ("simulation",), f"unknown simulated world {name!r}", list(WORLDS.names())
+        ) from None
+    except ImportError as exc:
+        raise source.error(
+            path or ("simulation",),
+            f"cannot check this section: the simulated world is unavailable ({exc})",
+        ) from exc
+
+
 def _simulation_section(spec: RigFile, source: YamlSource) -> BaseModel | None:
     if spec.simulation is None:
         return None
-    try:
-        from hapticlab.devices.simulated.world import SimulationSection
-    except ImportError as exc:
-        raise source.error(
-            ("simulation",),
-            f"cannot check this section: the simulated world is unavailable ({exc})",
-        ) from exc
-    return validate(SimulationSection, spec.simulation, source, ("simulation",))
+    options_cls = getattr(_world_class(spec, source), "Options", None) or _NoOptions
+    raw = {k: v for k, v in spec.simulation.items() if k != "world"}
+    return validate(options_cls, raw, source, ("simulation",))
 
 
 def _buses_section(spec: RigFile, source: YamlSource) -> dict[str, Any]:
-    from hapticlab.devices.can.bus import CanBusSection
-
     return {
         name: validate(CanBusSection, entry, source, ("buses", name))
         for name, entry in (spec.buses or {}).items()
@@ -161,15 +209,13 @@ def _emulators_section(
     spec: RigFile, source: YamlSource, buses: dict[str, Any]
 ) -> dict[str, tuple[type, Any, str | None]]:
     """Emulator name -> (class, validated options, bus name)."""
-    from hapticlab.devices.emulators import EMULATOR_KINDS, EmulatorEntry, emulator_class
-
     out: dict[str, tuple[type, Any, str | None]] = {}
     for name, raw in (spec.emulators or {}).items():
         path = ("emulators", name)
         entry = validate(EmulatorEntry, raw, source, path)
         try:
-            cls = emulator_class(entry.kind)
-        except ValueError:
+            cls = EMULATOR_KINDS.load(entry.kind)
+        except UnknownChoiceError:
             raise source.error(
                 (*path, "kind"), f"unknown emulator kind {entry.kind!r}", sorted(EMULATOR_KINDS)
             ) from None
@@ -227,10 +273,10 @@ def _backend(
 ) -> tuple[type, BaseModel]:
     """The backend class of a device and its validated options.
 
-    A backend class may check its options against the rest of the rig (the
-    loop rate, the other sections) in a classmethod ``check_in_rig(options,
-    rate_hz, sections)`` raising ``ValueError``: it runs here, when the file
-    is loaded, before anything is built.
+    A backend class with the capability
+    :class:`~hapticlab.devices.backends.RigCheck` checks its options against
+    the rest of the rig (the loop rate, the other sections) here, when the
+    file is loaded, before anything is built.
     """
     path = ("devices", name, "backend")
     try:
@@ -244,10 +290,9 @@ def _backend(
         ) from exc
     options_cls = getattr(cls, "Options", None) or _NoOptions
     options = validate(options_cls, entry.options, source, ("devices", name, "options"))
-    check = getattr(cls, "check_in_rig", None)
-    if callable(check):
+    if isinstance(cls, RigCheck):
         try:
-            check(options, float(spec.rate_hz), sections)
+            cls.check_in_rig(options, float(spec.rate_hz), sections)
         except ValueError as exc:
             raise source.error(("devices", name, "options"), str(exc)) from exc
     return cls, options
@@ -312,7 +357,15 @@ class Rig:
         The clock shared by all devices.
     context : BackendContext
         The context the backends were built with: every backend got
-        ``context.for_device(name)``, which shares ``sections`` and ``shared``.
+        ``context.for_device(name)``, which shares ``sections``, ``shared``,
+        ``world`` and ``emulators``.
+    world : object or None
+        The simulated world (:data:`~hapticlab.devices.registry.WORLDS`), built
+        before the emulators and devices when the file has a ``simulation:``
+        section or a backend or emulator runs on a world
+        (:class:`~hapticlab.devices.backends.WorldUser`); None on a real rig.
+    emulators : dict of str to object
+        The started emulators by name, in file order (``context.emulators``).
     devices : dict of str to Device
         Front-ends by name, in file order.
     """
@@ -331,17 +384,26 @@ class Rig:
         self.spec = spec
         self.clock: Clock = clock if clock is not None else make_clock(spec.clock)
         self.context = BackendContext(self.clock, "", spec.rate_hz, sections, {})
+        self.emulators: dict[str, Any] = self.context.emulators
         self.devices: dict[str, Device] = {}
-        self.emulators: dict[str, Any] = {}
         self.warnings: list[str] = []
         """Configuration warnings (a bus above 70 % load), for the operator."""
         self.failed: dict[str, DeviceFault] = {}
         """With ``keep_going``: devices whose backend could not be created (a bus or
         host missing), in file order; the cause is the exception's ``__cause__``."""
         self._closed = False
+        users = [cls for cls, *_ in (*backends.values(), *emulators.values())]
+        needs_world = spec.simulation is not None or any(
+            isinstance(cls, WorldUser) and cls.uses_world for cls in users
+        )
+        self.world: Any = None
+        if needs_world:
+            world_cls = _world_class(spec, source)
+            self.world = world_cls.from_context(grid_context(self.context))
+            self.context.world = self.world
         try:
             for name, (cls, options, bus) in emulators.items():
-                self.emulators[name] = self._start_emulator(name, cls, options, bus)
+                self._start_emulator(name, cls, options, bus)
             for name, (cls, options) in backends.items():
                 try:
                     self.devices[name] = self._build(name, spec.devices[name], cls, options)
@@ -355,12 +417,10 @@ class Rig:
             raise
 
     def _start_emulator(self, name: str, cls: type, options: Any, bus: str | None) -> Any:
-        from hapticlab.devices.emulators import EMULATOR_KEY
-
         try:
             emulator = cls(options, self.context.for_device(name), bus)
-            # in shared before start(): a failed start is still closed by shutdown()
-            self.context.shared[(EMULATOR_KEY, name)] = emulator
+            # listed before start(): a failed start is still closed by shutdown()
+            self.emulators[name] = emulator
             emulator.start()
         except (ValueError, TypeError, ValidationError) as exc:
             raise self.source.error(
@@ -374,8 +434,6 @@ class Rig:
         """The bus-load budget (decision D31): refuse above 90 %, warn above 70 %."""
         if not self.spec.buses:
             return
-        from hapticlab.devices.can.bus import BusOverloadError, check_load, rig_bus_loads
-
         for load in rig_bus_loads(self.context):
             try:
                 message = check_load(load)
@@ -493,17 +551,21 @@ class Rig:
             raise first
 
     def shutdown(self) -> None:
-        """Finalize every device (reverse order), then close shared resources. Never raises.
+        """Finalize every device (reverse order), then close shared resources and
+        the emulators. Never raises.
 
         A shared resource (``context.shared``) is closed, once, when it has a
-        ``close()`` method; it stays in ``context.shared`` for inspection.
+        ``close()`` method; it stays in ``context.shared`` for inspection. The
+        emulators are closed after the resources, in reverse order, and stay
+        in :attr:`emulators`.
         """
         for device in reversed(self.devices.values()):
             device.shutdown()
         if self._closed:
             return
         self._closed = True
-        for resource in reversed(list(self.context.shared.values())):
+        resources = [*self.emulators.values(), *self.context.shared.values()]
+        for resource in reversed(resources):
             close = getattr(resource, "close", None)
             if callable(close):
                 try:
@@ -531,6 +593,7 @@ __all__ = [
     "DEFAULT_RIG",
     "ConfigError",
     "DeviceEntry",
+    "EmulatorEntry",
     "Rig",
     "RigFile",
     "default_rig_path",

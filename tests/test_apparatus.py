@@ -13,8 +13,8 @@ from hapticlab.apparatus.admittance import step_response
 from hapticlab.apparatus.exercise import ReachingExercise
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Mode, manipulandum_from_rig
 from hapticlab.control.loop import ControlLoop
-from hapticlab.session.recorder import MemorySink, SampleRecorder
 from hapticlab.rig import Rig
+from hapticlab.session.recorder import MemorySink, SampleRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 SIMULATED = ROOT / "devices" / "simulated.yaml"
@@ -39,7 +39,7 @@ class Bench:
         self.sink = MemorySink()
         self.recorder = SampleRecorder(self.sink, RECORD_CHANNELS, chunk_samples=1024)
         self.m = manipulandum_from_rig(rig, self.recorder)
-        self.world = rig.context.shared["simulated_world"]
+        self.world = rig.world
         self.loop = ControlLoop(rig.clock, rig.spec.rate_hz)
         self.cycles = 0  # cycle numbers continue across runs
         self.m.tare()

@@ -228,15 +228,15 @@ def test_eq_25_holds_over_the_buses_during_a_perturbation(held):
     from scipy.signal import savgol_filter
 
     from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
-    from hapticlab.session.recorder import MemorySink, SampleRecorder
     from hapticlab.perturbation import direction, force_profile
+    from hapticlab.session.recorder import MemorySink, SampleRecorder
 
     rig, m, loop = held
     fs = rig.spec.rate_hz
     sink = MemorySink()
     m.recorder = SampleRecorder(sink, RECORD_CHANNELS)
     m.start_admittance()
-    rig.context.shared["simulated_world"].participant.hold(m.x.copy())
+    rig.world.participant.hold(m.x.copy())
     loop.run(m.step, duration_s=0.3)
     k0 = int(round(0.3 * fs))
     u, _ = force_profile(0.070, int(fs), 5.0, 20.0)

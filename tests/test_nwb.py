@@ -12,8 +12,8 @@ import pytest
 
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
 from hapticlab.cli import main
-from hapticlab.session.recorder import Channel
 from hapticlab.session import Apparatus, Trial, read_session
+from hapticlab.session.recorder import Channel
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 from hapticlab.sim.session import SimulationConfig, simulate_session
 

@@ -12,8 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
-from hapticlab.session.recorder import Channel
 from hapticlab.session import Apparatus, SessionFormatError, Trial, read_session
+from hapticlab.session.recorder import Channel
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 
 N = 40

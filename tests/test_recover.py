@@ -11,8 +11,8 @@ import pytest
 from test_recording import create, make_trial
 
 from hapticlab.cli import main
-from hapticlab.session.recorder import Channel
 from hapticlab.session import SessionFormatError, read_session
+from hapticlab.session.recorder import Channel
 from hapticlab.session.recording import SessionRecording
 from hapticlab.session.recover import recover_session
 

@@ -17,10 +17,10 @@ import pytest
 from test_recording import create, make_trial
 from test_session_io import make_session
 
-from hapticlab.session.recorder import Channel, RecorderError
 from hapticlab.session import SessionWriter, read_session, write_session
 from hapticlab.session import safety as safety_module
 from hapticlab.session.errors import SessionDiskFull, SessionFileLost, SessionLocked
+from hapticlab.session.recorder import Channel, RecorderError
 from hapticlab.session.recording import SessionRecording
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,8 +11,8 @@ from hapticlab.apparatus.exercise import ReachingExercise
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Manipulandum, manipulandum_from_rig
 from hapticlab.clock import GridClock
 from hapticlab.control.loop import ControlLoop
-from hapticlab.session.recorder import MemorySink, SampleRecorder
 from hapticlab.rig import DEFAULT_RIG, Rig
+from hapticlab.session.recorder import MemorySink, SampleRecorder
 
 
 class ScriptedRealTimeClock:

@@ -93,7 +93,7 @@ class ReachingExercise:
         shoulder (``apparatus.shoulder_fallback``), trigger at 0.40 m, with the rig's
         simulated participant (None when the rig has no simulated world)."""
         shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback, dtype=float)
-        world = rig.context.shared.get("simulated_world")
+        world = rig.world
         return cls(
             manipulandum,
             start=shoulder + [0.0, 0.30],

@@ -30,8 +30,8 @@ from hapticlab.apparatus.admittance import AdmittanceModel
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
-from hapticlab.session.recorder import Channel, SampleRecorder
 from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage
+from hapticlab.session.recorder import Channel, SampleRecorder
 
 
 class Mode(enum.IntEnum):

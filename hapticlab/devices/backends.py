@@ -9,11 +9,19 @@ and return SI units and convert to counts or raw values themselves.
 Every backend also offers the lifecycle hooks ``configure() -> dict``
 (identity information such as vendor, model, serial, firmware),
 ``activate()``, ``deactivate()``, ``cleanup()`` and ``reset_fault()``.
+
+Optional features are typed capabilities, each a ``runtime_checkable``
+protocol that a backend (or its class) satisfies by defining the member:
+:class:`SetpointDelay`, :class:`GroupDelay`, :class:`PeriodMean`,
+:class:`RigCheck` and :class:`WorldUser`. The device front ends ask ``isinstance(backend, ...)``
+instead of looking attributes up by name.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
 
 from hapticlab.devices.readings import MocapFrame, StageFeedback, WrenchSample
 
@@ -31,9 +39,7 @@ class LifecycleBackend(Protocol):
 class StageBackend(LifecycleBackend, Protocol):
     """One linear servo axis.
 
-    A backend may also define ``setpoint_delay_s`` (float, s): the time from
-    :meth:`write_setpoint` until the drive acts on the setpoint (a CiA 402
-    drive with synchronous RPDOs: one SYNC period). Missing means 0.
+    A backend may also have the capability :class:`SetpointDelay`.
     """
 
     def enable(self) -> None:
@@ -59,15 +65,8 @@ class StageBackend(LifecycleBackend, Protocol):
 class ForceSensorBackend(LifecycleBackend, Protocol):
     """A 6-axis force/torque sensor.
 
-    A backend may also define ``group_delay_s`` (float, s): how far the
-    content of a sample lags the instant it is read (the sensor's filter or
-    averaging and its latency). Missing means 0.
-
-    A backend that decimates a faster stream may also define
-    ``records_period_mean`` (True) and ``period_mean()``: the mean wrench of
-    the control period's samples at its last ``read``, which a session
-    records while the control loop uses the newest sample;
-    ``group_delay_s`` is then the delay of that mean.
+    A backend may also have the capabilities :class:`GroupDelay` and
+    :class:`PeriodMean`.
     """
 
     full_scale: tuple[float, ...]
@@ -89,3 +88,80 @@ class MotionCaptureBackend(LifecycleBackend, Protocol):
     def read(self) -> MocapFrame:
         """The newest frame."""
         ...
+
+
+# ---------------------------------------------------------------------------- capabilities
+@runtime_checkable
+class SetpointDelay(Protocol):
+    """A stage backend whose drive acts on a setpoint some time after it is written.
+
+    ``setpoint_delay_s`` (float, s): the time from ``write_setpoint`` until the
+    drive acts on the setpoint (a CiA 402 drive with synchronous RPDOs: one
+    SYNC period). A backend without it has no delay.
+    """
+
+    setpoint_delay_s: float
+
+
+@runtime_checkable
+class GroupDelay(Protocol):
+    """A force-sensor backend whose samples lag the instant they are read.
+
+    ``group_delay_s`` (float, s): the delay of a sample's content (the
+    sensor's filter or averaging and its latency). A backend without it has
+    no delay.
+    """
+
+    group_delay_s: float
+
+
+@runtime_checkable
+class PeriodMean(Protocol):
+    """A force-sensor backend that decimates a faster stream.
+
+    When ``records_period_mean`` is True, ``period_mean()`` is the mean wrench
+    of the control period's samples at the last ``read``, which a session
+    records while the control loop uses the newest sample; the backend's
+    ``group_delay_s`` is then the delay of that mean.
+    """
+
+    records_period_mean: bool
+
+    def period_mean(self) -> np.ndarray: ...
+
+
+@runtime_checkable
+class RigCheck(Protocol):
+    """A backend class that checks its options against the rest of the rig.
+
+    ``check_in_rig(options, rate_hz, sections)`` is a classmethod that raises
+    ``ValueError`` when the options do not fit the rig (the loop rate, another
+    section); the rig runs it when the file is loaded, before anything is built.
+    """
+
+    def check_in_rig(self, options: Any, rate_hz: float, sections: dict[str, Any]) -> None: ...
+
+
+@runtime_checkable
+class WorldUser(Protocol):
+    """A backend or emulator class that runs on the rig's simulated world.
+
+    With ``uses_world`` True the rig builds its world (``rig.world``,
+    ``context.world``) before the devices, even when the file has no
+    ``simulation:`` section (the world then takes its defaults).
+    """
+
+    uses_world: bool
+
+
+__all__ = [
+    "ForceSensorBackend",
+    "GroupDelay",
+    "LifecycleBackend",
+    "MotionCaptureBackend",
+    "PeriodMean",
+    "RigCheck",
+    "SetpointDelay",
+    "StageBackend",
+    "WorldUser",
+]

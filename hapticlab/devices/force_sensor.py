@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hapticlab.devices.backends import ForceSensorBackend
+from hapticlab.devices.backends import ForceSensorBackend, GroupDelay, PeriodMean
 from hapticlab.devices.lifecycle import Device, LifecycleState
 from hapticlab.devices.readings import WrenchSample
 
@@ -32,22 +32,26 @@ class ForceSensor(Device):
     def group_delay_s(self) -> float:
         """Delay of the measured force behind the instant it is read, s.
 
-        The backend's ``group_delay_s`` (0 when it has none): the sensor's
+        The backend's :class:`~hapticlab.devices.backends.GroupDelay` (0 when
+        it has not that capability): the sensor's
         filter or averaging and its latency. The session file stores it and
         the analysis advances the force by it (``docs/data-format.md``).
         """
-        return float(getattr(self.backend, "group_delay_s", 0.0))
+        backend = self.backend
+        return float(backend.group_delay_s) if isinstance(backend, GroupDelay) else 0.0
 
     @property
     def records_period_mean(self) -> bool:
         """True when the sensor reports, besides its newest sample, the mean of the
-        samples of each control period (the backend's ``records_period_mean``).
+        samples of each control period (a backend with the capability
+        :class:`~hapticlab.devices.backends.PeriodMean` that has it on).
 
         Then :meth:`read`'s newest sample feeds the control loop (no averaging
         delay in the admittance) and :meth:`period_mean` is what a session
         records; :attr:`group_delay_s` is the delay of that mean (D49).
         """
-        return bool(getattr(self.backend, "records_period_mean", False))
+        backend = self.backend
+        return isinstance(backend, PeriodMean) and bool(backend.records_period_mean)
 
     def period_mean(self) -> np.ndarray:
         """Mean wrench of the control period's samples at the last :meth:`read`,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hapticlab.devices.backends import StageBackend
+from hapticlab.devices.backends import SetpointDelay, StageBackend
 from hapticlab.devices.lifecycle import (
     Device,
     DeviceError,
@@ -55,11 +55,13 @@ class ServoStage(Device):
     def setpoint_delay_s(self) -> float:
         """Time from :meth:`command_position` until the drive starts acting on it, s.
 
-        The backend's ``setpoint_delay_s`` (0 when it has none): a CiA 402
+        The backend's :class:`~hapticlab.devices.backends.SetpointDelay` (0
+        when it has not that capability): a CiA 402
         drive applies a synchronous RPDO at the next SYNC, one control period
         after it was sent. The admittance commands that much further ahead (D36).
         """
-        return float(getattr(self.backend, "setpoint_delay_s", 0.0))
+        backend = self.backend
+        return float(backend.setpoint_delay_s) if isinstance(backend, SetpointDelay) else 0.0
 
     def enable(self) -> None:
         """Power stage on; the stage holds where it is."""

@@ -23,7 +23,6 @@ import h5py
 import numpy as np
 
 from hapticlab.config import ConfigError, parse_yaml, validate
-from hapticlab.session.recorder import Channel
 from hapticlab.rig import RigFile
 from hapticlab.session.errors import SessionOutputError
 from hapticlab.session.model import Apparatus, SessionFormatError
@@ -36,6 +35,7 @@ from hapticlab.session.reader import (
     open_session_file,
 )
 from hapticlab.session.reader import _read_root as _read_root_attrs
+from hapticlab.session.recorder import Channel
 from hapticlab.session.recording import TRIAL_LIST, _read_table
 
 MOVE_ALLOWANCE_S = 2.0

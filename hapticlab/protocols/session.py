@@ -24,7 +24,6 @@ import numpy as np
 
 from hapticlab.apparatus.arm_geometry import ArmMeasurement, ArmMeasurementError, measure_arm
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, manipulandum_from_rig
-from hapticlab.session.recorder import Channel
 from hapticlab.protocols.design import (
     draw_trial_list,
     resolve_seed,
@@ -57,6 +56,7 @@ from hapticlab.session.errors import (
     SessionWriteError,
 )
 from hapticlab.session.model import Apparatus
+from hapticlab.session.recorder import Channel
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 from hapticlab.session.safety import check_unlocked
 
@@ -80,8 +80,7 @@ class RunResult:
 
 
 def _simulated_participant(rig: Rig):
-    world = rig.context.shared.get("simulated_world")
-    return None if world is None else world.participant
+    return None if rig.world is None else rig.world.participant
 
 
 def _display(rig: Rig, display: Display | None) -> Display:

@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from .model import TASKS, Apparatus, ArmGeometry, Session, SessionFormatError, Trial
+from .reader import read_session
+from .writer import check_trial
 
 INSTALL_HINT = "pip install 'hapticlab[nwb]'"
 """How to get the optional NWB dependencies."""
@@ -703,8 +705,6 @@ def export_nwb(h5_path: str | os.PathLike, nwb_path: str | os.PathLike, **option
     ``options`` are those of :func:`to_nwb` (``age``, ``sex``, ``overwrite``, ...).
     Raises :class:`SessionFormatError` for a file ``read_session`` rejects.
     """
-    from .reader import read_session
-
     _pynwb()
     session = read_session(h5_path)
     return to_nwb(session, nwb_path, extras=read_extras(h5_path, session), **options)
@@ -743,8 +743,6 @@ def _text(value: Any) -> str:
 
 
 def _read_trials(nwb, module, path: str, with_truth: bool) -> tuple[list[Trial], list[Trial]]:
-    from .writer import _check_trial
-
     table = nwb.trials
     if table is None:
         raise SessionFormatError(path, "missing trials table", dataset="intervals/trials")
@@ -812,7 +810,7 @@ def _read_trials(nwb, module, path: str, with_truth: bool) -> tuple[list[Trial],
             **{k: np.asarray(v[part], dtype=np.float64) for k, v in truth.items()},
         )
         try:
-            _check_trial(trial)
+            check_trial(trial)
         except ValueError as exc:
             raise SessionFormatError(path, str(exc), trial=name) from None
         trials[task].append(trial)

@@ -57,7 +57,7 @@ def _samples(value: object, n: int | None, what: str, tail: tuple[int, ...] = (2
     return arr
 
 
-def _check_trial(trial: Trial) -> None:
+def check_trial(trial: Trial) -> None:
     """Cheap consistency checks of a trial before it is written; ValueError if bad."""
     if trial.task not in TASKS:
         raise ValueError(f"trial task must be one of {TASKS}, got {trial.task!r}")
@@ -163,7 +163,7 @@ def write_trial(file: h5py.File, trial: Trial, path: str | None = None) -> str:
         written) or HDF5 fails for lack of space.
     """
     path = path or file.filename
-    _check_trial(trial)
+    check_trial(trial)
     name = trial.name
     if name in file:
         raise ValueError(f"{path}: trial {name} already written")
@@ -379,7 +379,7 @@ def write_session(path: str | os.PathLike, session: Session, overwrite: bool = F
         for trial in trials:
             if trial.task != task:
                 raise ValueError(f"trial {trial.name} is listed under session.{task}")
-            _check_trial(trial)
+            check_trial(trial)
             if trial.twin is not None and trial.twin not in indices:
                 raise ValueError(f"{trial.name}: twin {trial.twin} is not a {task} trial")
     with SessionWriter(

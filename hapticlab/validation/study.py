@@ -26,6 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
+from hapticlab.analysis.isolation import twin_reference
+from hapticlab.analysis.metrics import nrmse_per_sample
+from hapticlab.analysis.model_response import simulated_fit
+from hapticlab.analysis.null_trials import null_calibration
+from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session, samples
+from hapticlab.analysis.summary import result_summary
+from hapticlab.session import read_session
+from hapticlab.sim.linear_arm import LinearArmParameters
+from hapticlab.sim.neuromechanical import NeuromechanicalParameters
+from hapticlab.sim.session import SimulationConfig, simulate_session
 from hapticlab.validation.configurations import CONFIGURATIONS
 
 METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd")
@@ -62,12 +72,8 @@ class Job:
 def arm_parameters(arm: str):
     """Parameters of the named arm model (``linear`` or ``neuromechanical``)."""
     if arm == "linear":
-        from hapticlab.sim.linear_arm import LinearArmParameters
-
         return LinearArmParameters()
     if arm == "neuromechanical":
-        from hapticlab.sim.neuromechanical import NeuromechanicalParameters
-
         return NeuromechanicalParameters()
     raise ValueError(f"unknown arm model {arm!r}; known: linear, neuromechanical")
 
@@ -79,16 +85,7 @@ def _mean_sd(values) -> list[float]:
 
 def analyse_session(path: Path, with_fit: bool) -> dict:
     """NRMSE, NRMSE(t_p), ESDs, NAE and (optionally) the simulated-back fit of one session."""
-    from hapticlab.analysis.isolation import twin_reference
-    from hapticlab.analysis.metrics import nrmse_per_sample
-    from hapticlab.analysis.model_response import simulated_fit
-    from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session, samples
-    from hapticlab.analysis.summary import result_summary
-    from hapticlab.session import read_session
-
     session = read_session(path, with_truth=False)
-    from hapticlab.analysis.null_trials import null_calibration
-
     out: dict = {"nrmse": {}, "nrmse_tp": {}, "nae": {}, "fit": {}, "null": {}, "coverage": {}}
     for method in METHODS:
         result = analyze_session(session, AnalysisConfig(method=method))
@@ -177,8 +174,6 @@ def _coverage(summary: dict) -> dict:
 
 def run_job(job: Job, out_dir: str) -> dict:
     """Simulate and analyse one session; the session file is deleted afterwards."""
-    from hapticlab.sim.session import SimulationConfig, simulate_session
-
     start = time.perf_counter()
     config = CONFIGURATIONS[job.configuration].apply(
         SimulationConfig(seed=job.seed, arm=arm_parameters(job.arm))

@@ -39,7 +39,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict
 from hapticlab.config.types import Latency, NodeId, int_choice, integer, real
 from hapticlab.devices.can import cia402_objects as co
 from hapticlab.devices.can.bus import emulator_network
-from hapticlab.devices.emulators import emulator_context
+from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import SimulatedStageBackend
 
 SYNC_ID = 0x80
@@ -100,6 +100,9 @@ class Cia402DriveEmulator:
     bus : str
         The ``buses:`` entry (a ``virtual`` bus).
     """
+
+    uses_world = True
+    """It runs on the rig's simulated world (:class:`~hapticlab.devices.backends.WorldUser`)."""
 
     class Options(BaseModel):
         """Options of an emulated drive (``emulators: {kind: cia402_drive}``).
@@ -173,7 +176,7 @@ class Cia402DriveEmulator:
             latency_s=options.latency_s,
             power_on_offset=options.power_on_offset_m,
         )
-        self.simulated = SimulatedStageBackend(stage_options, emulator_context(context))
+        self.simulated = SimulatedStageBackend(stage_options, grid_context(context))
         self.world = self.simulated.world
         self.eds_path = co.resolve_eds(options.eds)
         od = canopen.import_od(str(self.eds_path), self.node_id)

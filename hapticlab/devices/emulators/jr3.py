@@ -52,6 +52,7 @@ from hapticlab.config.types import NodeId
 from hapticlab.devices.can import jr3_frames as jf
 from hapticlab.devices.can.bus import emulator_network
 from hapticlab.devices.can.jr3 import SIMULATED_ASYNC_RESTART_S
+from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import SimulatedForceSensorBackend, shared_world
 
 SATURATION_BAND = 0.9
@@ -84,6 +85,9 @@ class Jr3Emulator:
         Commands received (operation name, payload), in order.
     """
 
+    uses_world = True
+    """It runs on the rig's simulated world (:class:`~hapticlab.devices.backends.WorldUser`)."""
+
     class Options(BaseModel):
         """Options of the JR3 firmware emulator.
 
@@ -115,15 +119,13 @@ class Jr3Emulator:
             return self
 
     def __init__(self, options: Options, context, bus: str | None) -> None:
-        from hapticlab.devices.emulators import emulator_context
-
         if bus is None:
             raise ValueError("the jr3 emulator sits on a CAN bus: give it `bus:`")
         self.options = options
         self.context = context
         self.bus_name = bus
         self.node_id = int(options.node_id)
-        ctx = emulator_context(context)
+        ctx = grid_context(context)
         self.sensor = SimulatedForceSensorBackend(options.sensor, ctx)
         self.world = shared_world(ctx)
         self.full_scale = tuple(float(v) for v in options.sensor.full_scale)

@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from hapticlab.config.types import integer, real
 from hapticlab.devices.can import netft_frames as nf
 from hapticlab.devices.can.bus import emulator_network
+from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import SimulatedForceSensorBackend, shared_world
 
 _Factor = real(gt=0.0, le=1e6)
@@ -64,6 +65,9 @@ class NetFtEmulator:
     commands : list of (str, bytes)
         Frames received on the base address (command name or "unknown", data).
     """
+
+    uses_world = True
+    """It runs on the rig's simulated world (:class:`~hapticlab.devices.backends.WorldUser`)."""
 
     class Options(BaseModel):
         """Options of the Net F/T emulator.
@@ -129,15 +133,13 @@ class NetFtEmulator:
             return self
 
     def __init__(self, options: Options, context, bus: str | None) -> None:
-        from hapticlab.devices.emulators import emulator_context
-
         if bus is None:
             raise ValueError("the netft emulator sits on a CAN bus: give it `bus:`")
         self.options = options
         self.context = context
         self.bus_name = bus
         self.base = int(options.base_address)
-        ctx = emulator_context(context)
+        ctx = grid_context(context)
         self.sensor = SimulatedForceSensorBackend(options.sensor, ctx)
         self.world = shared_world(ctx)
         self._per = {

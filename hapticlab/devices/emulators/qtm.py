@@ -11,7 +11,7 @@ Packets are built by :mod:`hapticlab.devices.qtm.rt_protocol`.
 
 Behind the protocol it wraps a
 :class:`~hapticlab.devices.simulated.backends.SimulatedMotionCaptureBackend`
-(built with :func:`~hapticlab.devices.emulators.emulator_context`, so it sees
+(built with :func:`~hapticlab.devices.registry.grid_context`, so it sees
 the rig's one simulated world on the emulators' grid clock), called under the
 world's lock: the markers are the world's plus the simulated noise and
 dropout, the frame number and camera timestamp are the simulated camera's.
@@ -37,9 +37,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hapticlab.config.types import integer, real
-from hapticlab.devices.emulators import emulator_context
 from hapticlab.devices.qtm import rt_protocol as rt
 from hapticlab.devices.qtm.backend import FrameTransform
+from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import (
     MARKER_ROLES,
     SimulatedMotionCaptureBackend,
@@ -134,6 +134,9 @@ class QtmRtEmulator:
         QTM's 6DOF bodies, in component order.
     """
 
+    uses_world = True
+    """It runs on the rig's simulated world (:class:`~hapticlab.devices.backends.WorldUser`)."""
+
     class Options(BaseModel):
         """Options of the emulated QTM.
 
@@ -192,7 +195,7 @@ class QtmRtEmulator:
         self.options = options
         self.context = context
         self.bus = bus
-        ctx = emulator_context(context)
+        ctx = grid_context(context)
         self.world = shared_world(ctx)
         sim_options = SimulatedMotionCaptureBackend.Options(
             rate_hz=options.rate_hz,

@@ -284,10 +284,8 @@ class QtmRtMotionCaptureBackend:
 
     def _emulator_port(self) -> int:
         """The port bound by the emulator named in ``options.emulator``."""
-        from hapticlab.devices.emulators import EMULATOR_KEY
-
         name = self.options.emulator
-        emulator = self.context.shared.get((EMULATOR_KEY, name))
+        emulator = self.context.emulators.get(name)
         if emulator is None:
             raise ValueError(f"Qualisys: no emulator {name!r} in the rig's emulators section")
         return int(emulator.port)

@@ -1,7 +1,7 @@
 """Simulated backends: a servo stage, a force/torque sensor and a motion-capture system.
 
 All three read the rig's one :class:`~hapticlab.devices.simulated.world.SimulatedWorld`
-(``context.get_shared("simulated_world", ...)``), which every backend call
+(``context.world``, :func:`shared_world`), which every backend call
 first advances to the clock's time. Each backend draws its noise from its own
 generator ``default_rng([seed, crc32(device name)])``, so results do not
 depend on the order in which devices are built or read. SI units; the sensor
@@ -20,14 +20,16 @@ from scipy.special import ndtri
 
 from hapticlab.config.types import Latency, RateHz, int_choice, real
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
-from hapticlab.devices.registry import BackendContext
+from hapticlab.devices.registry import BackendContext, grid_context
 from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
 
 GRAVITY = 9.81
 """m/s^2."""
 
-WORLD_KEY = "simulated_world"
-"""Key of the shared world in ``BackendContext.shared``."""
+
+class _WorldKey:
+    """``BackendContext.shared`` key of the world of a context built without a rig."""
+
 
 MARKER_ROLES = ("shoulder", "elbow", "hand")
 """Markers the simulated world can show."""
@@ -49,18 +51,16 @@ class _Options(BaseModel):
 
 
 def shared_world(context: BackendContext) -> SimulatedWorld:
-    """The rig's simulated world, created from the context on first use.
+    """The rig's simulated world: ``context.world``, which the rig builds.
 
-    The world's clock is the rig's :class:`~hapticlab.clock.GridClock`: on a
-    real-time clock the world advances by whole control cycles (decision D32).
+    A context built by hand (tests, notebooks) has no world; its backends
+    then share one created from the context on first use. The world's clock
+    is the rig's :class:`~hapticlab.clock.GridClock`: on a real-time clock the
+    world advances by whole control cycles.
     """
-
-    def build() -> SimulatedWorld:
-        from hapticlab.devices.emulators import emulator_context
-
-        return SimulatedWorld.from_context(emulator_context(context))
-
-    return context.get_shared(WORLD_KEY, build)
+    if context.world is not None:
+        return context.world
+    return context.get_shared(_WorldKey, lambda: SimulatedWorld.from_context(grid_context(context)))
 
 
 def _rng(world: SimulatedWorld, device: str) -> np.random.Generator:
@@ -131,6 +131,8 @@ class NoiseRows:
 
 class _SimulatedBackend:
     model = "simulated device"
+    uses_world = True
+    """It runs on the rig's simulated world (:class:`~hapticlab.devices.backends.WorldUser`)."""
 
     def __init__(self, context: BackendContext) -> None:
         self.context = context

@@ -1,7 +1,7 @@
 """The simulated world behind the simulated backends: apparatus physics and participant.
 
-One :class:`SimulatedWorld` per rig, shared by the simulated stage, force
-sensor and motion-capture backends (``BackendContext.get_shared``). It is
+One :class:`SimulatedWorld` per rig (``rig.world``, ``BackendContext.world``),
+shared by the simulated stage, force sensor and motion-capture backends. It is
 stepped lazily at the physics rate up to the clock's time whenever a backend
 is used, and it is deterministic under the seed of the ``simulation:``
 section. Equations and parameters: ``docs/simulated-devices.md``.
@@ -173,6 +173,9 @@ class SimulatedWorld:
         The session clock; :meth:`sync` advances to its time. Without a clock
         the world moves only by :meth:`advance_to`.
     """
+
+    Options = SimulationSection
+    """The rig's ``simulation:`` section (registered as world ``simulated``)."""
 
     def __init__(
         self,
