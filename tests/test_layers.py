@@ -45,6 +45,16 @@ FUNCTION_IMPORTS_ALLOWED: dict[str, str] = {
 """Files whose functions may import hapticlab, and why."""
 
 
+PRIVATE_IMPORTS_ALLOWED: dict[str, str] = {
+    # private helpers shared between analysis modules, left to the analysis's owner
+    # (issue 20, the method registry)
+    "hapticlab/analysis/bootstrap.py": "estimation's cost function",
+    "hapticlab/analysis/model_corrected.py": "isolation's force helper",
+    "hapticlab/analysis/null_trials.py": "conditioning's window kinematics",
+}
+"""Files that may still import a private name of another hapticlab module, and why."""
+
+
 def _lint(config: Path) -> subprocess.CompletedProcess:
     """``lint-imports`` on ``config`` against this checkout's package, without a cache."""
     code = textwrap.dedent(
@@ -148,3 +158,27 @@ def test_no_hapticlab_import_inside_a_function():
 def test_the_allowlist_is_still_needed():
     for rel in FUNCTION_IMPORTS_ALLOWED:
         assert function_level_imports(ROOT / rel), f"{rel} no longer needs its allowlist entry"
+
+
+def private_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, name) of every ``_private`` name ``path`` imports from another hapticlab module."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom) and _imports_hapticlab(node) is not None:
+            found += [
+                (node.lineno, alias.name)
+                for alias in node.names
+                if alias.name.startswith("_") and not alias.name.startswith("__")
+            ]
+    return found
+
+
+def test_no_private_name_is_imported_across_modules():
+    offending = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel not in PRIVATE_IMPORTS_ALLOWED:
+            offending += [f"{rel}:{line}: {name}" for line, name in private_imports(path)]
+    assert not offending, "private names imported from other modules:\n" + "\n".join(offending)
+    for rel in PRIVATE_IMPORTS_ALLOWED:
+        assert private_imports(ROOT / rel), f"{rel} no longer needs its allowlist entry"

@@ -27,16 +27,16 @@ from hapticlab.rig import RigFile
 from hapticlab.session.errors import SessionOutputError
 from hapticlab.session.model import Apparatus, SessionFormatError
 from hapticlab.session.reader import (
-    _as_bool,
-    _as_int,
-    _as_str,
-    _Context,
-    _read_apparatus,
+    ReadContext,
+    as_bool,
+    as_int,
+    as_str,
     open_session_file,
+    read_apparatus,
+    read_root_attrs,
 )
-from hapticlab.session.reader import _read_root as _read_root_attrs
 from hapticlab.session.recorder import Channel
-from hapticlab.session.recording import TRIAL_LIST, _read_table
+from hapticlab.session.recording import TRIAL_LIST, read_table
 
 MOVE_ALLOWANCE_S = 2.0
 """Time expected per trial for the moves in position mode (to a posture, back to the start), s."""
@@ -175,23 +175,23 @@ def read_stored(path: str | Path) -> StoredSession:
         The file is missing, not HDF5 or not a recorded hapticlab session.
     """
     path = os.fspath(path)
-    ctx = _Context(path)
+    ctx = ReadContext(path)
     try:
         with open_session_file(path) as f:
-            rate, _, _ = _read_root_attrs(f, ctx)
-            apparatus = _read_apparatus(f, ctx)
+            rate, _, _ = read_root_attrs(f, ctx)
+            apparatus = read_apparatus(f, ctx)
             texts = {}
             for name in ("rig", "protocol"):
                 group = f.get(name)
                 if not isinstance(group, h5py.Group):
                     raise ctx.error(f"missing group '/{name}' (not a recorded session?)")
                 texts[name] = (
-                    _as_str(group.attrs.get("text"), "text", ctx),
-                    _as_str(group.attrs.get("file"), "file", ctx),
+                    as_str(group.attrs.get("text"), "text", ctx),
+                    as_str(group.attrs.get("file"), "file", ctx),
                 )
             if not isinstance(f.get(TRIAL_LIST), h5py.Group):
                 raise ctx.error(f"no /{TRIAL_LIST} group: not a recorded session")
-            table = _read_table(f, path)
+            table = read_table(f, path)
             completed: set[int] = set()
             for task in ("static", "dynamic"):
                 trials = f.get(f"{task}/trials")
@@ -199,9 +199,9 @@ def read_stored(path: str | Path) -> StoredSession:
                     attrs = trials[key].attrs
                     if "design_index" not in attrs:
                         continue
-                    if "aborted" in attrs and _as_bool(attrs["aborted"], "aborted", ctx):
+                    if "aborted" in attrs and as_bool(attrs["aborted"], "aborted", ctx):
                         continue
-                    completed.add(_as_int(attrs["design_index"], "design_index", ctx))
+                    completed.add(as_int(attrs["design_index"], "design_index", ctx))
             status = f.attrs.get("run_status", "")
             status = status.decode() if isinstance(status, bytes) else str(status)
     except OSError as exc:

@@ -68,7 +68,7 @@ def damage_advice(path: str) -> str:
     return f"run `hapticlab recover {path}` to copy every readable trial to a new file"
 
 
-def _h5_message(exc: BaseException) -> str:
+def h5_message(exc: BaseException) -> str:
     """h5py's message without its 'Unable to synchronously ...' preamble, one line."""
     text = " ".join(str(exc).split())
     return (
@@ -93,24 +93,24 @@ def open_error(path: str, exc: BaseException) -> SessionFormatError:
             f"disk); {damage_advice(path)}",
         )
     return SessionFormatError(
-        path, f"damaged file, HDF5 cannot open it ({_h5_message(exc)}); {damage_advice(path)}"
+        path, f"damaged file, HDF5 cannot open it ({h5_message(exc)}); {damage_advice(path)}"
     )
 
 
-def data_error(exc: BaseException, label: str, ctx: _Context) -> SessionFormatError:
+def data_error(exc: BaseException, label: str, ctx: ReadContext) -> SessionFormatError:
     """A SessionFormatError for a dataset whose data cannot be read."""
     text = str(exc).lower()
     if "fletcher" in text or "checksum" in text or "filter returned failure" in text:
         what = "checksum mismatch: the data was changed after writing"
     else:
-        what = f"unreadable data ({_h5_message(exc)})"
+        what = f"unreadable data ({h5_message(exc)})"
     return ctx.error(f"{what}; {damage_advice(ctx.path)}", dataset=label)
 
 
 _MISSING = object()
 
 
-class _Context:
+class ReadContext:
     """Where we are in the file, to build :class:`SessionFormatError` messages."""
 
     def __init__(self, path: str, trial: str = "") -> None:
@@ -124,7 +124,7 @@ class _Context:
 # --- attribute decoding ------------------------------------------------------------------
 
 
-def _get_attr(obj: h5py.HLObject, name: str, ctx: _Context, *, required: bool = True) -> object:
+def _get_attr(obj: h5py.HLObject, name: str, ctx: ReadContext, *, required: bool = True) -> object:
     """Raw value of attribute ``name`` of ``obj`` (``_MISSING`` if absent and optional)."""
     if name in obj.attrs:
         return obj.attrs[name]
@@ -139,7 +139,7 @@ def _scalar(value: object) -> object:
     return arr.reshape(()).item() if arr.size == 1 and arr.dtype != object else value
 
 
-def _as_str(value: object, name: str, ctx: _Context) -> str:
+def as_str(value: object, name: str, ctx: ReadContext) -> str:
     value = value.reshape(()).item() if isinstance(value, np.ndarray) and value.size == 1 else value
     if isinstance(value, bytes):
         return value.decode("utf-8")
@@ -148,7 +148,7 @@ def _as_str(value: object, name: str, ctx: _Context) -> str:
     raise ctx.error(f"attribute '{name}' must be a string, got {value!r}")
 
 
-def _as_int(value: object, name: str, ctx: _Context) -> int:
+def as_int(value: object, name: str, ctx: ReadContext) -> int:
     value = _scalar(value)
     is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if is_number and float(value).is_integer():
@@ -156,14 +156,14 @@ def _as_int(value: object, name: str, ctx: _Context) -> int:
     raise ctx.error(f"attribute '{name}' must be an integer, got {value!r}")
 
 
-def _as_bool(value: object, name: str, ctx: _Context) -> bool:
+def as_bool(value: object, name: str, ctx: ReadContext) -> bool:
     value = _scalar(value)
     if isinstance(value, (bool, int)) and value in (0, 1):
         return bool(value)
     raise ctx.error(f"attribute '{name}' must be a boolean, got {value!r}")
 
 
-def _as_float(value: object, name: str, ctx: _Context, *, finite: bool = True) -> float:
+def as_float(value: object, name: str, ctx: ReadContext, *, finite: bool = True) -> float:
     value = _scalar(value)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         if finite and not np.isfinite(value):
@@ -172,7 +172,7 @@ def _as_float(value: object, name: str, ctx: _Context, *, finite: bool = True) -
     raise ctx.error(f"attribute '{name}' must be a number, got {value!r}")
 
 
-def _as_array(value: object, shape: tuple[int, ...], name: str, ctx: _Context) -> np.ndarray:
+def _as_array(value: object, shape: tuple[int, ...], name: str, ctx: ReadContext) -> np.ndarray:
     """A finite float64 array of ``shape``."""
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -188,7 +188,7 @@ def _as_array(value: object, shape: tuple[int, ...], name: str, ctx: _Context) -
 # --- datasets ----------------------------------------------------------------------------
 
 
-def _get_dataset(group: h5py.Group, key: str, ctx: _Context, label: str = "") -> h5py.Dataset:
+def _get_dataset(group: h5py.Group, key: str, ctx: ReadContext, label: str = "") -> h5py.Dataset:
     label = label or key
     obj = group.get(key)
     if obj is None:
@@ -201,7 +201,7 @@ def _get_dataset(group: h5py.Group, key: str, ctx: _Context, label: str = "") ->
 
 
 def _check_shape(
-    ds: h5py.Dataset, n: int | None, tail: tuple[int, ...], label: str, ctx: _Context
+    ds: h5py.Dataset, n: int | None, tail: tuple[int, ...], label: str, ctx: ReadContext
 ) -> None:
     """Check ``ds.shape == (n, *tail)`` (any ``n`` if None) without reading the data."""
     shape = ds.shape
@@ -212,7 +212,7 @@ def _check_shape(
         raise ctx.error(f"has {shape[0]} samples but 'x' has {n}", dataset=label)
 
 
-def _read_samples(ds: h5py.Dataset, label: str, ctx: _Context) -> np.ndarray:
+def _read_samples(ds: h5py.Dataset, label: str, ctx: ReadContext) -> np.ndarray:
     """Read ``ds`` as float64 and reject non-finite samples, naming the first one.
 
     A sum over the record is finite exactly when every sample is (values of
@@ -238,30 +238,30 @@ def _read_samples(ds: h5py.Dataset, label: str, ctx: _Context) -> np.ndarray:
 # --- session parts -----------------------------------------------------------------------
 
 
-def _read_root(f: h5py.File, ctx: _Context) -> tuple[float, str, str]:
+def read_root_attrs(f: h5py.File, ctx: ReadContext) -> tuple[float, str, str]:
     """Check format name and version; return (sample_rate_hz, participant, created)."""
     fmt = _get_attr(f, "format", ctx, required=False)
     if fmt is _MISSING:
         raise ctx.error(f"missing root attribute 'format' (expected {FORMAT_NAME!r})")
-    fmt = _as_str(fmt, "format", ctx)
+    fmt = as_str(fmt, "format", ctx)
     if fmt != FORMAT_NAME:
         raise ctx.error(f"root attribute 'format' is {fmt!r}, expected {FORMAT_NAME!r}")
-    version = _as_int(_get_attr(f, "format_version", ctx), "format_version", ctx)
+    version = as_int(_get_attr(f, "format_version", ctx), "format_version", ctx)
     if version not in SUPPORTED_VERSIONS:
         raise ctx.error(
             f"unsupported format_version {version}; supported versions: "
             + ", ".join(map(str, SUPPORTED_VERSIONS))
         )
-    rate = _as_float(_get_attr(f, "sample_rate_hz", ctx), "sample_rate_hz", ctx)
+    rate = as_float(_get_attr(f, "sample_rate_hz", ctx), "sample_rate_hz", ctx)
     low, high = SAMPLE_RATE_RANGE_HZ
     if not low <= rate <= high:
         raise ctx.error(f"attribute 'sample_rate_hz' must be in [{low:g}, {high:g}] Hz, got {rate}")
-    participant = _as_str(_get_attr(f, "participant", ctx), "participant", ctx)
-    created = _as_str(_get_attr(f, "created", ctx), "created", ctx)
+    participant = as_str(_get_attr(f, "participant", ctx), "participant", ctx)
+    created = as_str(_get_attr(f, "created", ctx), "created", ctx)
     return rate, participant, created
 
 
-def _get_group(parent: h5py.Group, key: str, ctx: _Context) -> h5py.Group:
+def _get_group(parent: h5py.Group, key: str, ctx: ReadContext) -> h5py.Group:
     obj = parent.get(key)
     where = f"{parent.name.rstrip('/')}/{key}"
     if obj is None:
@@ -271,7 +271,7 @@ def _get_group(parent: h5py.Group, key: str, ctx: _Context) -> h5py.Group:
     return obj
 
 
-def _read_apparatus(f: h5py.File, ctx: _Context) -> Apparatus:
+def read_apparatus(f: h5py.File, ctx: ReadContext) -> Apparatus:
     group = _get_group(f, "apparatus", ctx)
     values = {
         key: _as_array(_get_attr(group, key, ctx), (2, 2), key, ctx)
@@ -286,7 +286,7 @@ def _read_apparatus(f: h5py.File, ctx: _Context) -> Apparatus:
     delay = 0.0
     raw = _get_attr(group, "force_delay_s", ctx, required=False)
     if raw is not _MISSING:
-        delay = _as_float(raw, "force_delay_s", ctx)
+        delay = as_float(raw, "force_delay_s", ctx)
         if not 0.0 <= delay <= MAX_FORCE_DELAY_S:
             raise ctx.error(
                 f"attribute 'force_delay_s' of /apparatus must be in [0, {MAX_FORCE_DELAY_S}] s, "
@@ -295,9 +295,9 @@ def _read_apparatus(f: h5py.File, ctx: _Context) -> Apparatus:
     return Apparatus(**values, force_delay_s=delay)
 
 
-def _read_arm(f: h5py.File, ctx: _Context) -> ArmGeometry:
+def read_arm(f: h5py.File, ctx: ReadContext) -> ArmGeometry:
     group = _get_group(f, "participant", ctx)
-    lengths = {key: _as_float(_get_attr(group, key, ctx), key, ctx) for key in ("l1", "l2")}
+    lengths = {key: as_float(_get_attr(group, key, ctx), key, ctx) for key in ("l1", "l2")}
     for key, value in lengths.items():
         if not 0 < value <= MAX_SEGMENT_M:
             raise ctx.error(
@@ -312,7 +312,7 @@ def _read_arm(f: h5py.File, ctx: _Context) -> ArmGeometry:
     return ArmGeometry(l1=lengths["l1"], l2=lengths["l2"], shoulder=shoulder)
 
 
-def _read_pi_truth(f: h5py.File, ctx: _Context) -> np.ndarray | None:
+def read_pi_truth(f: h5py.File, ctx: ReadContext) -> np.ndarray | None:
     group = f.get("truth")
     if not isinstance(group, h5py.Group) or "pi" not in group.attrs:
         return None
@@ -322,8 +322,8 @@ def _read_pi_truth(f: h5py.File, ctx: _Context) -> np.ndarray | None:
 # --- trials ------------------------------------------------------------------------------
 
 
-def _read_onset(group: h5py.Group, perturbed: bool, n: int, ctx: _Context) -> int:
-    onset = _as_int(_get_attr(group, "onset", ctx), "onset", ctx)
+def _read_onset(group: h5py.Group, perturbed: bool, n: int, ctx: ReadContext) -> int:
+    onset = as_int(_get_attr(group, "onset", ctx), "onset", ctx)
     if perturbed and not 0 <= onset < n:
         raise ctx.error(f"attribute 'onset' = {onset} of a perturbed trial is outside 0..{n - 1}")
     if not perturbed and onset != -1:
@@ -331,7 +331,7 @@ def _read_onset(group: h5py.Group, perturbed: bool, n: int, ctx: _Context) -> in
     return onset
 
 
-def _read_truth(group: h5py.Group, n: int, with_truth: bool, ctx: _Context) -> dict:
+def _read_truth(group: h5py.Group, n: int, with_truth: bool, ctx: ReadContext) -> dict:
     """Trial fields K_q_truth/D_q_truth from the optional ``truth`` subgroup."""
     truth = group.get("truth")
     if truth is None:
@@ -350,7 +350,9 @@ def _read_truth(group: h5py.Group, n: int, with_truth: bool, ctx: _Context) -> d
     return fields
 
 
-def _read_trial(group: h5py.Group, task: str, index: int, with_truth: bool, ctx: _Context) -> Trial:
+def _read_trial(
+    group: h5py.Group, task: str, index: int, with_truth: bool, ctx: ReadContext
+) -> Trial:
     datasets = {key: _get_dataset(group, key, ctx) for key in SAMPLE_DATASETS}
     _check_shape(datasets["x"], None, (2,), "x", ctx)
     n = datasets["x"].shape[0]
@@ -359,21 +361,21 @@ def _read_trial(group: h5py.Group, task: str, index: int, with_truth: bool, ctx:
     samples = {key: _read_samples(ds, key, ctx) for key, ds in datasets.items()}
 
     attr = group.attrs
-    perturbed = _as_bool(_get_attr(group, "perturbed", ctx), "perturbed", ctx)
+    perturbed = as_bool(_get_attr(group, "perturbed", ctx), "perturbed", ctx)
     onset = _read_onset(group, perturbed, n, ctx)
-    angle = _as_float(_get_attr(group, "angle", ctx), "angle", ctx, finite=False)
-    mode = _as_str(_get_attr(group, "mode", ctx), "mode", ctx)
+    angle = as_float(_get_attr(group, "angle", ctx), "angle", ctx, finite=False)
+    mode = as_str(_get_attr(group, "mode", ctx), "mode", ctx)
     if mode not in MODES:
         raise ctx.error(f"attribute 'mode' is {mode!r}, expected one of {MODES}")
-    block = _as_int(_get_attr(group, "block", ctx), "block", ctx)
+    block = as_int(_get_attr(group, "block", ctx), "block", ctx)
     posture = None
     if task == "static" or "posture" in attr:
         posture = _as_array(_get_attr(group, "posture", ctx), (2,), "posture", ctx)
     optional = {
-        "twin": _as_int,
-        "aborted": _as_bool,
-        "abort_reason": _as_str,
-        "design_index": _as_int,
+        "twin": as_int,
+        "aborted": as_bool,
+        "abort_reason": as_str,
+        "design_index": as_int,
     }
     extras = {key: decode(attr[key], key, ctx) for key, decode in optional.items() if key in attr}
     return Trial(
@@ -395,10 +397,10 @@ def _read_task(f: h5py.File, task: str, with_truth: bool, path: str) -> list[Tri
     """Trials of ``task`` sorted by index; empty if the task group is absent."""
     if task not in f:
         return []
-    trials_group = _get_group(_get_group(f, task, _Context(path)), "trials", _Context(path))
+    trials_group = _get_group(_get_group(f, task, ReadContext(path)), "trials", ReadContext(path))
     trials = []
     for key in sorted(trials_group):
-        ctx = _Context(path, f"{trials_group.name}/{key}")
+        ctx = ReadContext(path, f"{trials_group.name}/{key}")
         if not TRIAL_NAME.fullmatch(key):
             raise ctx.error("trial group name must be 4 digits (execution order, e.g. '0007')")
         trials.append(read_trial(trials_group, key, task, with_truth, ctx))
@@ -407,7 +409,7 @@ def _read_task(f: h5py.File, task: str, with_truth: bool, path: str) -> list[Tri
 
 
 def read_trial(
-    trials_group: h5py.Group, key: str, task: str, with_truth: bool, ctx: _Context
+    trials_group: h5py.Group, key: str, task: str, with_truth: bool, ctx: ReadContext
 ) -> Trial:
     """Read the trial ``key`` of ``trials_group``; any damage is a SessionFormatError."""
     try:
@@ -424,7 +426,7 @@ def read_trial(
     except SessionFormatError:
         raise
     except H5_ERRORS as exc:
-        raise ctx.error(f"damaged trial ({_h5_message(exc)}); {damage_advice(ctx.path)}") from None
+        raise ctx.error(f"damaged trial ({h5_message(exc)}); {damage_advice(ctx.path)}") from None
 
 
 def _check_twins(trials: list[Trial], path: str) -> None:
@@ -500,20 +502,20 @@ def read_session(path: str | os.PathLike, *, with_truth: bool = True) -> Session
         dataset or attribute at fault.
     """
     path = os.fspath(path)
-    ctx = _Context(path)
+    ctx = ReadContext(path)
     with open_session_file(path) as f:
         try:
-            rate, participant, created = _read_root(f, ctx)
-            apparatus = _read_apparatus(f, ctx)
-            arm = _read_arm(f, ctx)
-            pi_truth = _read_pi_truth(f, ctx)
+            rate, participant, created = read_root_attrs(f, ctx)
+            apparatus = read_apparatus(f, ctx)
+            arm = read_arm(f, ctx)
+            pi_truth = read_pi_truth(f, ctx)
             static, dynamic = (_read_task(f, task, with_truth, path) for task in TASKS)
             warnings = _warnings(f, path)
         except SessionFormatError:
             raise
         except H5_ERRORS as exc:
             raise SessionFormatError(
-                path, f"damaged file ({_h5_message(exc)}); {damage_advice(path)}"
+                path, f"damaged file ({h5_message(exc)}); {damage_advice(path)}"
             ) from None
     return Session(
         sample_rate_hz=rate,
@@ -555,7 +557,7 @@ def read_truth_windows(
     with open_session_file(path) as f:
         for index, start, stop in windows:
             name = f"/{task}/trials/{index:04d}"
-            ctx = _Context(path, name)
+            ctx = ReadContext(path, name)
             truth = f.get(f"{name}/truth")
             if not isinstance(truth, h5py.Group) or any(k not in truth for k in TRUTH_DATASETS):
                 out.append(None)

@@ -39,17 +39,17 @@ from .errors import SessionDiskFull, SessionFileLost, SessionLocked, SessionWrit
 from .model import FORMAT_NAME, TASKS, Apparatus, ArmGeometry, SessionFormatError, Trial
 from .reader import (
     H5_ERRORS,
-    _as_bool,
-    _as_float,
-    _as_int,
-    _as_str,
-    _Context,
-    _read_apparatus,
-    _read_arm,
+    ReadContext,
+    as_bool,
+    as_float,
+    as_int,
+    as_str,
     damage_advice,
     open_error,
+    read_apparatus,
+    read_arm,
+    read_root_attrs,
 )
-from .reader import _read_root as _read_root_attrs
 from .recorder import Channel, HDF5StreamSink, RecorderError, SampleRecorder
 from .safety import (
     LIBVER,
@@ -61,7 +61,7 @@ from .safety import (
     temporary_sibling,
     unique_path,
 )
-from .writer import _metadata_groups, _root_attrs, write_trial
+from .writer import metadata_groups, root_attrs, write_trial
 
 GEOMETRY_SOURCES = ("typed", "motion capture")
 """Allowed values of :attr:`ParticipantInfo.source`."""
@@ -220,7 +220,7 @@ class _SessionStreamSink(HDF5StreamSink):
         guard_write(self._path, lambda: super(_SessionStreamSink, self).write_chunk(arrays, n))
 
 
-def _read_table(file: h5py.File, path: str) -> dict[str, np.ndarray]:
+def read_table(file: h5py.File, path: str) -> dict[str, np.ndarray]:
     group = file.get(TRIAL_LIST)
     if not isinstance(group, h5py.Group):
         raise SessionFormatError(path, f"no /{TRIAL_LIST} group: not a recorded session")
@@ -239,7 +239,7 @@ def _read_table(file: h5py.File, path: str) -> dict[str, np.ndarray]:
         raise SessionFormatError(path, f"/{TRIAL_LIST}: {exc}") from None
 
 
-def _attr(obj: h5py.HLObject, name: str, decode: Any, ctx: _Context) -> Any:
+def _attr(obj: h5py.HLObject, name: str, decode: Any, ctx: ReadContext) -> Any:
     if name not in obj.attrs:
         raise ctx.error(f"missing attribute '{name}' on {obj.name} (not a recorded session?)")
     return decode(obj.attrs[name], name, ctx)
@@ -362,8 +362,8 @@ class SessionRecording:
         if not isinstance(participant, ParticipantInfo):
             raise TypeError(f"participant must be a ParticipantInfo, got {type(participant)}")
         columns = _table_columns(trial_list_table)
-        root = _root_attrs(sample_rate_hz, participant.participant_id, None)
-        groups = _metadata_groups(apparatus, participant.arm(), pi_truth)
+        root = root_attrs(sample_rate_hz, participant.participant_id, None)
+        groups = metadata_groups(apparatus, participant.arm(), pi_truth)
         texts = {
             "protocol_text": protocol_text,
             "protocol_file": protocol_file,
@@ -494,9 +494,9 @@ class SessionRecording:
             file_lock.release()
             raise
         try:
-            ctx = _Context(path)
+            ctx = ReadContext(path)
             fmt = file.attrs.get("format")
-            if fmt is None or _as_str(fmt, "format", ctx) != FORMAT_NAME:
+            if fmt is None or as_str(fmt, "format", ctx) != FORMAT_NAME:
                 raise ctx.error(f"not a hapticlab session (root attribute 'format' is {fmt!r})")
             if not isinstance(file.get(TRIAL_LIST), h5py.Group):
                 raise ctx.error(f"no /{TRIAL_LIST} group: not a recorded session")
@@ -509,8 +509,8 @@ class SessionRecording:
                         if match:
                             segments.append(int(match.group(1)))
             previous = (
-                _attr(file, "run_status", _as_str, ctx),
-                _attr(file, "run_detail", _as_str, ctx),
+                _attr(file, "run_status", as_str, ctx),
+                _attr(file, "run_detail", as_str, ctx),
             )
             return cls(
                 file,
@@ -533,32 +533,32 @@ class SessionRecording:
     def _load(self) -> None:
         """Read back metadata, trial list and trial attributes (checks the file)."""
         f, path = self._file, self._path
-        ctx = _Context(path)
-        self._sample_rate_hz, participant_id, self._created = _read_root_attrs(f, ctx)
-        self._seed = _attr(f, "seed", _as_int, ctx)
-        self._software_version = _attr(f, "software_version", _as_str, ctx)
-        self._apparatus = _read_apparatus(f, ctx)
-        arm = _read_arm(f, ctx)
+        ctx = ReadContext(path)
+        self._sample_rate_hz, participant_id, self._created = read_root_attrs(f, ctx)
+        self._seed = _attr(f, "seed", as_int, ctx)
+        self._software_version = _attr(f, "software_version", as_str, ctx)
+        self._apparatus = read_apparatus(f, ctx)
+        arm = read_arm(f, ctx)
         info = f["participant"]
         self._participant = ParticipantInfo(
             participant_id=participant_id,
-            handedness=_attr(info, "handedness", _as_str, ctx),
+            handedness=_attr(info, "handedness", as_str, ctx),
             l1=arm.l1,
             l2=arm.l2,
             shoulder=arm.shoulder,
-            l1_sd=_attr(info, "l1_sd", _as_float, ctx),
-            l2_sd=_attr(info, "l2_sd", _as_float, ctx),
-            source=_attr(info, "geometry_source", _as_str, ctx),
+            l1_sd=_attr(info, "l1_sd", as_float, ctx),
+            l2_sd=_attr(info, "l2_sd", as_float, ctx),
+            source=_attr(info, "geometry_source", as_str, ctx),
         )
         texts = {}
         for name in ("protocol", "rig"):
             group = f.get(name)
             if not isinstance(group, h5py.Group):
                 raise ctx.error(f"missing group '/{name}' (not a recorded session?)")
-            texts[name] = (_attr(group, "text", _as_str, ctx), _attr(group, "file", _as_str, ctx))
+            texts[name] = (_attr(group, "text", as_str, ctx), _attr(group, "file", as_str, ctx))
         self._protocol_text, self._protocol_file = texts["protocol"]
         self._rig_text, self._rig_file = texts["rig"]
-        self._table = _read_table(f, path)
+        self._table = read_table(f, path)
         self._rows = {int(d): i for i, d in enumerate(self._table["design_index"])}
 
         self._next = dict.fromkeys(TASKS, 0)
@@ -570,14 +570,14 @@ class SessionRecording:
                 continue
             names = sorted(trials)
             for i, key in enumerate(names):
-                tctx = _Context(path, f"/{task}/trials/{key}")
+                tctx = ReadContext(path, f"/{task}/trials/{key}")
                 if not TRIAL_NAME.fullmatch(key) or int(key) != i:
                     raise tctx.error(f"trial groups of '{task}' must be numbered 0000..{i:04d}")
                 attrs = trials[key].attrs
                 if "design_index" not in attrs:
                     continue
-                index = _as_int(attrs["design_index"], "design_index", tctx)
-                aborted = "aborted" in attrs and _as_bool(attrs["aborted"], "aborted", tctx)
+                index = as_int(attrs["design_index"], "design_index", tctx)
+                aborted = "aborted" in attrs and as_bool(attrs["aborted"], "aborted", tctx)
                 self._count(index, aborted)
             self._next[task] = len(names)
 
@@ -1071,7 +1071,7 @@ class SessionRecording:
     def _mark_disk_full(self, error: SessionDiskFull) -> None:
         """Record a full disk as the run status if the run left it ``running`` (best effort)."""
         with contextlib.suppress(SessionWriteError, *H5_ERRORS):
-            if _as_str(self._file.attrs.get("run_status", ""), "run_status", _Context("")) == (
+            if as_str(self._file.attrs.get("run_status", ""), "run_status", ReadContext("")) == (
                 "running"
             ):
                 detail = str(error).split(": ", 1)[-1]

@@ -26,17 +26,17 @@ from .model import TASKS, SessionFormatError, Trial
 from .reader import (
     H5_ERRORS,
     TRIAL_NAME,
-    _Context,
-    _h5_message,
-    _read_apparatus,
-    _read_arm,
-    _read_pi_truth,
-    _read_root,
+    ReadContext,
+    h5_message,
     open_session_file,
+    read_apparatus,
+    read_arm,
+    read_pi_truth,
+    read_root_attrs,
     read_trial,
 )
 from .safety import FileLock, check_free_space, create_exclusive, unique_path
-from .writer import _metadata_groups, _root_attrs, write_trial
+from .writer import metadata_groups, root_attrs, write_trial
 
 RECORDING_GROUPS = ("protocol", "rig", "design", "events", "raw")
 """Groups a recorded session has besides the format's; copied dataset by dataset."""
@@ -117,13 +117,13 @@ def _copy_attrs(src: h5py.HLObject, dst: h5py.HLObject, where: str, report: Reco
     try:
         names = list(src.attrs)
     except H5_ERRORS as exc:
-        report.lost.append((f"{where} attributes", _h5_message(exc)))
+        report.lost.append((f"{where} attributes", h5_message(exc)))
         return
     for name in names:
         try:
             dst.attrs[name] = src.attrs[name]
         except H5_ERRORS as exc:
-            report.lost.append((f"{where} attribute '{name}'", _h5_message(exc)))
+            report.lost.append((f"{where} attribute '{name}'", h5_message(exc)))
 
 
 def _copy_tree(src: h5py.Group, dst: h5py.Group, report: RecoveryReport) -> None:
@@ -132,7 +132,7 @@ def _copy_tree(src: h5py.Group, dst: h5py.Group, report: RecoveryReport) -> None
     try:
         keys = list(src)
     except H5_ERRORS as exc:
-        report.lost.append((src.name, _h5_message(exc)))
+        report.lost.append((src.name, h5_message(exc)))
         return
     for key in keys:
         where = f"{src.name.rstrip('/')}/{key}"
@@ -156,7 +156,7 @@ def _copy_tree(src: h5py.Group, dst: h5py.Group, report: RecoveryReport) -> None
             _copy_attrs(obj, new, where, report)
             report.copied += 1
         except H5_ERRORS as exc:
-            report.lost.append((where, _h5_message(exc)))
+            report.lost.append((where, h5_message(exc)))
 
 
 def _read_trials(f: h5py.File, path: str, report: RecoveryReport) -> dict[str, list[Trial]]:
@@ -167,10 +167,10 @@ def _read_trials(f: h5py.File, path: str, report: RecoveryReport) -> dict[str, l
             group = f.get(f"{task}/trials")
             keys = sorted(group) if isinstance(group, h5py.Group) else []
         except H5_ERRORS as exc:
-            report.lost.append((f"/{task}/trials", _h5_message(exc)))
+            report.lost.append((f"/{task}/trials", h5_message(exc)))
             continue
         for key in keys:
-            ctx = _Context(path, f"/{task}/trials/{key}")
+            ctx = ReadContext(path, f"/{task}/trials/{key}")
             if not TRIAL_NAME.fullmatch(key):
                 report.lost.append((ctx.trial, "not a trial name"))
                 continue
@@ -236,15 +236,15 @@ def recover_session(
     with tempfile.TemporaryDirectory(prefix="hapticlab-recover-") as folder:
         src = _open_source(path, folder)
         try:
-            ctx = _Context(path)
+            ctx = ReadContext(path)
             try:
-                rate, participant, created = _read_root(src, ctx)
-                apparatus, arm = _read_apparatus(src, ctx), _read_arm(src, ctx)
-                pi_truth = _read_pi_truth(src, ctx)
+                rate, participant, created = read_root_attrs(src, ctx)
+                apparatus, arm = read_apparatus(src, ctx), read_arm(src, ctx)
+                pi_truth = read_pi_truth(src, ctx)
             except SessionFormatError as exc:
                 raise SessionFormatError(path, f"nothing can be recovered: {exc}") from None
             except H5_ERRORS as exc:
-                message = f"nothing can be recovered: metadata unreadable ({_h5_message(exc)})"
+                message = f"nothing can be recovered: metadata unreadable ({h5_message(exc)})"
                 raise SessionFormatError(path, message) from None
             trials = _read_trials(src, path, report)
             check_free_space(out, os.path.getsize(path))
@@ -272,8 +272,8 @@ def _write(
 ) -> None:
     """Fill the new file: metadata, recording groups, renumbered trials, run status."""
     rate, participant, created, apparatus, arm, pi_truth = meta
-    dst.attrs.update(_root_attrs(rate, participant, created))
-    for name, attrs in _metadata_groups(apparatus, arm, pi_truth).items():
+    dst.attrs.update(root_attrs(rate, participant, created))
+    for name, attrs in metadata_groups(apparatus, arm, pi_truth).items():
         dst.create_group(name).attrs.update(attrs)
     done = set(dst.attrs) | {"run_status", "run_detail", "run_updated"}
     for name in src.attrs:  # software_version, seed, ...
@@ -281,19 +281,19 @@ def _write(
             try:
                 dst.attrs[name] = src.attrs[name]
             except H5_ERRORS as exc:
-                report.lost.append((f"root attribute '{name}'", _h5_message(exc)))
+                report.lost.append((f"root attribute '{name}'", h5_message(exc)))
     for name in ("participant",):
         for key in src[name].attrs:
             if key not in dst[name].attrs:
                 try:
                     dst[name].attrs[key] = src[name].attrs[key]
                 except H5_ERRORS as exc:
-                    report.lost.append((f"/{name} attribute '{key}'", _h5_message(exc)))
+                    report.lost.append((f"/{name} attribute '{key}'", h5_message(exc)))
     for name in RECORDING_GROUPS:
         try:
             group = src.get(name)
         except H5_ERRORS as exc:
-            report.lost.append((f"/{name}", _h5_message(exc)))
+            report.lost.append((f"/{name}", h5_message(exc)))
             continue
         if isinstance(group, h5py.Group):
             _copy_tree(group, dst.create_group(name, track_order=True), report)

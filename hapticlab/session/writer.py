@@ -236,8 +236,8 @@ class SessionWriter:
         overwrite: bool = False,
     ) -> None:
         self.path = os.fspath(path)
-        attrs = _root_attrs(sample_rate_hz, participant_id, created)
-        groups = _metadata_groups(apparatus, arm, pi_truth)
+        attrs = root_attrs(sample_rate_hz, participant_id, created)
+        groups = metadata_groups(apparatus, arm, pi_truth)
         if not overwrite and os.path.lexists(self.path):
             raise FileExistsError(f"{self.path}: file exists (pass overwrite=True to replace it)")
         self._lock = FileLock(self.path)
@@ -318,7 +318,7 @@ class SessionWriter:
             self._abandon()
 
 
-def _root_attrs(sample_rate_hz: float, participant_id: str, created: str | None) -> dict:
+def root_attrs(sample_rate_hz: float, participant_id: str, created: str | None) -> dict:
     """Root attributes of a session file."""
     rate = float(sample_rate_hz)
     if not (np.isfinite(rate) and rate > 0):
@@ -334,7 +334,7 @@ def _root_attrs(sample_rate_hz: float, participant_id: str, created: str | None)
     }
 
 
-def _metadata_groups(
+def metadata_groups(
     apparatus: Apparatus, arm: ArmGeometry, pi_truth: np.ndarray | None
 ) -> dict[str, dict]:
     """Attributes of the ``/apparatus``, ``/participant`` and optional ``/truth`` groups."""
