@@ -8,3 +8,29 @@ line-accurate errors, :mod:`hapticlab.protocols.design` draws the randomised
 trial list from a seed, :mod:`hapticlab.protocols.limits` checks that the
 protocol is possible on a rig.
 """
+
+from hapticlab.protocols.design import draw_trial_list, resolve_seed
+from hapticlab.protocols.limits import check_against_rig
+from hapticlab.protocols.operator import AutoOperator, InputClosed, NoTerminal, Operator
+from hapticlab.protocols.preflight import RigMismatch
+from hapticlab.protocols.runner import ExperimentRunner, RunSummary
+from hapticlab.protocols.schema import LoadedProtocol, ProtocolSpec, load_protocol
+from hapticlab.protocols.session import RunResult, run_session
+
+__all__ = [
+    "AutoOperator",
+    "ExperimentRunner",
+    "InputClosed",
+    "LoadedProtocol",
+    "NoTerminal",
+    "Operator",
+    "ProtocolSpec",
+    "RigMismatch",
+    "RunResult",
+    "RunSummary",
+    "check_against_rig",
+    "draw_trial_list",
+    "load_protocol",
+    "resolve_seed",
+    "run_session",
+]
