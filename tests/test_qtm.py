@@ -169,7 +169,7 @@ def test_packet_codec_as_qtm_rt_parses_it():
         [rt.component_3d(points), rt.component_6d([(np.array([1.0, 2.0, 3.0]), rotation)])],
     )
     size, kind = rt.HEADER.unpack_from(data)
-    assert (size, kind) == (len(data), rt.PacketType.DATA)
+    assert (size, kind) == (len(data), rt.PacketType.PacketData)
     packet = QRTPacket(data[rt.HEADER.size :])
     assert (packet.timestamp, packet.framenumber) == (1_234_567, 42)
     info, markers = packet.get_3d_markers()

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from canopen.emcy import EmcyError
+from canopen.profiles.p402 import State402
+
 # ---------------------------------------------------------------------- object indices
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
@@ -143,12 +146,15 @@ class PdoLayout:
 
 
 # ---------------------------------------------------------------------- power state machine
-CW_DISABLE_VOLTAGE = 0x0000
-CW_SHUTDOWN = 0x0006
-CW_SWITCH_ON = 0x0007
-CW_ENABLE_OPERATION = 0x000F
-CW_QUICK_STOP = 0x0002
-CW_FAULT_RESET = 0x0080
+# The controlword commands and the statusword table are canopen's (CiA 402), so the
+# master, the emulator and canopen's own BaseNode402 read the same codes.
+CW_DISABLE_VOLTAGE = State402.CW_DISABLE_VOLTAGE
+CW_SHUTDOWN = State402.CW_SHUTDOWN
+CW_SWITCH_ON = State402.CW_SWITCH_ON
+CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
+CW_QUICK_STOP = State402.CW_QUICK_STOP
+CW_FAULT_RESET = State402.CW_SWITCH_ON_DISABLED
+"""Controlword bit 7, fault reset (canopen names the command by the state it leads to)."""
 CW_HOMING_START = 0x0010
 """Controlword bit 4 in homing mode: start homing (rising edge)."""
 
@@ -162,17 +168,9 @@ SW_BIT12 = 1 << 12
 SW_BIT13 = 1 << 13
 """CSP: following error; homing: homing error."""
 
-STATES: dict[str, tuple[int, int]] = {
-    "NOT READY TO SWITCH ON": (0x4F, 0x00),
-    "SWITCH ON DISABLED": (0x4F, 0x40),
-    "READY TO SWITCH ON": (0x6F, 0x21),
-    "SWITCHED ON": (0x6F, 0x23),
-    "OPERATION ENABLED": (0x6F, 0x27),
-    "QUICK STOP ACTIVE": (0x6F, 0x07),
-    "FAULT REACTION ACTIVE": (0x4F, 0x0F),
-    "FAULT": (0x4F, 0x08),
-}
-"""CiA 402 state -> (statusword mask, value) (CiA 402, statusword 0x6041 bits 0-3, 5, 6)."""
+STATES: dict[str, tuple[int, int]] = State402.SW_MASK
+"""CiA 402 state -> (statusword mask, value) (statusword 0x6041 bits 0-3, 5, 6; canopen's
+``State402.SW_MASK``). The masks of the states are disjoint, so at most one matches."""
 
 
 def state_of(statusword: int) -> str:
@@ -185,7 +183,8 @@ def state_of(statusword: int) -> str:
 
 def is_enabled(statusword: int) -> bool:
     """Statusword shows OPERATION ENABLED (the power stage drives the motor)."""
-    return statusword & 0x6F == 0x27
+    mask, value = STATES["OPERATION ENABLED"]
+    return statusword & mask == value
 
 
 def is_faulted(statusword: int) -> bool:
@@ -196,8 +195,6 @@ def is_faulted(statusword: int) -> bool:
 # ---------------------------------------------------------------------- EMCY
 def emcy_description(code: int) -> str:
     """Meaning of an EMCY error code (CiA 301 table, via canopen's ``EmcyError``)."""
-    from canopen.emcy import EmcyError
-
     known = {0x8611: "following error", 0x2310: "continuous over-current", 0x8130: "heartbeat"}
     text = EmcyError(code, 0, b"", 0.0).get_desc()
     extra = known.get(code)

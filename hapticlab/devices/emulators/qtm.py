@@ -316,11 +316,11 @@ class QtmRtEmulator:
             while True:
                 size, kind = rt.HEADER.unpack(await reader.readexactly(rt.HEADER.size))
                 payload = await reader.readexactly(max(size - rt.HEADER.size, 0))
-                if kind == rt.PacketType.COMMAND:
+                if kind == rt.PacketType.PacketCommand:
                     text = rt.text_of(payload)
                     self.commands.append(text)
                     self._dispatch(session, text)
-                elif kind == rt.PacketType.XML:
+                elif kind == rt.PacketType.PacketXML:
                     writer.write(rt.error_packet("Setting parameters failed"))
                 else:
                     writer.write(rt.error_packet(f"Unexpected packet type {kind}"))
@@ -343,7 +343,7 @@ class QtmRtEmulator:
                 f"QTM Version is {self.options.qtm_version}"
             ),
             "byteorder": lambda s, a: rt.command_packet("Byte order is little endian"),
-            "getstate": lambda s, a: rt.event_packet(rt.Event.CAPTURE_STARTED),
+            "getstate": lambda s, a: rt.event_packet(rt.Event.EventCaptureStarted),
             "getparameters": self._parameters,
             "getcurrentframe": self._current_frame,
             "streamframes": self._stream_frames,

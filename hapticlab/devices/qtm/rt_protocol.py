@@ -37,14 +37,22 @@ import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+from qtm_rt.packet import (
+    QRTComponentType,
+    QRTEvent,
+    QRTPacketType,
+    RTComponentData,
+    RTDataQRTPacket,
+    RTheader,
+)
 
-HEADER = struct.Struct("<II")
+HEADER = RTheader
 """Packet header: size (bytes, header included) and type."""
 
-DATA_HEADER = struct.Struct("<qII")
+DATA_HEADER = RTDataQRTPacket
 """Data packet: timestamp (µs), frame number, component count."""
 
-COMPONENT_HEADER = struct.Struct("<II")
+COMPONENT_HEADER = RTComponentData
 """Component: size (bytes, this header included) and type."""
 
 COMPONENT_INFO = struct.Struct("<Ihh")
@@ -63,33 +71,17 @@ DEFAULT_PORT = 22223
 """QTM's little-endian RT port (base port 22222 + 1)."""
 
 
-class PacketType(enum.IntEnum):
-    """RT packet types."""
+# qtm-rt's tables as IntEnums (qtm-rt's are plain Enums), so that the integers read off
+# the wire compare equal to them and pack as they are
+PacketType = enum.IntEnum("PacketType", {m.name: m.value for m in QRTPacketType})
+"""RT packet types (``qtm_rt.packet.QRTPacketType``)."""
 
-    ERROR = 0
-    COMMAND = 1
-    XML = 2
-    DATA = 3
-    NO_MORE_DATA = 4
-    C3D_FILE = 5
-    EVENT = 6
-    DISCOVER = 7
-    QTM_FILE = 8
+ComponentType = enum.IntEnum("ComponentType", {m.name: m.value for m in QRTComponentType})
+"""Data component types (``qtm_rt.packet.QRTComponentType``); the emulator sends
+``Component3d`` and ``Component6d``."""
 
-
-class ComponentType(enum.IntEnum):
-    """The data components hapticlab uses."""
-
-    MARKERS_3D = 1
-    BODIES_6D = 5
-
-
-class Event(enum.IntEnum):
-    """QTM events (one byte in an event packet); the ones the emulator sends."""
-
-    CONNECTED = 1
-    CONNECTION_CLOSED = 2
-    CAPTURE_STARTED = 3
+Event = enum.IntEnum("Event", {m.name: m.value for m in QRTEvent})
+"""QTM events, one byte in an event packet (``qtm_rt.packet.QRTEvent``)."""
 
 
 # ---------------------------------------------------------------------------- packets
@@ -105,27 +97,27 @@ def string_packet(kind: PacketType, text: str) -> bytes:
 
 def command_packet(text: str) -> bytes:
     """A command response (or the welcome message)."""
-    return string_packet(PacketType.COMMAND, text)
+    return string_packet(PacketType.PacketCommand, text)
 
 
 def error_packet(text: str) -> bytes:
     """An error response."""
-    return string_packet(PacketType.ERROR, text)
+    return string_packet(PacketType.PacketError, text)
 
 
 def xml_packet(text: str) -> bytes:
     """An XML response (``GetParameters``)."""
-    return string_packet(PacketType.XML, text)
+    return string_packet(PacketType.PacketXML, text)
 
 
 def event_packet(event: Event) -> bytes:
     """An event packet (one byte)."""
-    return packet(PacketType.EVENT, bytes([int(event)]))
+    return packet(PacketType.PacketEvent, bytes([int(event)]))
 
 
 def no_more_data_packet() -> bytes:
     """The empty data packet QTM sends when no measurement is running."""
-    return packet(PacketType.NO_MORE_DATA, b"")
+    return packet(PacketType.PacketNoMoreData, b"")
 
 
 def text_of(payload: bytes) -> str:
@@ -142,7 +134,7 @@ def component_3d(points_mm: np.ndarray, drop_rate: int = 0, out_of_sync_rate: in
     """The 3D component of ``points_mm``, an (n, 3) array in mm (NaN rows: missing)."""
     points = np.ascontiguousarray(points_mm, dtype="<f4").reshape(-1, 3)
     info = COMPONENT_INFO.pack(len(points), drop_rate, out_of_sync_rate)
-    return component(ComponentType.MARKERS_3D, info + points.tobytes())
+    return component(ComponentType.Component3d, info + points.tobytes())
 
 
 def component_6d(
@@ -151,13 +143,13 @@ def component_6d(
     """The 6D component of ``(position_mm (3,), rotation (3, 3))`` pairs."""
     rows = [BODY.pack(*np.asarray(p, float).reshape(3), *rotation_to_qtm(r)) for p, r in bodies]
     info = COMPONENT_INFO.pack(len(rows), drop_rate, out_of_sync_rate)
-    return component(ComponentType.BODIES_6D, info + b"".join(rows))
+    return component(ComponentType.Component6d, info + b"".join(rows))
 
 
 def data_packet(timestamp_us: int, frame: int, components: Sequence[bytes]) -> bytes:
     """A data packet of already built ``components``."""
     head = DATA_HEADER.pack(int(timestamp_us), int(frame) & 0xFFFFFFFF, len(components))
-    return packet(PacketType.DATA, head + b"".join(components))
+    return packet(PacketType.PacketData, head + b"".join(components))
 
 
 def rotation_to_qtm(rotation: np.ndarray) -> tuple[float, ...]:
