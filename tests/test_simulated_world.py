@@ -10,6 +10,7 @@ from hapticlab.apparatus.config import ApparatusSection
 from hapticlab.devices.simulated.participant import NoiseStream
 from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
 from hapticlab.model.coupling import admittance_coupled_acceleration
+from hapticlab.model.kernel import evaluate
 from hapticlab.model.kinematics import (
     forward_kinematics,
     inverse_kinematics,
@@ -27,6 +28,13 @@ DT = 1.0 / FS
 
 def world(**kwargs) -> SimulatedWorld:
     return SimulatedWorld(SimulationSection(**kwargs), ApparatusSection())
+
+
+def arm_eval(w: SimulatedWorld, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
+    """The coupled arm + handle of ``w`` at one instant with its present servo inputs
+    (:func:`hapticlab.model.kernel.evaluate`): (qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2)."""
+    (s1, s2), (g1, g2) = w._servo, w._segment
+    return evaluate(q1, q2, w1, w2, t, tau1, tau2, w._arm, s1, g1, s2, g2)
 
 
 def run(w: SimulatedWorld, duration: float):
@@ -84,7 +92,7 @@ def test_scalar_dynamics_match_admittance_coupled_acceleration():
         qd = rng.normal(0, 1.0, 2)
         tau = rng.normal(0, 2.0, 2)
         t = rng.uniform(0.001, 0.1)
-        qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = w._arm_eval(*q, *qd, t, *tau)
+        qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = arm_eval(w, *q, *qd, t, *tau)
         x = forward_kinematics(q, 0.29, 0.34) + w.shoulder
         # the drive reaches a setpoint one interpolation period (here dt) after it is
         # given, then extrapolates with the velocity feed-forward
@@ -159,9 +167,9 @@ def test_rendered_admittance_world_equals_simulate_admittance(kind):
     assert np.abs(x[-1] - x[0]).max() > 0.01  # it moved
 
 
-def test_cached_present_and_step_are_arm_eval_exactly():
+def test_cached_present_and_step_are_the_evaluation_exactly():
     """The present sample is cached per physics sample and re-evaluated when the inputs
-    change; both it and the midpoint step (the kernel) equal _arm_eval bit for bit."""
+    change; both it and the midpoint step (the kernel) equal kernel.evaluate bit for bit."""
     w = world(seed=2, physics_substeps=1)  # one midpoint step per sample
     p = w.participant
     p.reach((0.02, 0.03), 0.5)
@@ -183,13 +191,13 @@ def test_cached_present_and_step_are_arm_eval_exactly():
         rec = w.record_at(t)
         p.prepare(k, q1, q2, w1, w2)  # the same inputs again (idempotent)
         tau = p.torque(q1, q2, w1, w2, False)
-        qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = w._arm_eval(q1, q2, w1, w2, t, *tau)
+        qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2 = arm_eval(w, q1, q2, w1, w2, t, *tau)
         fh = (Ma[0] * a1 - u1 + D[0] * v1, Ma[1] * a2 - u2 + D[1] * v2)
         f = (fh[0] + fe[0] - Mh[0] * a1, fh[1] + fe[1] - Mh[1] * a2)
         assert rec == (t, x1, x2, v1, v2, a1, a2, *f)
         hq1, hq2, hw1, hw2 = q1 + h * w1, q2 + h * w2, w1 + h * qdd1, w2 + h * qdd2
         tau_mid = p.torque(hq1, hq2, hw1, hw2, True)
-        m = w._arm_eval(hq1, hq2, hw1, hw2, t + h, *tau_mid)
+        m = arm_eval(w, hq1, hq2, hw1, hw2, t + h, *tau_mid)
         w.advance_to((k + 1) * DT)
         assert w.step_index == k + 1
         assert w._state == (q1 + dt * hw1, q2 + dt * hw2, w1 + dt * m[0], w2 + dt * m[1])
@@ -208,10 +216,10 @@ def _torque_at_reference(p, q1, q2, w1, w2, lam):
 
 
 @pytest.mark.parametrize("mode", ["follow", "reach", "neuromechanical"])
-def test_substeps_are_arm_eval_exactly(mode):
+def test_substeps_are_midpoint_steps_of_the_evaluation(mode):
     """The substeps of a sample with a servo on (the kernel, or the Python loop for the
     neuromechanical arm, with its plan and the participant's torque_at) equal the
-    midpoint steps of _arm_eval bit for bit, one servo axis on or both."""
+    midpoint steps of kernel.evaluate bit for bit, one servo axis on or both."""
     w = world(seed=4, participant="neuromechanical" if mode == "neuromechanical" else "linear")
     p = w.participant
     if mode != "follow":
@@ -230,16 +238,16 @@ def test_substeps_are_arm_eval_exactly(mode):
         w.record_at(t)  # the present sample, prepared and cached
         qdd1, qdd2, _ = w._present()
         q1, q2, w1, w2 = w._state
-        for i in range(n):  # the substeps from _arm_eval
+        for i in range(n):  # the substeps from kernel.evaluate
             s = i * hs
             if i:
                 tau = _torque_at_reference(p, q1, q2, w1, w2, s * scale)
                 assert p.torque_at(q1, q2, w1, w2, s * scale) == tau
-                qdd1, qdd2 = w._arm_eval(q1, q2, w1, w2, t + s, *tau)[:2]
+                qdd1, qdd2 = arm_eval(w, q1, q2, w1, w2, t + s, *tau)[:2]
             hq1, hq2 = q1 + hh * w1, q2 + hh * w2
             hw1, hw2 = w1 + hh * qdd1, w2 + hh * qdd2
             tau = _torque_at_reference(p, hq1, hq2, hw1, hw2, (s + hh) * scale)
-            m1, m2 = w._arm_eval(hq1, hq2, hw1, hw2, t + s + hh, *tau)[:2]
+            m1, m2 = arm_eval(w, hq1, hq2, hw1, hw2, t + s + hh, *tau)[:2]
             q1, q2 = q1 + hs * hw1, q2 + hs * hw2
             w1, w2 = w1 + hs * m1, w2 + hs * m2
         w.advance_to((k + 1) * DT)

@@ -575,17 +575,6 @@ class SimulatedWorld:
         self._present_val = v
         return v
 
-    def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
-        """The coupled arm + handle at one instant with the present servo inputs.
-
-        Returns (qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2): joint accelerations,
-        handle position, velocity and acceleration (apparatus frame), and the
-        force u = Kp (x_r - x) + Kd v_r + f_ext driving the handle
-        (:func:`hapticlab.model.kernel.evaluate`).
-        """
-        (s1, s2), (g1, g2) = self._servo, self._segment
-        return kernel.evaluate(q1, q2, w1, w2, t, tau1, tau2, self._arm, s1, g1, s2, g2)
-
     def _servo_on(self) -> bool:
         """A servo axis is on (its stiffness acts): the step needs substeps."""
         return self._servo[0][0] != 0.0 or self._servo[1][0] != 0.0
