@@ -6,6 +6,7 @@ import math
 from collections import Counter
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
@@ -158,7 +159,6 @@ def test_table_columns_and_round_trip(experiment):
 
 
 def test_table_round_trip_through_hdf5(experiment, tmp_path):
-    h5py = pytest.importorskip("h5py")
     entries = draw_trial_list(experiment, 4)
     with h5py.File(tmp_path / "design.h5", "w") as f:
         group = f.create_group("design")
