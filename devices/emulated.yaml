@@ -10,7 +10,7 @@
 
 rig: emulated
 clock: simulated          # the emulated buses also run on `realtime` (benchmarks/can_loop.py)
-rate_hz: 1000             # two drives and SYNC at 1 kHz: 55.5 % of the 1 Mbit/s motion bus
+rate_hz: 1000             # two drives and SYNC at 1 kHz fit the 1 Mbit/s motion bus (devices check)
 
 apparatus:
   stages: [stage_x1, stage_x2]
@@ -51,11 +51,11 @@ emulators:                        # started before the devices, closed with the 
     kind: jr3
     bus: ft
     options:
-      # the board streams point samples at 2 kHz (async, 54 % of the ft bus).
+      # the board streams point samples at 2 kHz (async).
       # The loop uses the newest, taken at the SYNC; the session records the
       # mean of the period's two, which removes the damping bias a single
-      # sample per period aliases from the control-rate ripple (D47). An
-      # averaged sample in the loop made it unstable: it tolerates < 0.25 ms (D49)
+      # sample per period aliases from the control-rate ripple. An averaged
+      # sample in the loop made it unstable: it does not tolerate a delayed force
       sensor: {rate_hz: 2000, average: false}
   qtm:
     kind: qtm_rt

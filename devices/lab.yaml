@@ -13,7 +13,7 @@
 
 rig: lab
 clock: realtime
-rate_hz: 1000             # 1 kHz over CAN: SYNC + 2 drives = 55.5 % of 1 Mbit/s (D31);
+rate_hz: 1000             # 1 kHz over CAN: SYNC + 2 drives fit one 1 Mbit/s bus (devices check);
                           # the paper's 4 kHz needs one bus per drive and a 4 kHz sensor path
 
 apparatus:
@@ -84,12 +84,12 @@ devices:
       node_id: 1                  # the board's can-id (mbed_app.json5)
       mode: sync                  # one sample per control cycle, on the bus's SYNC. The emulated
                                   # rig streams async at 2 kHz and records each period's mean
-                                  # (period_mean, D49); on the bench the board's timer is not locked
+                                  # (period_mean); on the bench the board's timer is not locked
                                   # to the SYNC, so the newest pair is up to 0.5 ms old: measure the
                                   # loop's margin before you switch
       filter_cutoff_hz: 0         # the board's low-pass, Hz (0: off). Its delay 1/(2 pi fc) (0.8 ms
-                                  # at 200 Hz) adds to the loop's: the emulated 1 kHz loop tolerated
-                                  # < 0.25 ms of sensor delay (decisions D47); check before filtering
+                                  # at 200 Hz) adds to the loop's: the emulated 1 kHz loop did not
+                                  # tolerate a delayed force (docs/devices-jr3.md); check first
       group_delay_s: 0.0          # the board's delay besides that filter, s: measure it (docs/devices-jr3.md)
       full_scale: null            # null: read from the sensor at configure
       max_counter_gap: 0

@@ -113,7 +113,7 @@ class GridClock:
     step). So the simulated world (and the emulators behind it) advance by
     whole control cycles however late a cycle wakes up, as a SYNC-locked drive
     samples on its SYNC and not on the scheduler's jitter, and a cycle's reads
-    and setpoints fall on one physics sample (decision D32). ``sleep_until``
+    and setpoints fall on one physics sample. ``sleep_until``
     and ``sleep`` are the clock's own.
 
     Parameters

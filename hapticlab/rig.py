@@ -371,7 +371,7 @@ class Rig:
         return emulator
 
     def _check_buses(self) -> None:
-        """The bus-load budget (decision D31): refuse above 90 %, warn above 70 %."""
+        """The bus-load budget: refuse above 90 %, warn above 70 % (worst-case bit stuffing)."""
         if not self.spec.buses:
             return
         from hapticlab.devices.can.bus import BusOverloadError, check_load, rig_bus_loads

@@ -36,8 +36,8 @@ class AdmittanceModel:
         Control period T in s.
     lead_s : float, optional
         How far ahead :meth:`lead` commands the reference, s: half a period
-        (the zero-order hold's delay, D22) plus the stages' setpoint delay
-        (a CiA 402 drive applies a synchronous RPDO at the next SYNC, D36).
+        (the zero-order hold's delay) plus the stages' setpoint delay
+        (a CiA 402 drive applies a synchronous RPDO at the next SYNC).
         Default half a period.
     """
 
@@ -87,7 +87,8 @@ class AdmittanceModel:
         (one matrix exponential of the system augmented by the force and its
         rate). The manipulandum passes the perturbation's rate, which its
         profile knows in advance, over a lead that includes the drives' delay
-        (D38); with ``force_rate = 0`` this is :meth:`lead`.
+        (holding it would put the reference off while the perturbation rises);
+        with ``force_rate = 0`` this is :meth:`lead`.
         """
         if self._ramp is None:
             L = self.lead_s
@@ -109,10 +110,9 @@ class AdmittanceModel:
 
         The zero-order hold lags the continuous admittance by half a period on
         average, and a drive may apply a setpoint a period after it was sent;
-        commanding the stages that far ahead cancels both delays (decisions
-        D22, D36), which otherwise show up as a damping error in the rendered
-        admittance at the perturbation's frequencies (a few N s/m for the half
-        period at 4 kHz, 15 N s/m for a one-period drive delay at 1 kHz).
+        commanding the stages that far ahead cancels both delays, which otherwise
+        show up as a damping error in the rendered admittance at the
+        perturbation's frequencies (docs/emulators.md, "Measured").
         """
         if self._half is None:
             self._half = self.discretise(self.lead_s)

@@ -83,9 +83,9 @@ class SafetySection(_Section):
         mode), m/s: 0.25 m/s, the collaborative-robot speed limit.
     admittance_speed_limit : float
         Handle speed limit while the participant drives the handle
-        (admittance mode), m/s. A 2 s reach peaks near 0.23 m/s and a 40 N
-        perturbation adds about 0.1 m/s, so this is a runaway guard (see
-        docs/decisions.md).
+        (admittance mode), m/s. An ordinary reach with a perturbation comes close
+        to the position-mode limit, so this one is a runaway guard, not a
+        collaborative-robot limit.
     force_limit : float
         Limit of the horizontal force on the sensor, N.
     stale_after_s : float
@@ -97,7 +97,7 @@ class SafetySection(_Section):
     markers_lost_after_s : float
         During a trial, a motion-capture marker of the apparatus missing for
         this long, or no new frame for this long, trips the supervisor
-        (``motion_capture``), s (decision D33).
+        (``motion_capture``), s. Single dropped frames do not trip.
     """
 
     speed_limit: real(gt=0.0, le=2.0) = 0.25

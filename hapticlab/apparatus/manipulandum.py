@@ -59,8 +59,8 @@ RECORD_CHANNELS: tuple[Channel, ...] = (
 """What :meth:`Manipulandum.step` records every cycle: clock time (s, float64),
 handle position (m) and velocity (m/s), stage setpoints, the sensor's wrench
 (N, N m), the perturbation force (N), the mode and the sensor counter. The raw
-stream is float32 (resolution 1.5e-8 m at 0.2 m, 1e-5 N at 100 N, far below
-the 1 um encoders and the sensor noise; decision D25); the trial records the
+stream is float32 (its resolution is far below that of the encoders and the
+sensor noise, and float64 would double a long session's file); the trial records the
 analysis reads are float64."""
 
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
@@ -69,7 +69,7 @@ BRAKE_DECELERATION = 1.0
 """Peak deceleration of the brake when admittance mode ends, m/s^2 (about)."""
 
 STALL_FACTOR = 1.5
-"""A cycle more than this many periods after the previous one is a stall (D35)."""
+"""A cycle more than this many periods after the previous one is a stall."""
 
 
 class Manipulandum:
@@ -114,7 +114,7 @@ class Manipulandum:
         self.recorder = recorder
         M_adm, D_adm, M_handle = section.matrices()
         self.M_adm, self.D_adm, self.M_handle = M_adm, D_adm, M_handle
-        # the drives' setpoint delay is commanded ahead with the hold's half period (D36)
+        # the drives' setpoint delay is commanded ahead with the hold's half period
         self.setpoint_delay_s = max(float(stage.setpoint_delay_s) for stage in self.stages)
         self.admittance = AdmittanceModel(
             M_adm, D_adm, self.period, 0.5 * self.period + self.setpoint_delay_s
@@ -128,7 +128,7 @@ class Manipulandum:
         self.v = np.zeros(2)
         self.f = np.zeros(2)
         self.wrench = np.zeros(6)
-        """The recorded wrench: the newest sample, or the sensor's period mean (D49)."""
+        """The recorded wrench: the newest sample, or the sensor's period mean."""
         self._f_recorded = self.wrench[:2]  # a view: the recorded force
         self._period_mean = force_sensor.period_mean if force_sensor.records_period_mean else None
         self.x_cmd = np.zeros(2)
@@ -366,7 +366,7 @@ class Manipulandum:
         dt = t - self._t_prev if self._t_prev is not None else self.period
         # a stall (the loop woke more than half a period late, or a pause between
         # loop runs): the stages were not rendering the admittance meanwhile, they
-        # followed their extrapolated reference; restart from there (D35)
+        # followed their extrapolated reference; restart from there
         self._stall = dt - self.period if dt > STALL_FACTOR * self.period else 0.0
         self._dt = self.period if self._stall or dt <= 0.0 else dt
         self._t_prev = t
@@ -436,7 +436,7 @@ class Manipulandum:
             return
         wrench = w.wrench
         # the newest sample drives the loop; a sensor that also averages its
-        # period gives the recorded wrench (D49)
+        # period gives the recorded wrench (the loop cannot take a delayed sample)
         self.wrench[:] = wrench if self._period_mean is None else self._period_mean()
         self.f[:] = wrench[:2]
         self.sensor_counter = w.counter
@@ -482,7 +482,7 @@ class Manipulandum:
             force = self.f + self.u_pert
             self.admittance.step(force, self._dt)
             if self.setpoint_delay_s > 0.0:
-                # over the drives' delay the perturbation's own course is known (D38)
+                # over the drives' delay the perturbation's own course is known
                 s = self.admittance.lead_ramp(force, self._perturbation_rate())
             else:
                 s = self.admittance.lead(force)
@@ -544,7 +544,7 @@ class Manipulandum:
         return (pert[i] - self.u_pert) * self.rate_hz
 
     def _restart_after_stall(self, stall: float) -> None:
-        """Bumpless restart of the admittance after a cycle ``stall`` s late (D35).
+        """Bumpless restart of the admittance after a cycle ``stall`` s late.
 
         During the stall the drives followed their last setpoint extrapolated at
         the commanded velocity, while the participant kept pushing. Integrating

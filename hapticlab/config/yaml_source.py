@@ -226,7 +226,8 @@ MAX_DEPTH = 32
 """Deepest nesting of mappings and lists (the shipped files nest 4 deep)."""
 
 MAX_NODES = 20_000
-"""Most values a document may have once its aliases are expanded (decision: aliases bounded)."""
+"""Most values a document may have once its aliases are expanded: aliases stay (merge keys
+use them) but an alias bomb is refused."""
 
 MAX_DIGITS = 30
 """Most digits of an integer written in a file (an int64 has 19)."""

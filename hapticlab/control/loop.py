@@ -30,8 +30,8 @@ DEFAULT_CAPACITY = 65536
 """Cycles preallocated when neither ``max_cycles`` nor ``duration_s`` bounds the run."""
 
 # With a real clock the GIL switch interval is lowered to period / 20 (>= 10 µs) during a run.
-# Measured (docs/control-loop.md): 1 kHz loop next to a pure-Python busy thread, 1 s, 2-core VM:
-# default 5 ms interval 165 of 1000 cycles, lateness p50 5.1 ms; period / 20: 994 cycles, 13 µs.
+# With the default 5 ms interval a busy Python thread holds the GIL for whole periods and the
+# loop loses most of its cycles (measured in docs/control-loop.md).
 
 
 @dataclass(frozen=True)
@@ -259,7 +259,7 @@ class ControlLoop:
         start and compute time. A cycle that starts more than one period late
         takes the latest deadline of the grid that has passed (it is passed
         that ``t``, at most one period before its start; the grid keeps its
-        phase, so the simulated world's samples stay aligned, D35); the
+        phase, so the simulated world's samples stay aligned); the
         deadlines before it are skipped and counted in ``skipped_deadlines``. The run returns at the
         deadline after its last cycle (not earlier), so a following run's
         ``t0`` continues the grid; a run ended by an exception returns at once.
@@ -314,7 +314,7 @@ class ControlLoop:
         limit = sys.maxsize if max_cycles is None else int(max_cycles)
         now = clock.now
         sleep_until = clock.sleep_until
-        # a real-time clock is told which cycle runs (the simulated world's grid, D32)
+        # a real-time clock is told which cycle runs (the simulated world's grid)
         publish = getattr(clock, "publish_cycle", None)
         perf = time.perf_counter
         starts, compute, lateness = self._starts, self._compute, self._lateness
@@ -337,7 +337,7 @@ class ControlLoop:
                 t = deadline
                 if late > period:
                     # the grid keeps its phase: this cycle takes the latest deadline
-                    # passed, the ones before it are skipped (D35)
+                    # passed, the ones before it are skipped
                     missed = int(late // period)
                     skipped += missed
                     anchor_rel = rel + missed * period

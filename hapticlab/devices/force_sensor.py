@@ -45,7 +45,7 @@ class ForceSensor(Device):
 
         Then :meth:`read`'s newest sample feeds the control loop (no averaging
         delay in the admittance) and :meth:`period_mean` is what a session
-        records; :attr:`group_delay_s` is the delay of that mean (D49).
+        records; :attr:`group_delay_s` is the delay of that mean.
         """
         return bool(getattr(self.backend, "records_period_mean", False))
 

@@ -57,7 +57,7 @@ class ServoStage(Device):
 
         The backend's ``setpoint_delay_s`` (0 when it has none): a CiA 402
         drive applies a synchronous RPDO at the next SYNC, one control period
-        after it was sent. The admittance commands that much further ahead (D36).
+        after it was sent. The admittance commands that much further ahead.
         """
         return float(getattr(self.backend, "setpoint_delay_s", 0.0))
 

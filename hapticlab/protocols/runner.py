@@ -435,7 +435,8 @@ class ExperimentRunner:
         self._watch_markers(t, names)
 
     def _watch_markers(self, t: float, names: Sequence[str]) -> None:
-        """Trip when, during a trial, frames stop or a marker stays lost (D33)."""
+        """Trip when, during a trial, frames stop or a marker stays lost: the trial would not be
+        the recording the operator thinks it is."""
         if self.state == "boundary":  # between trials nothing depends on the markers
             self._mocap_seen_at = t
             self._markers_seen_at = dict.fromkeys(names, t)

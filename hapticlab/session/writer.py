@@ -108,7 +108,7 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
         truth_group = group.create_group("truth")
         for key, value in truth.items():
             # float32, uncompressed: the truth of a muscle model changes every sample, so
-            # gzip gained 18 % of file size for 4 s of a 14 s simulated session
+            # gzip gains little and would cost the writer's CPU next to the control loop
             _create_checked(truth_group, key, np.asarray(value, dtype=np.float32))
 
 

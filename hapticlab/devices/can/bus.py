@@ -10,7 +10,8 @@ and each CAN backend's options name the bus it sits on (``bus: motion``).
 All backends on one bus share one :class:`CanBus` (``BackendContext.shared``),
 which owns the python-can bus, a :class:`canopen.Network` on it (used for raw
 frames too, through :meth:`CanBus.subscribe`), the SYNC producer of the
-control cycle and the bus-load budget (:func:`bus_load`, decision D31).
+control cycle and the bus-load budget (:func:`bus_load`, with worst-case bit stuffing,
+because the budget guards a deadline).
 
 The emulators of :mod:`hapticlab.devices.emulators` open their own end of a
 ``virtual`` bus (:func:`emulator_network`): python-can's virtual interface
@@ -164,7 +165,7 @@ class BusOverloadError(ValueError):
 
 
 def check_load(load: BusLoad) -> str | None:
-    """Refuse above 90 %, warn above 70 % (decision D31).
+    """Refuse above 90 %, warn above 70 % (the issue's figures).
 
     Returns
     -------

@@ -218,7 +218,7 @@ class Cia402StageBackend:
         self.bus = master_bus(context, options.bus)
         self.setpoint_delay_s = 1.0 / float(context.rate_hz)
         """A synchronous RPDO (transmission type 1) is applied at the next SYNC: one
-        control period after :meth:`write_setpoint` (the admittance leads by it, D36)."""
+        control period after :meth:`write_setpoint` (the admittance leads by it)."""
         self._claim_node_id()
         self._declare_traffic()
         self.node = None

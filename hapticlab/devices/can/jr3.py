@@ -57,7 +57,7 @@ class Jr3ForceSensorBackend:
     this control cycle, waited for up to ``sync_wait_s``; in async mode the
     newest pair received. With ``period_mean`` (async mode) the backend also
     keeps the mean of the newest ``n`` pairs, one control period's
-    (:meth:`period_mean`, what a session records, D49). On a simulated clock
+    (:meth:`period_mean`, what a session records). On a simulated clock
     an async board cannot stream on its own time: the backend marks each
     read with a SYNC on the sensor's bus, the emulator sends the pairs due by
     then (its timer starting at the first SYNC after start, the first read,
@@ -132,7 +132,7 @@ class Jr3ForceSensorBackend:
             further ``(n - 1) / 2`` async periods (in
             :attr:`~Jr3ForceSensorBackend.group_delay_s`). A mean over the period
             removes the control-rate force ripple that a single sample per
-            period aliases into a damping bias (D47, D49).
+            period aliases into a damping bias.
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)

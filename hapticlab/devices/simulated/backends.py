@@ -52,7 +52,8 @@ def shared_world(context: BackendContext) -> SimulatedWorld:
     """The rig's simulated world, created from the context on first use.
 
     The world's clock is the rig's :class:`~hapticlab.clock.GridClock`: on a
-    real-time clock the world advances by whole control cycles (decision D32).
+    real-time clock the world advances by whole control cycles, as a SYNC-locked drive
+    samples on its SYNC and not on the scheduler's jitter.
     """
 
     def build() -> SimulatedWorld:
@@ -208,7 +209,7 @@ class SimulatedStageBackend(_SimulatedBackend):
         self._res_x = float(options.encoder_resolution)
         self._res_v = float(options.velocity_resolution)
         # on a real-time clock setpoints arrive with jitter: interpolate over the
-        # control period, as a CSP drive does (D32); on a simulated clock they are
+        # control period, as a CSP drive does; on a simulated clock they are
         # exactly one period apart and the time between them is that period
         self._interpolation = None if self.clock.simulated else 1.0 / context.rate_hz
 
@@ -286,7 +287,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
     physics samples of the tick's period, ``n = physics_rate / rate_hz`` of
     them ending at the tick, as an oversampling ADC's decimation filter
     forms it: a point sample would alias the servo force's ripple at the
-    control rate into the force (a damping-like error, decisions D46-D47).
+    control rate into the force (a damping-like error).
     The mean lags the tick by ``(n - 1) / 2`` physics periods; with the
     latency that is :attr:`group_delay_s`, which the session file stores and
     the analysis removes. With n = 1 (the sensor at the physics rate, the
@@ -485,7 +486,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         """The sample a read at the past clock time ``t`` (s) gave: the sample of
         the newest tick at or before ``t``. Calls must come in time order and
         within the world's buffer (``world.BUFFER_S``); an emulator streaming
-        on its own timer reads the ticks of a period this way (D49)."""
+        on its own timer reads the ticks of a period this way."""
         self.world.advance_to(self.clock.now())
         if self._stale and self._last is not None:
             return self._last

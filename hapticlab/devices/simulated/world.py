@@ -62,12 +62,11 @@ MAX_SERVO_STEP = 0.08
 """Largest servo phase ``omega h`` per midpoint step, rad (automatic substeps).
 
 The explicit midpoint rule renders a stiff servo with a relative force error
-of about ``(omega h)^2 / 7`` (measured 0.11-0.17 ``(omega h)^2``): the sampled
-acceleration and sensor force (the ODE evaluated at the sample) then disagree
-with the acceleration of the sampled positions by that fraction of the servo
-force (6.6 % at 400 Hz, 1.3 % at 200 Hz with h = 250 us), which biases every
-inertia estimated from the recorded data. At 0.08 rad the disagreement is
-below 0.1 %.
+of about ``(omega h)^2 / 7``: the sampled acceleration and sensor force (the
+ODE evaluated at the sample) then disagree with the acceleration of the
+sampled positions by that fraction of the servo force, which biases every
+inertia estimated from the recorded data (docs/simulated-devices.md). At
+0.08 rad the disagreement is negligible against the sensor noise.
 """
 
 
@@ -418,7 +417,8 @@ class SimulatedWorld:
 
         The drive interpolates from its present reference to the setpoint over
         ``interpolation_s`` (CiA 402 0x60C2, the interpolation time period; on
-        a real-time clock the control period, decision D32), or, when None,
+        a real-time clock the control period, so a late cycle does not stretch
+        it), or, when None,
         over the time since the previous setpoint (capped at
         :data:`MAX_INTERPOLATION_S`).
         """
