@@ -10,7 +10,7 @@ pseudo-onset at the trigger crossing, whose true Δ is 0;
 (:mod:`hapticlab.analysis.residual_jerk`) removes the mean movement's jerk
 first and fixes exactly that case, but where FJI does not leak, subtracting a
 mean of m trials only adds its 1/m share of the trial-to-trial variation and
-moves the cut-off (measured: docs/decisions.md D40).
+moves the cut-off (docs/residual-jerk-isolation.md).
 
 afji therefore decides per axis from the session's own null trials:
 
@@ -21,10 +21,9 @@ afji therefore decides per axis from the session's own null trials:
    others keep FJI's; the unperturbed kinematics follow as in FJI (steps 4-6).
 
 Without detected leakage afji *is* FJI. The threshold 4 keeps the chance that
-a leak-free axis switches below 1e-4 for a normal statistic; measured on the
-validation study (neuromechanical arm, 7 configurations x 10 runs), FJI's
-largest z over both axes was 0.1-3.0 in every run of six configurations and
-10.9-18.1 in every run at T_mov = 1 s.
+a leak-free axis switches below 1e-4 for a normal statistic; on the validation
+study FJI's z stays well below it wherever the reach is slow enough for FJI and
+well above it for the fast reaches (docs/residual-jerk-isolation.md).
 """
 
 from __future__ import annotations

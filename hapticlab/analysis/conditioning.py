@@ -10,7 +10,8 @@ shoulder frame (origin at the shoulder, eq 21-22). The external force on the
 arm is
 
 - measured by the force sensor, ``u_ext = -(f_sensor + M_handle xdd)``, in
-  position mode and, by default, in admittance mode (docs/decisions.md D39);
+  position mode and, by default, in admittance mode (it does not assume that
+  the apparatus renders the admittance exactly);
 - or, in admittance mode on request (``force_source="admittance"``, the
   paper's eq 25-26), ``u_ext = u_pert - (M_adm + M_handle) xdd - D_adm xd``,
   which assumes the apparatus renders the admittance exactly.
@@ -238,7 +239,7 @@ def advanced(signal: np.ndarray, lo: int, hi: int, shift: float) -> np.ndarray:
     sampled at 1 kHz its error is 6e-6 of a 20 Hz and 1e-4 of a 40 Hz
     sinusoid's amplitude. Samples beyond the record's ends repeat the end samples. The
     analysis advances ``f_sensor`` by the session's ``force_delay_s`` with it,
-    so that the force lines up with the positions (D47).
+    so that the force lines up with the positions.
 
     Parameters
     ----------
@@ -301,7 +302,7 @@ def _window_kinematics(
     """
     half = sg_window // 2
     dt = session.dt
-    shift = session.apparatus.force_delay_s / dt  # f_sensor lags x by this (D47)
+    shift = session.apparatus.force_delay_s / dt  # f_sensor lags x by this
     modes = {t.mode for t in trials}
     if len(modes) != 1:
         raise ValueError(f"trials of one task mix interaction modes {sorted(modes)}")

@@ -10,8 +10,7 @@ half a Savitzky-Golay window before the perturbation onset: the symmetric
 smoothing filter lets the perturbation leak into the smoothed signals that
 far back, so that is the last sample where the variational state is truly
 zero (see ``ConditionedTask.lead``). Anchoring at the onset sample itself
-instead biases every method (for the stiffness by tens of percent, measured
-on the linear arm; see docs/decisions.md).
+instead biases every method, the stiffness most.
 
 Methods
 -------

@@ -6,10 +6,9 @@ also the low-frequency part of the feedback jerk itself: the isolated
 variational kinematics are ``H(Delta)`` instead of ``Delta``, where ``H`` is
 FJI's operator (zero-phase high-pass at the eq-24 cut-offs, then integration
 from window sample 0). The loss grows with time after onset and is largest in
-the position, so it biases the stiffness most (measured on the validation
-study's neuromechanical arm, original configuration: with the exact
-unperturbed movement K NAE is 1.4 %; FJI's own distortion alone takes it to
-23 %, the movement it lets through to 10 %).
+the position, so it biases the stiffness most: on the validation study it is
+the larger part of FJI's stiffness error, larger than the movement FJI lets
+through (``benchmarks/fji_error_sources.py``, docs/residual-jerk-isolation.md).
 
 FJI is linear in the jerk record at fixed cut-offs, so the distortion of a
 *known* variational response is computable: ``H(Delta) - Delta``. mfji
@@ -30,12 +29,11 @@ distortion, then estimates again:
    less than :data:`TOLERANCE` (relative) or :data:`MAX_ITERATIONS`.
 
 The correction needs the response beyond the estimation interval because the
-zero-phase filter reaches about 100 ms forward (measured: truncating the true
-response at the interval's end undoes the correction; 100 ms after it gives
-it all). Assumptions: the impedance model describes the response over
-``T_est + HORIZON_S`` well enough to predict its low-frequency content (the
-reflexes after 115 ms change it; measured insensitive to the horizon between
-0.2 and 0.5 s, docs/decisions.md D44); pi from the static task. It cannot
+zero-phase filter reaches about 100 ms forward: the distortion inside the
+interval depends on the response after it. Assumptions: the impedance model
+describes the response over ``T_est + HORIZON_S`` well enough to predict its
+low-frequency content (the reflexes after 115 ms change it); pi from the
+static task. It cannot
 remove what the high-pass lets through of the movement (that is aFJI's job)
 and it does not change the null-trial error (the model's response to no
 perturbation is zero). SI units throughout.
@@ -62,7 +60,8 @@ HORIZON_S = 0.2
 TAPER_S = 0.1
 """Last part of the horizon over which the model's variational jerk fades (cosine), in s."""
 MAX_ITERATIONS = 6
-"""Most correction-and-estimation rounds (measured: 3-4 reach the tolerance)."""
+"""Most correction-and-estimation rounds (the iteration usually converges in fewer; one that
+has not by then is taken to have no fixed point)."""
 TOLERANCE = 1e-3
 """Relative change of the stiffness (Frobenius norm) that ends the iteration."""
 

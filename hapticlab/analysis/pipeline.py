@@ -6,7 +6,7 @@
    T_est = 400 ms; keep pi. By default a slow drift of each trial's
    unperturbed torque (neural noise) is fitted alongside and the fit extends
    200 ms past the perturbation; ``static_drift_order=None`` is the paper's
-   plain estimator (docs/decisions.md has the comparison).
+   plain estimator (docs/analysis.md, "Static task").
 3. Dynamic task: isolate the unperturbed movement with the chosen method
    (FJI, GOM, ERD; the twin in simulation); variational dynamics (eq 19-23);
    D and K = L L^T (eq 36-38) over sliding windows of 20 perturbed trials
@@ -84,7 +84,8 @@ class AnalysisConfig:
         anchor the drift.
     external_force : {"sensor", "admittance"}
         Measured external force of admittance-mode (dynamic) trials: the force
-        sensor (default; docs/decisions.md D39) or eq 25-26 on the measured
+        sensor (default: it measures the force on the handle whatever the
+        rendering) or eq 25-26 on the measured
         kinematics (the paper's, exact only for an exactly rendered
         admittance); :data:`hapticlab.analysis.conditioning.FORCE_SOURCES`.
         The estimated unperturbed force is eq 25-26 on the estimated
@@ -352,7 +353,7 @@ class RefinedMethod:
 
 
 REFINED_METHODS: dict[str, RefinedMethod] = {
-    # aFJI corrected by the estimated model's response; with fixed cut-offs FJI (D44)
+    # aFJI corrected by the estimated model's response; with fixed cut-offs FJI
     "mfji": RefinedMethod(
         base=lambda cfg: "afji" if cfg.cutoff_hz is None else "fji",
         horizon_s=HORIZON_S,
