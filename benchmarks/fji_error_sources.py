@@ -98,6 +98,8 @@ def _twin_jerks(ct) -> list[np.ndarray]:
 
 
 def measure(config: str, seed: int, work: Path) -> dict:
+    """K NAE (%) of the four estimates and Δx / Δu_ext NRMSE (%) of the rFJI variants, for
+    one simulated session of ``config`` with ``seed`` (written to ``work``, then removed)."""
     sim = CONFIGURATIONS[config].apply(
         SimulationConfig(seed=seed, arm=arm_parameters("neuromechanical"))
     )
@@ -139,6 +141,7 @@ def measure(config: str, seed: int, work: Path) -> dict:
 
 
 def main() -> None:
+    """Run the configurations and print the means over runs."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="original,tmov1")
     parser.add_argument("--runs", type=int, default=2)
