@@ -58,7 +58,7 @@ class ServoStage(Device):
         The backend's :class:`~hapticlab.devices.backends.SetpointDelay` (0
         when it has not that capability): a CiA 402
         drive applies a synchronous RPDO at the next SYNC, one control period
-        after it was sent. The admittance commands that much further ahead (D36).
+        after it was sent. The admittance commands that much further ahead.
         """
         backend = self.backend
         return float(backend.setpoint_delay_s) if isinstance(backend, SetpointDelay) else 0.0

@@ -62,12 +62,11 @@ MAX_SERVO_STEP = 0.08
 """Largest servo phase ``omega h`` per midpoint step, rad (automatic substeps).
 
 The explicit midpoint rule renders a stiff servo with a relative force error
-of about ``(omega h)^2 / 7`` (measured 0.11-0.17 ``(omega h)^2``): the sampled
-acceleration and sensor force (the ODE evaluated at the sample) then disagree
-with the acceleration of the sampled positions by that fraction of the servo
-force (6.6 % at 400 Hz, 1.3 % at 200 Hz with h = 250 us), which biases every
-inertia estimated from the recorded data. At 0.08 rad the disagreement is
-below 0.1 %.
+of about ``(omega h)^2 / 7``: the sampled acceleration and sensor force (the
+ODE evaluated at the sample) then disagree with the acceleration of the
+sampled positions by that fraction of the servo force, which biases every
+inertia estimated from the recorded data (docs/simulated-devices.md). At
+0.08 rad the disagreement is negligible against the sensor noise.
 """
 
 
@@ -421,7 +420,8 @@ class SimulatedWorld:
 
         The drive interpolates from its present reference to the setpoint over
         ``interpolation_s`` (CiA 402 0x60C2, the interpolation time period; on
-        a real-time clock the control period, decision D32), or, when None,
+        a real-time clock the control period, so a late cycle does not stretch
+        it), or, when None,
         over the time since the previous setpoint (capped at
         :data:`MAX_INTERPOLATION_S`).
         """
@@ -577,17 +577,6 @@ class SimulatedWorld:
                 v = kernel.arm_sample(self._state, t, tau1, tau2, self._arm, s1, g1, s2, g2)
         self._present_val = v
         return v
-
-    def _arm_eval(self, q1, q2, w1, w2, t, tau1, tau2) -> tuple:
-        """The coupled arm + handle at one instant with the present servo inputs.
-
-        Returns (qdd1, qdd2, x1, x2, v1, v2, a1, a2, u1, u2): joint accelerations,
-        handle position, velocity and acceleration (apparatus frame), and the
-        force u = Kp (x_r - x) + Kd v_r + f_ext driving the handle
-        (:func:`hapticlab.model.kernel.evaluate`).
-        """
-        (s1, s2), (g1, g2) = self._servo, self._segment
-        return kernel.evaluate(q1, q2, w1, w2, t, tau1, tau2, self._arm, s1, g1, s2, g2)
 
     def _servo_on(self) -> bool:
         """A servo axis is on (its stiffness acts): the step needs substeps."""
