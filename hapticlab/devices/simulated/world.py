@@ -287,9 +287,6 @@ class SimulatedWorld:
             kernel.linear_arm_advance(
                 buf, 0, 0, self.dt, on, off, P.copy(), noise, mv, hist.copy(), ring, present
             )
-            kernel.linear_inputs_of(
-                0, 0.0, 0.0, 0.0, 0.0, P.copy(), noise, mv, hist.copy(), np.zeros(20)
-            )
         else:
             ev = kernel.arm_evaluate(buf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             kernel.arm_record(buf, 0.0, ev)
