@@ -453,49 +453,29 @@ def free_handle_advance(buf, k, n, dt, on, off, ring, present):
     _store_present(present, a1, a2, rec)
 
 
+@register_jitable
+def _buffer_evaluate(buf, q1, q2, w1, w2, t, tau1, tau2):
+    """:func:`_evaluate` with the buffer's constants, servo and setpoints."""
+    seg1, seg2 = buf[SEG1 : SEG1 + 11], buf[SEG2 : SEG2 + 11]
+    servo1, servo2 = buf[SERVO1 : SERVO1 + 4], buf[SERVO2 : SERVO2 + 4]
+    arm = buf[ARM : ARM + 11]
+    return _evaluate(q1, q2, w1, w2, t, tau1, tau2, arm, servo1, seg1, servo2, seg2)
+
+
 @njit(cache=True)
 def arm_present(buf, t, tau1, tau2, present):
     """The present sample of an arm whose torque ``tau`` comes from Python, into
     ``present``."""
-    q1, q2, w1, w2 = buf[0], buf[1], buf[2], buf[3]
-    arm = buf[ARM : ARM + 11]
-    servo1 = buf[SERVO1 : SERVO1 + 4]
-    servo2 = buf[SERVO2 : SERVO2 + 4]
-    ev = _evaluate(
-        q1,
-        q2,
-        w1,
-        w2,
-        t,
-        tau1,
-        tau2,
-        arm,
-        servo1,
-        buf[SEG1 : SEG1 + 11],
-        servo2,
-        buf[SEG2 : SEG2 + 11],
-    )
-    _store_present(present, ev[0], ev[1], _record(t, ev, arm, servo1, servo2))
+    ev = _buffer_evaluate(buf, buf[0], buf[1], buf[2], buf[3], t, tau1, tau2)
+    rec = _record(t, ev, buf[ARM : ARM + 11], buf[SERVO1 : SERVO1 + 4], buf[SERVO2 : SERVO2 + 4])
+    _store_present(present, ev[0], ev[1], rec)
 
 
 @njit(cache=True)
 def arm_evaluate(buf, q1, q2, w1, w2, t, tau1, tau2):
     """:func:`_evaluate` with the buffer's constants, servo and setpoints (an arm whose
     torque is not compiled)."""
-    return _evaluate(
-        q1,
-        q2,
-        w1,
-        w2,
-        t,
-        tau1,
-        tau2,
-        buf[ARM : ARM + 11],
-        buf[SERVO1 : SERVO1 + 4],
-        buf[SEG1 : SEG1 + 11],
-        buf[SERVO2 : SERVO2 + 4],
-        buf[SEG2 : SEG2 + 11],
-    )
+    return _buffer_evaluate(buf, q1, q2, w1, w2, t, tau1, tau2)
 
 
 @njit(cache=True)
