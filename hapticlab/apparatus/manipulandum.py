@@ -63,6 +63,17 @@ stream is float32 (its resolution is far below that of the encoders and the
 sensor noise, and float64 would double a long session's file); the trial records the
 analysis reads are float64."""
 
+_FIELDS: dict[str, slice] = {}
+_at = 0
+for _c in RECORD_CHANNELS:
+    _FIELDS[_c.name] = slice(_at, _at + math.prod(_c.shape))
+    _at += math.prod(_c.shape)
+_T, _MODE, _COUNTER = _FIELDS["t"].start, _FIELDS["mode"].start, _FIELDS["sensor_counter"].start
+_WIDTH = _at
+del _at, _c
+"""Where each channel of :data:`RECORD_CHANNELS` sits in the packed sample
+(:meth:`hapticlab.session.recorder.SampleRecorder.write_packed`)."""
+
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 
 BRAKE_DECELERATION = 1.0
@@ -111,6 +122,8 @@ class Manipulandum:
         self.clock = clock
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
+        if recorder is not None and tuple(recorder.channels) != RECORD_CHANNELS:
+            raise ValueError("the manipulandum's recorder must record RECORD_CHANNELS")
         self.recorder = recorder
         M_adm, D_adm, M_handle = section.matrices()
         self.M_adm, self.D_adm, self.M_handle = M_adm, D_adm, M_handle
@@ -123,17 +136,19 @@ class Manipulandum:
         self.mode = Mode.DISABLED
         self.trip: SafetyTrip | None = None
         self.cycle = -1
-        # measured state (apparatus frame) and commands, reused every cycle
-        self.x = np.zeros(2)
-        self.v = np.zeros(2)
+        # measured state (apparatus frame) and commands, reused every cycle: views of
+        # the recorded sample, one float64 row in the order of RECORD_CHANNELS
+        self._sample = row = np.zeros(_WIDTH)
+        self.x = row[_FIELDS["x"]]
+        self.v = row[_FIELDS["v"]]
         self.f = np.zeros(2)
-        self.wrench = np.zeros(6)
+        self.x_cmd = row[_FIELDS["x_cmd"]]
+        self.v_cmd = row[_FIELDS["v_cmd"]]
+        self.wrench = row[_FIELDS["wrench"]]
         """The recorded wrench: the newest sample, or the sensor's period mean."""
         self._f_recorded = self.wrench[:2]  # a view: the recorded force
         self._period_mean = force_sensor.period_mean if force_sensor.records_period_mean else None
-        self.x_cmd = np.zeros(2)
-        self.v_cmd = np.zeros(2)
-        self.u_pert = np.zeros(2)
+        self.u_pert = row[_FIELDS["u_pert"]]
         self.sensor_counter = -1
         self._saturated = False
         self._stamps = [0.0, 0.0]
@@ -562,19 +577,11 @@ class Manipulandum:
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:
-            self.recorder.write(
-                (
-                    t,
-                    self.x,
-                    self.v,
-                    self.x_cmd,
-                    self.v_cmd,
-                    self.wrench,
-                    self.u_pert,
-                    int(self.mode),
-                    self.sensor_counter,
-                )
-            )
+            row = self._sample  # x, v, x_cmd, v_cmd, wrench and u_pert are its views
+            row[_T] = t
+            row[_MODE] = int(self.mode)
+            row[_COUNTER] = self.sensor_counter
+            self.recorder.write_packed(row)
         cap = self._capture
         if cap is not None and self._capture_n < cap["t"].shape[0]:
             i = self._capture_n

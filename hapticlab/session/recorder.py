@@ -2,7 +2,10 @@
 
 :meth:`SampleRecorder.write` copies one sample into a preallocated chunk (one
 NumPy assignment of the sample into a row of a structured array, no
-allocation, no I/O). A full chunk is
+allocation, no I/O); :meth:`SampleRecorder.write_packed` copies a sample
+that its producer keeps as one float64 row (every channel's values in channel
+order) into a float64 chunk, and the writer thread converts the chunk to the
+channels' types. A full chunk is
 queued for a writer thread, which hands it to a :class:`SampleSink` and
 returns it to a pool of spare chunks. If the writer falls behind and the pool
 is empty, a new chunk is allocated (counted in
@@ -252,11 +255,24 @@ class _Chunk:
     fields as arrays of shape ``(size, *channel.shape)`` (strided views).
     """
 
-    __slots__ = ("rows", "by_name")
+    __slots__ = ("rows", "by_name", "flat", "packed")
 
     def __init__(self, channels: Sequence[Channel], size: int) -> None:
         self.rows = np.empty(size, dtype=[(c.name, c.dtype, c.shape) for c in channels])
         self.by_name = {c.name: self.rows[c.name] for c in channels}
+        self.flat: np.ndarray | None = None
+        """Samples written packed (float64, one row each), converted by the writer."""
+        self.packed = False
+
+    def unpack(self, channels: Sequence[Channel], n: int) -> None:
+        """Convert the first ``n`` packed rows into the channels' fields (their types)."""
+        a = 0
+        flat = self.flat
+        for c in channels:
+            width = math.prod(c.shape)
+            self.by_name[c.name][:n] = flat[:n, a : a + width].reshape((n, *c.shape))
+            a += width
+        self.packed = False
 
 
 _CHUNK, _SYNC, _CLOSE = 0, 1, 2
@@ -314,6 +330,9 @@ class SampleRecorder:
         self._chunk = _Chunk(channels, self.chunk_samples)
         self._rows = self._chunk.rows
         self._width = len(channels)
+        self.packed_width = sum(math.prod(c.shape) for c in channels)
+        """Values of a packed sample (:meth:`write_packed`)."""
+        self._flat: np.ndarray | None = None
         self._i = 0
         self._submitted = 0  # samples in chunks handed to the writer
         self._extra = 0
@@ -352,7 +371,44 @@ class SampleRecorder:
         i = self._i
         if len(values) != self._width:
             raise ValueError(f"a sample has {self._width} values, got {len(values)}")
+        if self._chunk.packed:
+            raise ValueError("this chunk holds packed samples: use write_packed")
         self._rows[i] = tuple(values)
+        i += 1
+        if i == self.chunk_samples:
+            self._submit(i, None)
+        else:
+            self._i = i
+
+    def write_packed(self, row: np.ndarray) -> None:
+        """Record one sample given as one float64 row of :attr:`packed_width` values:
+        every channel's values in channel order, flattened (C order).
+
+        The cheap form of :meth:`write` for a producer that keeps its sample in one
+        array (the manipulandum): one row copy; the writer thread converts the
+        chunk to the channels' types, as :meth:`write` would have (integers must
+        be exact in float64). Samples of one chunk are all packed or all not.
+
+        Raises
+        ------
+        RecorderError
+            If the writer thread failed or the recorder is closed.
+        ValueError
+            If ``row`` does not have :attr:`packed_width` values, or the chunk holds
+            samples written by :meth:`write`.
+        """
+        if self._error is not None or self._closed:
+            self._raise_state()
+        i = self._i
+        chunk = self._chunk
+        flat = chunk.flat
+        if not chunk.packed:
+            if i:
+                raise ValueError("this chunk holds samples written by write(): use write")
+            if flat is None:
+                flat = chunk.flat = np.empty((self.chunk_samples, self.packed_width))
+            chunk.packed = True
+        flat[i] = row
         i += 1
         if i == self.chunk_samples:
             self._submit(i, None)
@@ -479,8 +535,11 @@ class SampleRecorder:
             try:
                 if kind == _CHUNK:
                     if self._error is None:
+                        if payload.packed:
+                            payload.unpack(self.channels, n)
                         sink.write_chunk(payload.by_name, n)
                         self._samples_written += n
+                    payload.packed = False
                     self._pool.append(payload)
                 elif kind == _CLOSE:
                     closed = True
@@ -489,6 +548,7 @@ class SampleRecorder:
                 if self._error is None:
                     self._error = exc
                 if kind == _CHUNK:
+                    payload.packed = False
                     self._pool.append(payload)
             finally:
                 if done is not None:
