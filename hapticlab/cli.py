@@ -22,13 +22,20 @@ from pathlib import Path
 
 import numpy as np
 
+from hapticlab import design
 from hapticlab.analysis.choices import (
+    DEFAULT_FORCE_SOURCE,
     DEFAULT_LEVEL,
+    DEFAULT_METHOD,
     DEFAULT_N_BOOT,
     DEFAULT_SEED,
+    DEFAULT_SOLVER,
     FORCE_SOURCES,
-    METHODS,
+    ISOLATION_METHODS,
+    SOLVERS,
+    methods_help,
 )
+from hapticlab.registry import UnknownChoiceError
 
 
 def _lazy(module: str, name: str) -> Callable:
@@ -200,16 +207,19 @@ def _config(args: argparse.Namespace) -> AnalysisConfig:
     cutoff = None if args.cutoff is None else np.asarray(args.cutoff, dtype=float)
     # a report sweeps T_est (Figure 12): keep 400 ms after every onset
     keep = max(0.4, args.t_est_static, args.t_est_dynamic) if args.report else None
-    return AnalysisConfig(
-        method=args.method,
-        T_est_static=args.t_est_static,
-        T_est_dynamic=args.t_est_dynamic,
-        window_trials=args.window_trials,
-        solver=args.solver,
-        cutoff_hz=cutoff,
-        keep_s=keep,
-        external_force=args.external_force,
-    )
+    try:
+        return AnalysisConfig(
+            method=args.method,
+            T_est_static=args.t_est_static,
+            T_est_dynamic=args.t_est_dynamic,
+            window_trials=args.window_trials,
+            solver=args.solver,
+            cutoff_hz=cutoff,
+            keep_s=keep,
+            external_force=args.external_force,
+        )
+    except ValueError as exc:  # UnknownChoiceError too: it lists the allowed values
+        raise InputError(str(exc)) from exc
 
 
 def _analyze_file(
@@ -390,9 +400,11 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from hapticlab.sim.session import simulate_session
 
-    unknown = [m for m in args.methods.split(",") if m not in METHODS]
-    if unknown:
-        raise InputError(f"unknown method {unknown[0]!r}; known: {', '.join(METHODS)}")
+    try:
+        for method in args.methods.split(","):
+            ISOLATION_METHODS.check(method, where="--methods")
+    except UnknownChoiceError as exc:
+        raise InputError(str(exc)) from exc
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="hapticlab-demo-"))
     out.mkdir(parents=True, exist_ok=True)
     path = out / "demo_session.h5"
@@ -559,18 +571,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sessions", nargs="+", metavar="SESSION.h5")
     p.add_argument(
         "--method",
-        choices=METHODS,
-        default="fji",
-        help="isolation of the unperturbed movement (default fji; rfji: FJI on the jerk "
-        "minus the mean unperturbed jerk; afji: FJI, or rfji on the axes where null trials "
-        "show FJI leaking the movement; mfji: afji with the high-pass distortion of the "
-        "estimated model's response removed, docs/residual-jerk-isolation.md; twin: "
-        "simulation only)",
+        choices=ISOLATION_METHODS.names(),
+        default=DEFAULT_METHOD,
+        help=f"isolation of the unperturbed movement (default {DEFAULT_METHOD}; {methods_help()})",
     )
     p.add_argument(
         "--external-force",
         choices=FORCE_SOURCES,
-        default="sensor",
+        default=DEFAULT_FORCE_SOURCE,
         help="measured external force of admittance-mode trials: the force sensor (default) "
         "or eq 25-26 on the measured kinematics (the paper's; exact only for an exactly "
         "rendered admittance; docs/decisions.md D39)",
@@ -579,30 +587,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="DIR", help="write figures and a markdown summary")
     p.add_argument(
         "--solver",
-        choices=("nlls", "closed_form"),
-        default="nlls",
+        choices=SOLVERS,
+        default=DEFAULT_SOLVER,
         help="reported solution of eq 38 (the other is the cross-check)",
     )
     p.add_argument(
         "--t-est-static",
         type=float,
-        default=0.4,
+        default=design.STATIC_T_EST,
         metavar="S",
-        help="static estimation interval in s (default 0.4)",
+        help=f"static estimation interval in s (default {design.STATIC_T_EST})",
     )
     p.add_argument(
         "--t-est-dynamic",
         type=float,
-        default=0.115,
+        default=design.DYNAMIC_T_EST,
         metavar="S",
-        help="dynamic estimation interval in s (default 0.115)",
+        help=f"dynamic estimation interval in s (default {design.DYNAMIC_T_EST})",
     )
     p.add_argument(
         "--window-trials",
         type=int,
-        default=20,
+        default=design.WINDOW_TRIALS,
         metavar="N",
-        help="perturbed trials per sliding window (default 20)",
+        help=f"perturbed trials per sliding window (default {design.WINDOW_TRIALS})",
     )
     p.add_argument(
         "--cutoff",
@@ -721,7 +729,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--methods",
         default="fji,mfji,gom,erd,twin",
         metavar="LIST",
-        help=f"comma-separated isolation methods to compare ({', '.join(METHODS)}; "
+        help="comma-separated isolation methods to compare "
+        f"({', '.join(ISOLATION_METHODS.names())}; "
         "default fji,mfji,gom,erd,twin)",
     )
     add_sim_options(p)

@@ -34,6 +34,7 @@ import numpy as np
 from hapticlab.analysis.conditioning import ConditionedTask
 from hapticlab.analysis.isolation import (
     Isolation,
+    IsolationContext,
     feedback_jerk_isolation,
     unperturbed_from_feedback_jerk,
 )
@@ -138,3 +139,16 @@ def adaptive_feedback_jerk_isolation(
     jerks = [np.where(switch, r, j) for r, j in zip(residual.perturbed, ct.jerk, strict=True)]
     iso = unperturbed_from_feedback_jerk(ct, jerks, cutoff, apparatus)
     return Isolation("afji", iso, fji.spectra, cutoff, details, warnings)
+
+
+def isolate_afji(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """afji as a registered method (:func:`adaptive_feedback_jerk_isolation`).
+
+    Needs the context's session and estimation interval (its null trials); it
+    chooses its own cut-offs.
+    """
+    if context.session is None or context.n_est is None:
+        raise ValueError("adaptive FJI needs the session and the estimation interval")
+    if context.cutoff_hz is not None:
+        raise ValueError("adaptive FJI chooses its cut-offs; fixed cut-offs need fji")
+    return adaptive_feedback_jerk_isolation(ct, context.apparatus, context.session, context.n_est)

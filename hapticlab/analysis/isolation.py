@@ -50,18 +50,27 @@ twin
 In admittance mode the unperturbed force is eq 25-26 applied to the estimated
 unperturbed kinematics (u_pert = 0), for fji, rfji, gom and twin; erd keeps the
 force at onset, as its authors do.
+
+Every method is registered in
+:data:`hapticlab.analysis.choices.ISOLATION_METHODS` as a function
+``method(ct, context) -> Isolation`` (the ``isolate_*`` functions here and in
+the modules above) with what it needs as data
+(:class:`hapticlab.analysis.choices.MethodInfo`); :func:`isolate` runs one by
+name.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import signal
 from scipy.integrate import cumulative_trapezoid
 
-from hapticlab.analysis.choices import METHODS
+from hapticlab.analysis.choices import ISOLATION_METHODS, method_info
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics, unperturbed_force
+from hapticlab.analysis.estimation import DynamicEstimate
 from hapticlab.analysis.plausibility import AnalysisWarning
 from hapticlab.analysis.spectra import JerkSpectra, cutoff_warnings, jerk_spectra
 from hapticlab.session.model import Apparatus, Session
@@ -258,42 +267,92 @@ def twin_reference(ct: ConditionedTask) -> Isolation:
     return Isolation("twin", ct.twin_window)
 
 
-def isolate(
-    ct: ConditionedTask,
-    method: str,
-    apparatus: Apparatus,
-    cutoff_hz: np.ndarray | None = None,
-    session: Session | None = None,
-    n_est: int | None = None,
-) -> Isolation:
-    """Run isolation ``method`` (one of :data:`METHODS`) on a conditioned task.
+@dataclass(frozen=True)
+class IsolationContext:
+    """What an isolation method may use besides the conditioned task.
 
-    ``afji`` also needs the ``session`` (for its null trials) and ``n_est``,
-    the samples of the estimation interval; it takes no fixed cut-offs.
+    What each method needs of it is its
+    :class:`~hapticlab.analysis.choices.MethodInfo`; :func:`isolate` checks
+    that before the method runs.
+
+    Attributes
+    ----------
+    apparatus : Apparatus
+        For the unperturbed force of admittance-mode trials (eq 25-26).
+    cutoff_hz : (2,) array or None
+        Fixed per-axis high-pass cut-offs in Hz instead of the method's own.
+    session : Session or None
+        The session of the task (its null trials; ``needs_null_trials``).
+    n_est : int or None
+        Samples of the estimation interval from the onset (``needs_null_trials``).
+    pi : (3,) array or None
+        The static task's inertial parameters (``refines_with_estimate``).
+    estimate : callable or None
+        ``estimate(isolation) -> DynamicEstimate``: D and K (eq 36-38) from an
+        isolation of this task (``refines_with_estimate``).
     """
-    if method == "afji":
-        if session is None or n_est is None:
-            raise ValueError("adaptive FJI needs the session and the estimation interval")
-        if cutoff_hz is not None:
-            raise ValueError("adaptive FJI chooses its cut-offs; fixed cut-offs need fji")
-        from hapticlab.analysis.adaptive import adaptive_feedback_jerk_isolation
 
-        return adaptive_feedback_jerk_isolation(ct, apparatus, session, n_est)
-    if method == "mfji":
+    apparatus: Apparatus
+    cutoff_hz: np.ndarray | None = None
+    session: Session | None = None
+    n_est: int | None = None
+    pi: np.ndarray | None = None
+    estimate: Callable[[Isolation], DynamicEstimate] | None = None
+
+
+IsolationMethod = Callable[[ConditionedTask, IsolationContext], Isolation]
+"""The one signature of every registered isolation method."""
+
+
+def isolate_fji(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """fji as a registered method (:func:`feedback_jerk_isolation`)."""
+    return feedback_jerk_isolation(ct, context.apparatus, context.cutoff_hz)
+
+
+def isolate_gom(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """gom as a registered method (:func:`averaged_unbiased_dynamics`)."""
+    return averaged_unbiased_dynamics(ct, context.apparatus)
+
+
+def isolate_erd(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """erd as a registered method (:func:`onset_reference`)."""
+    return onset_reference(ct)
+
+
+def isolate_twin(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """twin as a registered method (:func:`twin_reference`)."""
+    return twin_reference(ct)
+
+
+def check_context(method: str, context: IsolationContext) -> None:
+    """ValueError if ``context`` lacks what ``method`` needs (its ``MethodInfo``)."""
+    info = method_info(method)
+    if context.cutoff_hz is not None and info.highpass and not info.fixed_cutoffs:
+        fixed = [m for m in ISOLATION_METHODS.names() if method_info(m).fixed_cutoffs]
         raise ValueError(
-            "model-corrected FJI iterates with the estimation: "
+            f"{method} chooses its cut-offs; fixed cut-offs need one of {', '.join(fixed)}"
+        )
+    if info.needs_null_trials and (context.session is None or context.n_est is None):
+        raise ValueError(
+            f"{method} needs the session (for its null trials) and the estimation interval"
+        )
+    if info.refines_with_estimate and (context.estimate is None or context.pi is None):
+        raise ValueError(
+            f"{method} iterates with the estimation: "
             "use hapticlab.analysis.pipeline.analyze_session"
         )
-    if method == "fji":
-        return feedback_jerk_isolation(ct, apparatus, cutoff_hz)
-    if method == "rfji":
-        from hapticlab.analysis.residual_jerk import residual_jerk_isolation
 
-        return residual_jerk_isolation(ct, apparatus, cutoff_hz)
-    if method == "gom":
-        return averaged_unbiased_dynamics(ct, apparatus)
-    if method == "erd":
-        return onset_reference(ct)
-    if method == "twin":
-        return twin_reference(ct)
-    raise ValueError(f"unknown isolation method {method!r}; known: {', '.join(METHODS)}")
+
+def isolate(ct: ConditionedTask, method: str, context: IsolationContext) -> Isolation:
+    """Run the registered isolation ``method`` on a conditioned task.
+
+    Raises
+    ------
+    hapticlab.registry.UnknownChoiceError
+        If ``method`` is not registered (the message lists the known ones).
+    ValueError
+        If ``context`` lacks what the method needs (:func:`check_context`).
+    """
+    check_context(method, context)
+    run: IsolationMethod = ISOLATION_METHODS.load(method)
+    return run(ct, context)

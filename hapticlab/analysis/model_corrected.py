@@ -47,18 +47,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.analysis.adaptive import isolate_afji
+from hapticlab.analysis.choices import MODEL_HORIZON_S
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics
 from hapticlab.analysis.coupled_model import simulate_coupled_model
 from hapticlab.analysis.isolation import (
     Isolation,
+    IsolationContext,
     _with_force,
+    feedback_jerk_isolation,
     highpass_filtfilt,
     integrate_from_onset,
 )
+from hapticlab.analysis.plausibility import AnalysisWarning
 from hapticlab.session.model import Apparatus, ArmGeometry
 
-HORIZON_S = 0.2
-"""Model response simulated past the estimation interval, in s."""
+HORIZON_S = MODEL_HORIZON_S
+"""Model response simulated past the estimation interval, in s (registered as
+mfji's ``keep_after_s``, so the pipeline keeps that much of every record)."""
 TAPER_S = 0.1
 """Last part of the horizon over which the model's variational jerk fades (cosine), in s."""
 MAX_ITERATIONS = 6
@@ -170,3 +176,69 @@ def converged(K_old: np.ndarray, K_new: np.ndarray, tol: float = TOLERANCE) -> b
     """Relative change of the stiffness below ``tol`` (Frobenius norm)."""
     scale = max(float(np.linalg.norm(K_new)), 1e-12)
     return float(np.linalg.norm(K_new - K_old)) / scale < tol
+
+
+def isolate_mfji(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """mfji as a registered method: steps 1-4 of the module docstring.
+
+    The base isolation is aFJI, or FJI at the context's fixed cut-offs; the
+    context's ``estimate`` gives D, K (eq 36-38) of each isolation and ``pi``
+    is the static task's. The model is simulated with the mean D, K over
+    windows; ``details`` record the iterations run and whether they
+    converged.
+
+    mfji's isolation is the iteration's fixed point. If there is none (the
+    corrected movement leaves the arm's reach, a value is not finite, or the
+    stiffness has not settled after :data:`MAX_ITERATIONS`), the base
+    isolation is returned with a warning that says why
+    (``details["model_fallback"]`` is then true).
+    """
+    if context.estimate is None or context.pi is None or context.session is None:
+        raise ValueError(
+            "model-corrected FJI iterates with the estimation: "
+            "use hapticlab.analysis.pipeline.analyze_session"
+        )
+    if context.cutoff_hz is None:
+        base = isolate_afji(ct, context)
+    else:
+        base = feedback_jerk_isolation(ct, context.apparatus, context.cutoff_hz)
+    estimate = context.estimate(base)
+    pi, arm = context.pi, context.session.arm
+    current = base.unperturbed
+    done = False
+    it = 0
+    failure = None
+    while it < MAX_ITERATIONS and not done:
+        it += 1
+        D, K = estimate.D.mean(axis=0), estimate.K.mean(axis=0)
+        try:
+            with np.errstate(all="ignore"):
+                iso = corrected_isolation(ct, base, current, pi, D, K, arm, context.apparatus)
+            if not all(np.all(np.isfinite(a)) for a in (iso.unperturbed.x, iso.unperturbed.xd)):
+                raise ValueError("the model's response is not finite")
+            estimate = context.estimate(iso)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            failure = f"iteration {it}: {exc}"
+            break
+        current = iso.unperturbed
+        done = converged(K, estimate.K.mean(axis=0))
+    if not done:
+        reason = failure or f"the stiffness had not settled after {it} iterations"
+        fallback = AnalysisWarning(
+            "mfji_fallback",
+            f"model-corrected FJI found no fixed point ({reason}); the estimate is "
+            f"{base.method}'s, the isolation mfji starts from",
+        )
+        iso = Isolation(
+            base.method,
+            base.unperturbed,
+            base.spectra,
+            base.cutoff_hz,
+            dict(base.details),
+            [*base.warnings, fallback],
+        )
+        iso.details.update({"model_iterations": it, "model_converged": False})
+        iso.details["model_fallback"] = True
+        return iso
+    iso.details.update({"model_iterations": it, "model_converged": True, "model_fallback": False})
+    return iso

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.analysis.choices import method_info
 from hapticlab.analysis.conditioning import ConditionedTask, _window_kinematics
-from hapticlab.analysis.isolation import Isolation, isolate
+from hapticlab.analysis.isolation import Isolation, IsolationContext, isolate
 from hapticlab.session.model import Apparatus, Session
 
 SIGNALS = ("x", "xd", "xdd", "u_ext")
@@ -173,6 +174,10 @@ def null_calibration(
 ) -> NullError:
     """Run ``method`` on the session's null trials and measure its error.
 
+    A high-pass method (``MethodInfo.highpass``) runs at the perturbed trials'
+    cut-offs, so it must accept fixed ones; a method that uses null trials
+    itself or iterates with the estimate cannot be calibrated on them.
+
     Parameters
     ----------
     cutoff_hz : (2,) array or None
@@ -180,8 +185,12 @@ def null_calibration(
     n_est : int
         Samples of the estimation interval (T_est = 115 ms).
     """
+    info = method_info(method)
+    if info.needs_null_trials or info.refines_with_estimate:
+        raise ValueError(f"{method} uses null trials itself; it cannot be measured on them")
     null = null_task(session, ct)
     cut = None if cutoff_hz is None or not np.all(np.isfinite(cutoff_hz)) else cutoff_hz
-    if method in ("fji", "rfji") and cut is None:
+    if info.highpass and cut is None:
         raise ValueError(f"{method} on null trials needs the perturbed trials' cut-offs")
-    return null_error(null, isolate(null, method, apparatus, cut), n_est)
+    context = IsolationContext(apparatus, cut if info.highpass else None)
+    return null_error(null, isolate(null, method, context), n_est)

@@ -18,12 +18,22 @@ The analysis reads only the session (it knows nothing of devices).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hapticlab import design
+from hapticlab.analysis.choices import (
+    DEFAULT_FORCE_SOURCE,
+    DEFAULT_METHOD,
+    DEFAULT_SOLVER,
+    FORCE_SOURCES,
+    ISOLATION_METHODS,
+    SOLVERS,
+    STATIC_REFERENCES,
+    method_info,
+)
 from hapticlab.analysis.conditioning import ConditionedTask, condition_task
 from hapticlab.analysis.estimation import (
     DynamicEstimate,
@@ -33,12 +43,12 @@ from hapticlab.analysis.estimation import (
     estimate_static,
     variational_dynamics,
 )
-from hapticlab.analysis.isolation import Isolation, isolate, onset_reference, twin_reference
-from hapticlab.analysis.model_corrected import (
-    HORIZON_S,
-    MAX_ITERATIONS,
-    converged,
-    corrected_isolation,
+from hapticlab.analysis.isolation import (
+    Isolation,
+    IsolationContext,
+    isolate,
+    onset_reference,
+    twin_reference,
 )
 from hapticlab.analysis.plausibility import (
     AnalysisWarning,
@@ -46,19 +56,41 @@ from hapticlab.analysis.plausibility import (
     inertia_warnings,
 )
 from hapticlab.model.kinematics import inverse_kinematics
+from hapticlab.registry import check_option
 from hapticlab.session.model import Session
 
 
-@dataclass
+def _positive(name: str, value: object) -> float:
+    """``value`` as a float if it is finite and > 0, else ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{name} must be a number of seconds, got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be finite and positive, got {value!r}")
+    return float(value)
+
+
+def _whole(name: str, value: object, low: int) -> int:
+    """``value`` if it is an integer >= ``low``, else ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer of at least {low}, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
 class AnalysisConfig:
     """Settings of :func:`analyze_session` (paper values by default, SI units).
 
+    Checked when constructed: a choice that is not among the allowed ones is a
+    :class:`hapticlab.registry.UnknownChoiceError` that lists them, a number
+    out of range a ValueError. Frozen: change one with
+    :func:`dataclasses.replace` (which checks again).
+
     Attributes
     ----------
-    method : {"fji", "rfji", "afji", "mfji", "gom", "erd", "twin"}
-        Isolation of the unperturbed movement in the dynamic task (mfji:
-        aFJI corrected with the estimated model, iterated with the estimate;
-        :mod:`hapticlab.analysis.model_corrected`).
+    method : str
+        Isolation of the unperturbed movement in the dynamic task, one of
+        :data:`hapticlab.analysis.choices.ISOLATION_METHODS` (fji, rfji, afji,
+        mfji, gom, erd, twin and any a lab registered; docs/analysis.md).
     T_est_static, T_est_dynamic : float
         Estimation intervals in s (400 ms and 115 ms).
     window_trials : int
@@ -66,12 +98,15 @@ class AnalysisConfig:
     solver : {"nlls", "closed_form"}
         Reported solution of eq 38 (the other is the cross-check).
     cutoff_hz : (2,) array or None
-        Fixed FJI cut-offs instead of the ESD rule.
+        Fixed high-pass cut-offs in Hz instead of the method's own (for the
+        methods whose ``MethodInfo.fixed_cutoffs`` is true); ignored by
+        methods without a high-pass.
     keep_s : float or None
         Duration kept after each onset in s, for sweeps of T_est; None keeps
         just the task's T_est.
     static_reference : {"onset", "twin"}
-        Unperturbed reference of the static task.
+        Unperturbed reference of the static task
+        (:data:`hapticlab.analysis.choices.STATIC_REFERENCES`).
     static_drift_order : int or None
         Order of the per-trial polynomial drift of the unperturbed torque
         fitted with pi in the static task (see
@@ -84,24 +119,65 @@ class AnalysisConfig:
         anchor the drift.
     external_force : {"sensor", "admittance"}
         Measured external force of admittance-mode (dynamic) trials: the force
-        sensor (default; docs/decisions.md D39) or eq 25-26 on the measured
+        sensor (default; docs/decisions.md) or eq 25-26 on the measured
         kinematics (the paper's, exact only for an exactly rendered
-        admittance); :data:`hapticlab.analysis.conditioning.FORCE_SOURCES`.
+        admittance); :data:`hapticlab.analysis.choices.FORCE_SOURCES`.
         The estimated unperturbed force is eq 25-26 on the estimated
         kinematics either way.
     """
 
-    method: str = "fji"
+    method: str = DEFAULT_METHOD
     T_est_static: float = design.STATIC_T_EST
     T_est_dynamic: float = design.DYNAMIC_T_EST
     window_trials: int = design.WINDOW_TRIALS
-    solver: str = "nlls"
+    solver: str = DEFAULT_SOLVER
     cutoff_hz: np.ndarray | None = None
     keep_s: float | None = None
     static_reference: str = "onset"
     static_drift_order: int | None = 3
     static_drift_after_s: float = 0.2
-    external_force: str = "sensor"
+    external_force: str = DEFAULT_FORCE_SOURCE
+
+    def __post_init__(self) -> None:
+        info = method_info(self.method)
+        check_option("static_reference", self.static_reference, STATIC_REFERENCES)
+        check_option("solver", self.solver, SOLVERS)
+        check_option("force source", self.external_force, FORCE_SOURCES)
+        set_ = object.__setattr__  # frozen: normalise the numbers once, here
+        set_(self, "T_est_static", _positive("T_est_static", self.T_est_static))
+        set_(self, "T_est_dynamic", _positive("T_est_dynamic", self.T_est_dynamic))
+        set_(self, "window_trials", _whole("window_trials", self.window_trials, 1))
+        if self.keep_s is not None:
+            set_(self, "keep_s", _positive("keep_s", self.keep_s))
+        if self.static_drift_order is not None:
+            set_(
+                self, "static_drift_order", _whole("static_drift_order", self.static_drift_order, 0)
+            )
+        after = self.static_drift_after_s
+        if isinstance(after, bool) or not isinstance(after, (int, float, np.floating, np.integer)):
+            raise ValueError(f"static_drift_after_s must be a number of seconds, got {after!r}")
+        if not (math.isfinite(after) and after >= 0):
+            raise ValueError(f"static_drift_after_s must be finite and >= 0, got {after!r}")
+        set_(self, "static_drift_after_s", float(after))
+        if self.cutoff_hz is not None:
+            cut = np.array(self.cutoff_hz, dtype=float)
+            if cut.shape != (2,) or not np.all(np.isfinite(cut) & (cut > 0)):
+                raise ValueError(
+                    "cutoff_hz must be two finite positive frequencies in Hz, "
+                    f"got {self.cutoff_hz!r}"
+                )
+            cut.flags.writeable = False
+            set_(self, "cutoff_hz", cut)
+            if info.highpass and not info.fixed_cutoffs:
+                fixed = [m for m in ISOLATION_METHODS.names() if method_info(m).fixed_cutoffs]
+                raise ValueError(
+                    f"{self.method} chooses its cut-offs; fixed cut-offs need one of "
+                    f"{', '.join(fixed)}"
+                )
+
+
+STATIC_REFERENCE = {"onset": lambda ct: onset_reference(ct, "onset"), "twin": twin_reference}
+"""The static task's reference of each :data:`~hapticlab.analysis.choices.STATIC_REFERENCES`."""
 
 
 @dataclass
@@ -169,24 +245,80 @@ def _sd(a: np.ndarray) -> np.ndarray:
     return a.std(axis=0, ddof=1) if a.shape[0] > 1 else np.full(a.shape[1:], np.nan)
 
 
-def analyze_task(session: Session, task: str, method: str, config: AnalysisConfig) -> TaskAnalysis:
-    """Condition, isolate and form the variational dynamics of one task."""
-    T_est = config.T_est_static if task == "static" else config.T_est_dynamic
-    if task == "static" and config.static_drift_order is not None:
-        T_est += config.static_drift_after_s
+def _kept(T_est: float, config: AnalysisConfig, after_s: float = 0.0) -> float:
+    """Seconds kept after each onset: T_est (plus ``after_s``), or ``keep_s`` if longer."""
     keep = T_est if config.keep_s is None else max(config.keep_s, T_est)
-    refined = REFINED_METHODS.get(method) if task == "dynamic" else None
-    if refined is not None:  # the model's response past T_est
-        keep = max(keep, T_est + refined.horizon_s)
-    ct = condition_task(session, task, keep, force_source=config.external_force)
-    if task == "static":
-        iso = twin_reference(ct) if method == "twin" else onset_reference(ct, "onset")
-    else:
-        n_est = samples(config.T_est_dynamic, session.sample_rate_hz)
-        base = method if refined is None else refined.base(config)
-        iso = isolate(ct, base, session.apparatus, config.cutoff_hz, session, n_est)
+    return max(keep, T_est + after_s) if after_s else keep
+
+
+def analyze_static(session: Session, config: AnalysisConfig) -> TaskAnalysis:
+    """Condition the static task and form its variational dynamics about the reference."""
+    T_est = config.T_est_static
+    if config.static_drift_order is not None:
+        T_est += config.static_drift_after_s
+    ct = condition_task(session, "static", _kept(T_est, config), force_source=config.external_force)
+    iso = STATIC_REFERENCE[config.static_reference](ct)
     vd = variational_dynamics(ct.window, iso.unperturbed, session.arm.l1, session.arm.l2)
     return TaskAnalysis(ct, iso, vd)
+
+
+@dataclass
+class TaskEstimator:
+    """D and K (eq 36-38) of isolations of one conditioned dynamic task.
+
+    An isolation method that refines with the estimate
+    (``MethodInfo.refines_with_estimate``) gets this as its context's
+    ``estimate``; each isolation is estimated once (remembered by its
+    unperturbed kinematics), so the pipeline's final estimate of the method's
+    result is the one the method saw.
+    """
+
+    session: Session
+    conditioned: ConditionedTask
+    pi: np.ndarray
+    config: AnalysisConfig
+    _done: dict = field(default_factory=dict, init=False, repr=False)
+
+    def analysis(self, iso: Isolation) -> tuple[TaskAnalysis, DynamicEstimate]:
+        """The task's analysis with ``iso`` and its estimate."""
+        key = id(iso.unperturbed)
+        if key not in self._done:
+            arm = self.session.arm
+            vd = variational_dynamics(self.conditioned.window, iso.unperturbed, arm.l1, arm.l2)
+            task = TaskAnalysis(self.conditioned, iso, vd)
+            est = dynamic_estimate(task, self.pi, self.config, self.session.sample_rate_hz)
+            self._done[key] = (iso.unperturbed, vd, est)  # holds the key's object alive
+        _, vd, est = self._done[key]
+        return TaskAnalysis(self.conditioned, iso, vd), est
+
+    def __call__(self, iso: Isolation) -> DynamicEstimate:
+        return self.analysis(iso)[1]
+
+
+def analyze_dynamic(
+    session: Session, config: AnalysisConfig, pi: np.ndarray
+) -> tuple[TaskAnalysis, DynamicEstimate]:
+    """Condition the dynamic task, isolate with ``config.method`` and estimate D, K.
+
+    What the method needs comes from its registered
+    :class:`~hapticlab.analysis.choices.MethodInfo`: the record kept past
+    T_est (``keep_after_s``), and for a method that refines with the
+    estimate, ``pi`` and a :class:`TaskEstimator` in its context.
+    """
+    info = method_info(config.method)
+    keep = _kept(config.T_est_dynamic, config, info.keep_after_s)
+    ct = condition_task(session, "dynamic", keep, force_source=config.external_force)
+    estimator = TaskEstimator(session, ct, pi, config)
+    context = IsolationContext(
+        session.apparatus,
+        config.cutoff_hz,
+        session,
+        samples(config.T_est_dynamic, session.sample_rate_hz),
+        pi if info.refines_with_estimate else None,
+        estimator if info.refines_with_estimate else None,
+    )
+    iso = isolate(ct, config.method, context)
+    return estimator.analysis(iso)
 
 
 def samples(T: float, sample_rate_hz: float) -> int:
@@ -213,16 +345,9 @@ def static_estimate(static: TaskAnalysis, cfg: AnalysisConfig, fs: float) -> Sta
 def analyze_session(session: Session, config: AnalysisConfig | None = None) -> AnalysisResult:
     """Estimate pi (static task) and D, K (dynamic task) of one session."""
     cfg = config or AnalysisConfig()
-    fs = session.sample_rate_hz
-    static = analyze_task(
-        session, "static", "twin" if cfg.static_reference == "twin" else "onset", cfg
-    )
-    st = static_estimate(static, cfg, fs)
-    dynamic = analyze_task(session, "dynamic", cfg.method, cfg)
-    dy = dynamic_estimate(dynamic, st.pi, cfg, fs)
-    refined = REFINED_METHODS.get(cfg.method)
-    if refined is not None:
-        dynamic, dy = refined.refine(session, dynamic, dy, st.pi, cfg)
+    static = analyze_static(session, cfg)
+    st = static_estimate(static, cfg, session.sample_rate_hz)
+    dynamic, dy = analyze_dynamic(session, cfg, st.pi)
     result = AnalysisResult(session, cfg, static, dynamic, st, dy)
     result.warnings = collect_warnings(result)
     return result
@@ -263,101 +388,3 @@ def dynamic_estimate(
         cfg.solver,
         dynamic.conditioned.lead,
     )
-
-
-def model_corrected_estimate(
-    session: Session,
-    dynamic: TaskAnalysis,
-    estimate: DynamicEstimate,
-    pi: np.ndarray,
-    cfg: AnalysisConfig,
-) -> tuple[TaskAnalysis, DynamicEstimate]:
-    """mfji's iteration (:mod:`hapticlab.analysis.model_corrected`, steps 2-4).
-
-    ``dynamic`` holds the base isolation (aFJI) and ``estimate`` its D, K. The
-    model is simulated with the mean D, K over windows; the isolation's
-    ``details`` record the iterations run and whether they converged.
-
-    mfji's estimate is the iteration's fixed point. If there is none (the
-    corrected movement leaves the arm's reach, a value is not finite, or the
-    stiffness has not settled after :data:`MAX_ITERATIONS`), the base
-    isolation's estimate is returned with a warning that says why
-    (``details["model_fallback"]`` is then true).
-    """
-    base_dynamic, base_estimate = dynamic, estimate
-    ct, base = dynamic.conditioned, dynamic.isolation
-    current = base.unperturbed
-    arm, fs = session.arm, session.sample_rate_hz
-    done = False
-    it = 0
-    failure = None
-    while it < MAX_ITERATIONS and not done:
-        it += 1
-        D, K = estimate.D.mean(axis=0), estimate.K.mean(axis=0)
-        try:
-            with np.errstate(all="ignore"):
-                iso = corrected_isolation(ct, base, current, pi, D, K, arm, session.apparatus)
-            if not all(np.all(np.isfinite(a)) for a in (iso.unperturbed.x, iso.unperturbed.xd)):
-                raise ValueError("the model's response is not finite")
-            vd = variational_dynamics(ct.window, iso.unperturbed, arm.l1, arm.l2)
-            dynamic = TaskAnalysis(ct, iso, vd)
-            estimate = dynamic_estimate(dynamic, pi, cfg, fs)
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            failure = f"iteration {it}: {exc}"
-            break
-        current = iso.unperturbed
-        done = converged(K, estimate.K.mean(axis=0))
-    if not done:
-        reason = failure or f"the stiffness had not settled after {it} iterations"
-        iso = Isolation(
-            base.method,
-            base.unperturbed,
-            base.spectra,
-            base.cutoff_hz,
-            dict(base.details),
-            [
-                *base.warnings,
-                AnalysisWarning(
-                    "mfji_fallback",
-                    f"model-corrected FJI found no fixed point ({reason}); the estimate is "
-                    f"{base.method}'s, the isolation mfji starts from",
-                ),
-            ],
-        )
-        iso.details.update({"model_iterations": it, "model_converged": False})
-        iso.details["model_fallback"] = True
-        return TaskAnalysis(ct, iso, base_dynamic.variational), base_estimate
-    iso.details.update({"model_iterations": it, "model_converged": True, "model_fallback": False})
-    return dynamic, estimate
-
-
-@dataclass(frozen=True)
-class RefinedMethod:
-    """An isolation that needs the estimate: it starts from a base isolation and
-    refines isolation and estimate together (mfji).
-
-    Attributes
-    ----------
-    base : callable
-        ``base(config) -> str``, the isolation method to start from.
-    horizon_s : float
-        Kept past T_est for the refinement, s.
-    refine : callable
-        ``refine(session, dynamic, estimate, pi, config) -> (dynamic, estimate)``.
-    """
-
-    base: Callable[[AnalysisConfig], str]
-    horizon_s: float
-    refine: Callable[..., tuple[TaskAnalysis, DynamicEstimate]]
-
-
-REFINED_METHODS: dict[str, RefinedMethod] = {
-    # aFJI corrected by the estimated model's response; with fixed cut-offs FJI (D44)
-    "mfji": RefinedMethod(
-        base=lambda cfg: "afji" if cfg.cutoff_hz is None else "fji",
-        horizon_s=HORIZON_S,
-        refine=model_corrected_estimate,
-    ),
-}
-"""Isolation methods that refine with the estimate; the others are one pass of
-:func:`~hapticlab.analysis.isolation.isolate`."""

@@ -38,7 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from hapticlab.analysis.conditioning import ConditionedTask
-from hapticlab.analysis.isolation import Isolation, unperturbed_from_feedback_jerk
+from hapticlab.analysis.isolation import (
+    Isolation,
+    IsolationContext,
+    unperturbed_from_feedback_jerk,
+)
 from hapticlab.analysis.spectra import cutoff_warnings, jerk_spectra
 from hapticlab.session.model import Apparatus
 
@@ -159,3 +163,8 @@ def residual_jerk_isolation(
     name = "rfji" if cutoff_rule == "residual" else f"rfji_{cutoff_rule}"
     cut = np.asarray(cutoff_hz, dtype=float)
     return Isolation(name, iso, spectra, cut, warnings=cutoff_warnings(spectra, "residual jerks"))
+
+
+def isolate_rfji(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """rfji as a registered method (:func:`residual_jerk_isolation`, cut-offs by eq 24)."""
+    return residual_jerk_isolation(ct, context.apparatus, context.cutoff_hz)
