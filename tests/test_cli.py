@@ -135,5 +135,6 @@ def test_demo_with_an_unknown_method_is_one_line(capsys):
     assert main(["demo", "--methods", "fji,magic"]) == 2
     err = capsys.readouterr().err
     assert err.strip() == (
-        "hapticlab: error: unknown method 'magic'; known: fji, rfji, afji, mfji, gom, erd, twin"
+        "hapticlab: error: --methods: unknown isolation method 'magic'; "
+        "allowed: 'fji', 'rfji', 'afji', 'mfji', 'gom', 'erd', 'twin'"
     )

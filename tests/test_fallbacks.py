@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hapticlab.analysis import pipeline
+from hapticlab.analysis import model_corrected
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
 from hapticlab.analysis.spectra import MOVEMENT_FRACTION, jerk_spectra, movement_cutoff
 from hapticlab.analysis.summary import result_summary
@@ -146,14 +146,14 @@ def test_movement_cutoff_and_one_axis_without_crossing():
 
 def test_mfji_that_leaves_the_reach_falls_back_to_afji(session, monkeypatch):
     """Before: "endpoint out of reach of the arm (eq 22 has no solution)" stopped mfji."""
-    real = pipeline.corrected_isolation
+    real = model_corrected.corrected_isolation
 
     def diverging(ct, base, current, *args):
         iso = real(ct, base, current, *args)
         iso.unperturbed.x[:, -1] *= 10.0  # the corrected movement leaves the arm's reach
         return iso
 
-    monkeypatch.setattr(pipeline, "corrected_isolation", diverging)
+    monkeypatch.setattr(model_corrected, "corrected_isolation", diverging)
     mfji = analyze_session(session, AnalysisConfig(method="mfji"))
     afji = analyze_session(session, AnalysisConfig(method="afji"))
     assert "mfji_fallback" in codes(mfji)
@@ -165,7 +165,7 @@ def test_mfji_that_leaves_the_reach_falls_back_to_afji(session, monkeypatch):
 
 def test_mfji_without_convergence_falls_back_and_says_so(session, monkeypatch):
     """Before: model_converged false after 6 iterations, K off, no warning."""
-    monkeypatch.setattr(pipeline, "converged", lambda *a, **k: False)
+    monkeypatch.setattr(model_corrected, "converged", lambda *a, **k: False)
     mfji = analyze_session(session, AnalysisConfig(method="mfji"))
     assert "mfji_fallback" in codes(mfji)
     assert mfji.dynamic.isolation.details["model_converged"] is False

@@ -6,6 +6,7 @@ import pytest
 from hapticlab.analysis.conditioning import _jerks, condition_task
 from hapticlab.analysis.coupled_model import simulate_coupled_model
 from hapticlab.analysis.isolation import (
+    IsolationContext,
     feedback_jerk_isolation,
     integrate_from_onset,
     isolate,
@@ -114,7 +115,7 @@ def test_mfji_keeps_the_base_cutoffs_and_improves_the_isolation(results):
 
 def test_mfji_is_not_a_plain_isolation(dynamic, twin_session):
     with pytest.raises(ValueError, match="iterates with the estimation"):
-        isolate(dynamic, "mfji", twin_session.apparatus)
+        isolate(dynamic, "mfji", IsolationContext(twin_session.apparatus))
 
 
 def test_mfji_with_fixed_cutoffs_corrects_fji(twin_session, results):

@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.integrate import cumulative_trapezoid
 
 from hapticlab.analysis.choices import FORCE_SOURCES
 from hapticlab.analysis.savgol import POLYORDER, savgol_filter_batch, savgol_window_for_cutoff
@@ -266,8 +267,6 @@ def advanced(signal: np.ndarray, lo: int, hi: int, shift: float) -> np.ndarray:
 
 def repeated_integral(signal: np.ndarray, times: int, dt: float) -> np.ndarray:
     """``signal`` integrated ``times`` times along axis 0 (trapezoidal, zero initial values)."""
-    from scipy.integrate import cumulative_trapezoid
-
     for _ in range(times):
         signal = cumulative_trapezoid(signal, dx=dt, axis=0, initial=0.0)
     return signal

@@ -332,14 +332,14 @@ def check_context(method: str, context: IsolationContext) -> None:
         raise ValueError(
             f"{method} chooses its cut-offs; fixed cut-offs need one of {', '.join(fixed)}"
         )
-    if info.needs_null_trials and (context.session is None or context.n_est is None):
-        raise ValueError(
-            f"{method} needs the session (for its null trials) and the estimation interval"
-        )
     if info.refines_with_estimate and (context.estimate is None or context.pi is None):
         raise ValueError(
             f"{method} iterates with the estimation: "
             "use hapticlab.analysis.pipeline.analyze_session"
+        )
+    if info.needs_null_trials and (context.session is None or context.n_est is None):
+        raise ValueError(
+            f"{method} needs the session (for its null trials) and the estimation interval"
         )
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from hapticlab.analysis.choices import ISOLATION_METHODS, method_info
 from hapticlab.validation import paper_values as paper
 from hapticlab.validation.configurations import CONFIGURATIONS, TABLE_VARIABLE
 from hapticlab.validation.tables import (
@@ -19,17 +20,33 @@ from hapticlab.validation.tables import (
 )
 
 SIGNAL_LABEL = {"x": "Δx", "xd": "Δẋ", "xdd": "Δẍ", "u_ext": "Δu_ext"}
-METHOD_LABEL = {
-    "fji": "FJI",
-    "rfji": "rFJI",
-    "afji": "aFJI",
-    "mfji": "mFJI",
-    "gom": "GOM",
-    "erd": "ERD",
-    "twin": "twin (exact isolation)",
-}
-NEW_METHODS = ("mfji", "afji", "rfji")
-"""hapticlab's isolation methods, each compared with min(FJI, GOM) row by row."""
+
+
+def method_label(method: str) -> str:
+    """A method's name in tables and figures (its registered ``label``)."""
+    return method_info(method).label
+
+
+def paper_methods() -> list[str]:
+    """The paper's methods (FJI and its baselines), in registry order."""
+    return [m for m in ISOLATION_METHODS.names() if method_info(m).origin in ("paper", "baseline")]
+
+
+def new_methods() -> list[str]:
+    """hapticlab's isolation methods, each compared with min(FJI, GOM) row by row."""
+    return [m for m in ISOLATION_METHODS.names() if method_info(m).origin == "hapticlab"]
+
+
+def part_methods(part: str) -> list[str]:
+    """Methods of Table 1 ``part``: the paper's that it reports there, then hapticlab's."""
+    reported = [
+        m
+        for m in paper_methods()
+        if any(CONFIGURATIONS[c].table == part for c in paper.TABLE_1.get(m, {}))
+    ]
+    return reported + new_methods()
+
+
 NEW_METHOD_NOTE = {
     "mfji": "mFJI is aFJI with the high-pass distortion of the estimated model's response "
     "removed, iterated with the estimate (docs/residual-jerk-isolation.md); it changes "
@@ -42,6 +59,8 @@ NEW_METHOD_NOTE = {
 TARGET_SIGNALS = ("x", "u_ext")
 """Signals of the new methods' target: no worse than min(FJI, GOM) on Δx and Δu_ext."""
 DPI = 110
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:red", "tab:brown", "tab:pink")
+"""Colours of the methods in Figure 9, in the order of :func:`part_methods`."""
 
 # Why a row may differ from the paper, by method and direction (ours higher or lower).
 REASONS = {
@@ -121,7 +140,7 @@ def figure_8(summary: StudySummary) -> Figure:
     for method, style in (("fji", "-"), ("gom", "--")):
         for s in SIGNALS:
             t, v = summary.nrmse_tp[method][s]
-            ax.plot(t, v, style, color=colors[s], label=f"{METHOD_LABEL[method]} {SIGNAL_LABEL[s]}")
+            ax.plot(t, v, style, color=colors[s], label=f"{method_label(method)} {SIGNAL_LABEL[s]}")
     ax.set_xlabel("t_p (ms)")
     ax.set_ylabel("NRMSE (%)")
     ax.set_yscale("log")
@@ -143,19 +162,14 @@ def figure_9(summary: StudySummary) -> Figure:
     """
     fig = Figure(figsize=(13, 4.8), layout="constrained")
     axes = fig.subplots(1, 3, sharey=True)
+    figure_methods = list(dict.fromkeys(m for p in ("B", "C", "D") for m in part_methods(p)))
     for ax, part in zip(axes, ("B", "C", "D"), strict=True):
         attr, label = TABLE_VARIABLE[part]
         every = [c.name for c in CONFIGURATIONS.values() if c.table in ("A", part)]
         every.sort(key=lambda n: getattr(CONFIGURATIONS[n], attr))
         names = [n for n in every if n in summary.runs]
         xs_all = [getattr(CONFIGURATIONS[n], attr) for n in every]
-        for method, color in (
-            ("fji", "tab:blue"),
-            ("gom", "tab:orange"),
-            ("rfji", "tab:green"),
-            ("afji", "tab:purple"),
-            ("mfji", "tab:red"),
-        ):
+        for method, color in zip(figure_methods, COLORS, strict=False):
             if method not in summary.table1:
                 continue
             for s, marker in (("x", "o"), ("u_ext", "s")):
@@ -166,7 +180,7 @@ def figure_9(summary: StudySummary) -> Figure:
                     ours,
                     marker=marker,
                     color=color,
-                    label=f"{METHOD_LABEL[method]} {SIGNAL_LABEL[s]}",
+                    label=f"{method_label(method)} {SIGNAL_LABEL[s]}",
                 )
                 if method not in paper.TABLE_1:
                     continue
@@ -178,7 +192,7 @@ def figure_9(summary: StudySummary) -> Figure:
                     color=color,
                     linestyle=":",
                     alpha=0.6,
-                    label=f"paper {METHOD_LABEL[method]} {SIGNAL_LABEL[s]}",
+                    label=f"paper {method_label(method)} {SIGNAL_LABEL[s]}",
                 )
         ax.set_xlabel(label)
         ax.set_yscale("log")
@@ -205,7 +219,7 @@ def table_1_part(summary: StudySummary, part: str) -> list[str]:
         for c in CONFIGURATIONS.values()
         if (c.table == part or (part != "A" and c.table == "A")) and c.name in summary.runs
     ]
-    methods = ("fji", "gom", "erd", *NEW_METHODS) if part == "A" else ("fji", "gom", *NEW_METHODS)
+    methods = part_methods(part)
     head = (
         "| method | configuration | "
         + " | ".join(f"{SIGNAL_LABEL[s]} ours | {SIGNAL_LABEL[s]} paper" for s in SIGNALS)
@@ -224,7 +238,7 @@ def table_1_part(summary: StudySummary, part: str) -> list[str]:
             cells = []
             for s in SIGNALS:
                 cells += [fmt(ours[s]), fmt(ref[s]) if ref else "-"]
-            lines.append(f"| {METHOD_LABEL[method]} | {n} | " + " | ".join(cells) + " |")
+            lines.append(f"| {method_label(method)} | {n} | " + " | ".join(cells) + " |")
             if ref:
                 verdicts.append(_row_verdict(method, n, ours, ref))
     return lines + [""] + verdicts
@@ -233,7 +247,7 @@ def table_1_part(summary: StudySummary, part: str) -> list[str]:
 def _row_verdict(method: str, config: str, ours: dict, ref: dict) -> str:
     ratios = {s: ours[s][0] / ref[s][0] for s in SIGNALS if ref[s][0] > 0}
     within = [s for s, r in ratios.items() if 0.5 <= r <= 2.0]
-    head = f"- **{METHOD_LABEL[method]}, {config}**: "
+    head = f"- **{method_label(method)}, {config}**: "
     if len(within) == len(ratios):
         return (
             head
@@ -344,8 +358,8 @@ def paper_claims(summary: StudySummary) -> list[str]:
 
 
 def table_2(summary: StudySummary) -> list[str]:
-    new = [m for m in NEW_METHODS if m in summary.table2a]
-    extra = "".join(f" {METHOD_LABEL[m]} ours |" for m in new)
+    new = [m for m in new_methods() if m in summary.table2a]
+    extra = "".join(f" {method_label(m)} ours |" for m in new)
     head = "| parameter | FJI ours | FJI paper | GOM ours | GOM paper |" + extra
     lines = [head, "|---|---|---|---|---|" + "---|" * len(new)]
     for p in PARAMETERS:
@@ -405,7 +419,7 @@ def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[st
     if new not in t1 or "fji" not in t1 or "gom" not in t1:
         return [], {}
     head = "| configuration | " + " | ".join(
-        f"{SIGNAL_LABEL[s]} FJI | {SIGNAL_LABEL[s]} GOM | {SIGNAL_LABEL[s]} {METHOD_LABEL[new]} "
+        f"{SIGNAL_LABEL[s]} FJI | {SIGNAL_LABEL[s]} GOM | {SIGNAL_LABEL[s]} {method_label(new)} "
         f"| new − best (paired SE)"
         for s in TARGET_SIGNALS
     )
@@ -424,7 +438,7 @@ def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[st
             met = n <= min(f, g)
             ok &= met
             cells += [f"{f:.2f}", f"{g:.2f}", f"**{n:.2f}**" if met else f"{n:.2f}"]
-            cells.append(f"{_paired_text(d, se)} vs {METHOD_LABEL[best]}")
+            cells.append(f"{_paired_text(d, se)} vs {method_label(best)}")
             row[s] = {"new": n, "fji": f, "gom": g, "best": best, "diff": d, "diff_se": se}
             if not met:
                 if np.isfinite(se):
@@ -433,8 +447,8 @@ def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[st
                 else:
                     paired = f"paired difference {d:+.2f} pp; SE n/a: one run"
                 misses.append(
-                    f"{cfg} {SIGNAL_LABEL[s]}: {METHOD_LABEL[new]} {n:.2f} % against "
-                    f"{METHOD_LABEL[best]} {min(f, g):.2f} % ({paired})"
+                    f"{cfg} {SIGNAL_LABEL[s]}: {method_label(new)} {n:.2f} % against "
+                    f"{method_label(best)} {min(f, g):.2f} % ({paired})"
                 )
         row["met"] = ok
         verdict[cfg] = row
@@ -452,7 +466,7 @@ def method_comparison(summary: StudySummary, new: str = "afji") -> tuple[list[st
         paired = f"{d:+.1f} ± {se:.1f} pp" if np.isfinite(se) else f"{d:+.1f} pp, SE n/a: one run"
         lines += [
             "",
-            f"Table 2 (original): mean K NAE (K11, K12, K22) {METHOD_LABEL[new]} {kn:.1f} % "
+            f"Table 2 (original): mean K NAE (K11, K12, K22) {method_label(new)} {kn:.1f} % "
             f"against FJI {kf:.1f} % (paired difference {paired}): "
             + ("target met." if met else "**target missed**."),
         ]
@@ -469,14 +483,14 @@ def null_table(summary: StudySummary) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for cfg in ordered_configs(summary):
-        for m in ("fji", "rfji", "gom"):
+        for m in ISOLATION_METHODS.names():
             e = summary.null.get(m, {}).get(cfg)
             if e is None:
                 continue
             x = ", ".join(f"{v * 1e6:.1f}" for v in e["x"]["rms"])
             u = ", ".join(f"{v:.3f}" for v in e["u_ext"]["rms"])
             z = f"{np.mean(e['x']['bias_z']):.2f}, {np.mean(e['u_ext']['bias_z']):.2f}"
-            lines.append(f"| {cfg} | {METHOD_LABEL[m]} | {x} | {u} | {z} |")
+            lines.append(f"| {cfg} | {method_label(m)} | {x} | {u} | {z} |")
     return lines
 
 
@@ -488,7 +502,7 @@ def coverage_lines(summary: StudySummary) -> list[str]:
         "| method | π | D | K |",
         "|---|---|---|---|",
     ]
-    for m in ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin"):
+    for m in ISOLATION_METHODS.names():
         cov = summary.coverage.get(m)
         if not cov:
             continue
@@ -496,7 +510,7 @@ def coverage_lines(summary: StudySummary) -> list[str]:
         for g in ("pi", "D", "K"):
             c = cov.get(g)
             cells.append(f"{c[0]}/{c[1]} ({100 * c[0] / c[1]:.0f} %)" if c and c[1] else "-")
-        lines.append(f"| {METHOD_LABEL[m]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {method_label(m)} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -554,16 +568,16 @@ def write_study_report(summary: StudySummary, out_dir: str | Path) -> Path:
         ]
         lines += table_2(summary)
     verdict = {}
-    for new in NEW_METHODS:
+    for new in new_methods():
         comparison, verdict[new] = method_comparison(summary, new)
         if comparison:
             lines += [
                 "",
-                f"## {METHOD_LABEL[new]} against min(FJI, GOM), row by row",
+                f"## {method_label(new)} against min(FJI, GOM), row by row",
                 "",
                 "NRMSE (%) mean over runs; bold where the new method is no worse than the "
                 "better of FJI and GOM. The paired difference is over runs on the same "
-                "simulated data. " + NEW_METHOD_NOTE[new],
+                "simulated data. " + NEW_METHOD_NOTE.get(new, ""),
                 "",
             ] + comparison
     nulls = null_table(summary)
@@ -627,13 +641,13 @@ def format_table_1a(summary: StudySummary) -> str:
     lines = [
         f"{'method':8}" + "".join(f"{SIGNAL_LABEL[s] + ' ours':>18}{'paper':>16}" for s in SIGNALS)
     ]
-    for m in ("fji", "gom", "erd"):
+    for m in paper_methods():
         ours = summary.table1.get(m, {}).get("original")
-        if ours is None:
+        ref = paper.TABLE_1.get(m, {}).get("original")
+        if ours is None or ref is None:
             continue
-        ref = paper.TABLE_1[m]["original"]
         lines.append(
-            f"{METHOD_LABEL[m]:8}"
+            f"{method_label(m):8}"
             + "".join(f"{fmt(ours[s]):>18}{fmt(ref[s]):>16}" for s in SIGNALS)
         )
     return "\n".join(lines)
