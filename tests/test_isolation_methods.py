@@ -154,7 +154,7 @@ def test_a_method_added_at_run_time_is_offered_and_run(lab_method, session, twin
     gom = analyze_session(session, AnalysisConfig(method="gom"))
     assert lab_method == ["dynamic"] and result.dynamic.isolation.method == "lab"
     np.testing.assert_array_equal(result.K_q, gom.K_q)
-    assert "lab" in new_methods() and part_methods("B")[-1] == "lab"
+    assert new_methods()[0] == "lab" and "lab" in part_methods("B")
 
 
 def test_the_command_line_runs_a_method_added_at_run_time(lab_method, twin_session_path, tmp_path):
@@ -180,8 +180,8 @@ def test_a_method_of_the_entry_point_group_is_registered(monkeypatch, session, d
 
 
 def test_report_rows_come_from_the_registry():
-    assert part_methods("A") == ["fji", "gom", "erd", "rfji", "afji", "mfji"]
-    assert part_methods("C") == ["fji", "gom", "rfji", "afji", "mfji"]
+    assert part_methods("A") == ["fji", "gom", "erd", "mfji", "afji", "rfji"]
+    assert part_methods("C") == ["fji", "gom", "mfji", "afji", "rfji"]
 
 
 def test_a_setting_out_of_range_on_the_command_line_is_one_line(capsys, tmp_path):

@@ -33,8 +33,13 @@ def paper_methods() -> list[str]:
 
 
 def new_methods() -> list[str]:
-    """hapticlab's isolation methods, each compared with min(FJI, GOM) row by row."""
-    return [m for m in ISOLATION_METHODS.names() if method_info(m).origin == "hapticlab"]
+    """hapticlab's isolation methods, each compared with min(FJI, GOM) row by row.
+
+    Newest first: each built-in one builds on the one registered before it
+    (rFJI, aFJI, mFJI), so the report leads with the most developed.
+    """
+    names = ISOLATION_METHODS.names()
+    return [m for m in reversed(names) if method_info(m).origin == "hapticlab"]
 
 
 def part_methods(part: str) -> list[str]:
@@ -59,8 +64,9 @@ NEW_METHOD_NOTE = {
 TARGET_SIGNALS = ("x", "u_ext")
 """Signals of the new methods' target: no worse than min(FJI, GOM) on Δx and Δu_ext."""
 DPI = 110
-COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:red", "tab:brown", "tab:pink")
-"""Colours of the methods in Figure 9, in the order of :func:`part_methods`."""
+COLORS = {"fji": "tab:blue", "gom": "tab:orange", "rfji": "tab:green", "afji": "tab:purple"}
+"""Colours of the methods in Figure 9; the others take the next of :data:`MORE_COLORS`."""
+MORE_COLORS = ("tab:red", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 
 # Why a row may differ from the paper, by method and direction (ours higher or lower).
 REASONS = {
@@ -162,14 +168,19 @@ def figure_9(summary: StudySummary) -> Figure:
     """
     fig = Figure(figsize=(13, 4.8), layout="constrained")
     axes = fig.subplots(1, 3, sharey=True)
-    figure_methods = list(dict.fromkeys(m for p in ("B", "C", "D") for m in part_methods(p)))
+    shown = {m for p in ("B", "C", "D") for m in part_methods(p)}
+    figure_methods = [m for m in paper_methods() if m in shown]
+    figure_methods += [m for m in ISOLATION_METHODS.names() if m in shown - set(figure_methods)]
+    more = iter(MORE_COLORS * len(figure_methods))
+    colors = {m: COLORS.get(m) or next(more) for m in figure_methods}
     for ax, part in zip(axes, ("B", "C", "D"), strict=True):
         attr, label = TABLE_VARIABLE[part]
         every = [c.name for c in CONFIGURATIONS.values() if c.table in ("A", part)]
         every.sort(key=lambda n: getattr(CONFIGURATIONS[n], attr))
         names = [n for n in every if n in summary.runs]
         xs_all = [getattr(CONFIGURATIONS[n], attr) for n in every]
-        for method, color in zip(figure_methods, COLORS, strict=False):
+        for method in figure_methods:
+            color = colors[method]
             if method not in summary.table1:
                 continue
             for s, marker in (("x", "o"), ("u_ext", "s")):
