@@ -171,6 +171,19 @@ def method_info(name: str, where: str = "") -> MethodInfo:
     return MethodInfo(**info)
 
 
+def check_fixed_cutoffs(method: str) -> None:
+    """ValueError if ``method`` has a high-pass that chooses its own cut-offs (afji).
+
+    Methods without a high-pass ignore fixed cut-offs.
+    """
+    info = method_info(method)
+    if info.highpass and not info.fixed_cutoffs:
+        fixed = [m for m in ISOLATION_METHODS.names() if method_info(m).fixed_cutoffs]
+        raise ValueError(
+            f"{method} chooses its cut-offs; fixed cut-offs need one of {', '.join(fixed)}"
+        )
+
+
 def methods_help() -> str:
     """One line describing every registered method, for the command line's help."""
     helps = {name: method_info(name).help for name in ISOLATION_METHODS.names()}

@@ -68,7 +68,7 @@ import numpy as np
 from scipy import signal
 from scipy.integrate import cumulative_trapezoid
 
-from hapticlab.analysis.choices import ISOLATION_METHODS, method_info
+from hapticlab.analysis.choices import ISOLATION_METHODS, check_fixed_cutoffs, method_info
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics, unperturbed_force
 from hapticlab.analysis.estimation import DynamicEstimate
 from hapticlab.analysis.plausibility import AnalysisWarning
@@ -327,11 +327,8 @@ def isolate_twin(ct: ConditionedTask, context: IsolationContext) -> Isolation:
 def check_context(method: str, context: IsolationContext) -> None:
     """ValueError if ``context`` lacks what ``method`` needs (its ``MethodInfo``)."""
     info = method_info(method)
-    if context.cutoff_hz is not None and info.highpass and not info.fixed_cutoffs:
-        fixed = [m for m in ISOLATION_METHODS.names() if method_info(m).fixed_cutoffs]
-        raise ValueError(
-            f"{method} chooses its cut-offs; fixed cut-offs need one of {', '.join(fixed)}"
-        )
+    if context.cutoff_hz is not None:
+        check_fixed_cutoffs(method)
     if info.refines_with_estimate and (context.estimate is None or context.pi is None):
         raise ValueError(
             f"{method} iterates with the estimation: "

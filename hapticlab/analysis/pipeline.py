@@ -29,9 +29,9 @@ from hapticlab.analysis.choices import (
     DEFAULT_METHOD,
     DEFAULT_SOLVER,
     FORCE_SOURCES,
-    ISOLATION_METHODS,
     SOLVERS,
     STATIC_REFERENCES,
+    check_fixed_cutoffs,
     method_info,
 )
 from hapticlab.analysis.conditioning import ConditionedTask, condition_task
@@ -60,12 +60,13 @@ from hapticlab.registry import check_option
 from hapticlab.session.model import Session
 
 
-def _positive(name: str, value: object) -> float:
-    """``value`` as a float if it is finite and > 0, else ValueError naming ``name``."""
+def _seconds(name: str, value: object, zero: bool = False) -> float:
+    """``value`` as a float if finite and > 0 (>= 0 with ``zero``), else ValueError."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise ValueError(f"{name} must be a number of seconds, got {value!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be finite and positive, got {value!r}")
+    if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        bound = ">= 0" if zero else "positive"
+        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
     return float(value)
 
 
@@ -139,26 +140,22 @@ class AnalysisConfig:
     external_force: str = DEFAULT_FORCE_SOURCE
 
     def __post_init__(self) -> None:
-        info = method_info(self.method)
+        method_info(self.method)  # an unknown method is an error that lists the known ones
         check_option("static_reference", self.static_reference, STATIC_REFERENCES)
         check_option("solver", self.solver, SOLVERS)
         check_option("force source", self.external_force, FORCE_SOURCES)
         set_ = object.__setattr__  # frozen: normalise the numbers once, here
-        set_(self, "T_est_static", _positive("T_est_static", self.T_est_static))
-        set_(self, "T_est_dynamic", _positive("T_est_dynamic", self.T_est_dynamic))
+        set_(self, "T_est_static", _seconds("T_est_static", self.T_est_static))
+        set_(self, "T_est_dynamic", _seconds("T_est_dynamic", self.T_est_dynamic))
         set_(self, "window_trials", _whole("window_trials", self.window_trials, 1))
         if self.keep_s is not None:
-            set_(self, "keep_s", _positive("keep_s", self.keep_s))
+            set_(self, "keep_s", _seconds("keep_s", self.keep_s))
         if self.static_drift_order is not None:
             set_(
                 self, "static_drift_order", _whole("static_drift_order", self.static_drift_order, 0)
             )
-        after = self.static_drift_after_s
-        if isinstance(after, bool) or not isinstance(after, (int, float, np.floating, np.integer)):
-            raise ValueError(f"static_drift_after_s must be a number of seconds, got {after!r}")
-        if not (math.isfinite(after) and after >= 0):
-            raise ValueError(f"static_drift_after_s must be finite and >= 0, got {after!r}")
-        set_(self, "static_drift_after_s", float(after))
+        after = _seconds("static_drift_after_s", self.static_drift_after_s, zero=True)
+        set_(self, "static_drift_after_s", after)
         if self.cutoff_hz is not None:
             cut = np.array(self.cutoff_hz, dtype=float)
             if cut.shape != (2,) or not np.all(np.isfinite(cut) & (cut > 0)):
@@ -168,12 +165,7 @@ class AnalysisConfig:
                 )
             cut.flags.writeable = False
             set_(self, "cutoff_hz", cut)
-            if info.highpass and not info.fixed_cutoffs:
-                fixed = [m for m in ISOLATION_METHODS.names() if method_info(m).fixed_cutoffs]
-                raise ValueError(
-                    f"{self.method} chooses its cut-offs; fixed cut-offs need one of "
-                    f"{', '.join(fixed)}"
-                )
+            check_fixed_cutoffs(self.method)
 
 
 STATIC_REFERENCE = {"onset": lambda ct: onset_reference(ct, "onset"), "twin": twin_reference}
