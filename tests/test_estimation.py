@@ -5,11 +5,11 @@ import pytest
 
 from hapticlab.analysis.estimation import (
     VariationalDynamics,
-    _cost,
     dynamic_normal_equations,
     estimate_dynamic,
     estimate_static,
     normal_equations,
+    quadratic_cost,
     sliding_window_sums,
     solve_cholesky_nlls,
     solve_psd_closed_form,
@@ -84,7 +84,7 @@ def test_closed_form_and_nlls_agree_and_are_globally_optimal(seed):
         p = np.concatenate(
             [D_cf[0].ravel() + rng.normal(0, 0.05, 4), [Kr[0, 0], Kr[0, 1], Kr[1, 1]]]
         )
-        assert _cost(p, G[0], g[0], c[0]) >= cost_cf[0] - 1e-9
+        assert quadratic_cost(p, G[0], g[0], c[0]) >= cost_cf[0] - 1e-9
 
 
 def test_normal_equations_match_explicit_lstsq():

@@ -38,20 +38,11 @@ FUNCTION_IMPORTS_ALLOWED: dict[str, str] = {
     # the CLI imports each command's code when the command runs, so `hapticlab --help`
     # and argument errors answer without loading numpy, scipy, h5py or numba
     "hapticlab/cli.py": "the CLI's lazy imports for a fast --help",
-    # the isolation methods call each other by name until they are registered
-    # strategies: removed by the method registry
-    "hapticlab/analysis/isolation.py": "removed by the method registry",
 }
 """Files whose functions may import hapticlab, and why."""
 
 
-PRIVATE_IMPORTS_ALLOWED: dict[str, str] = {
-    # private helpers shared between analysis modules, left to the analysis's owner
-    # (issue 20, the method registry)
-    "hapticlab/analysis/bootstrap.py": "estimation's cost function",
-    "hapticlab/analysis/model_corrected.py": "isolation's force helper",
-    "hapticlab/analysis/null_trials.py": "conditioning's window kinematics",
-}
+PRIVATE_IMPORTS_ALLOWED: dict[str, str] = {}
 """Files that may still import a private name of another hapticlab module, and why."""
 
 

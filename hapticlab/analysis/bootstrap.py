@@ -54,10 +54,10 @@ from hapticlab.analysis.choices import DEFAULT_LEVEL, DEFAULT_N_BOOT, DEFAULT_SE
 from hapticlab.analysis.estimation import (
     N_STATIC_PARAMS,
     VariationalDynamics,
-    _cost,
-    _params_to_matrices,
     dynamic_observation_matrix,
     normal_equations,
+    params_to_matrices,
+    quadratic_cost,
     remove_drift,
     static_observation_matrix,
 )
@@ -200,12 +200,12 @@ def solve_psd_batch(
         ``||A p - b||^2`` at the optimum, N^2 m^2.
     """
     p = np.linalg.solve(G, g[..., None])[..., 0]
-    cost = c - np.einsum("mi,mi->m", p, g)  # = _cost(p, G, g, c) where G p = g
-    _, K = _params_to_matrices(p)
+    cost = c - np.einsum("mi,mi->m", p, g)  # = quadratic_cost(p, G, g, c) where G p = g
+    _, K = params_to_matrices(p)
     bad = np.nonzero(np.linalg.eigvalsh(K)[:, 0] < 0.0)[0]
     if bad.size:
         p[bad], cost[bad] = _rank_one_batch(G[bad], g[bad], c[bad], n_angles)
-    D, K = _params_to_matrices(p)
+    D, K = params_to_matrices(p)
     return D, K, cost
 
 
@@ -253,7 +253,7 @@ def _rank_one_batch(
     p = np.concatenate(
         [a - np.einsum("mpk,mk->mp", Bm, w) * lam[:, None], w * lam[:, None]], axis=1
     )
-    return p, _cost(p, G, g, c)
+    return p, quadratic_cost(p, G, g, c)
 
 
 # ----------------------------------------------------------------------------- bootstrap

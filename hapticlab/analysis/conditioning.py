@@ -4,7 +4,7 @@ Every signal goes through the 7th-order Savitzky-Golay filter of about 50 Hz
 cut-off (section 2.4.1). Jerks are its third derivative of the positions
 (never repeated differences of raw positions, which amplify the 1 um encoder
 noise by orders of magnitude); positions, velocities, accelerations and forces
-get the same effective response (see :func:`_window_kinematics`), so the
+get the same effective response (see :func:`window_kinematics`), so the
 relations between them hold after filtering. Positions are moved to the
 shoulder frame (origin at the shoulder, eq 21-22). The external force on the
 arm is
@@ -273,7 +273,7 @@ def repeated_integral(signal: np.ndarray, times: int, dt: float) -> np.ndarray:
     return signal
 
 
-def _window_kinematics(
+def window_kinematics(
     trials: list[Trial],
     session: Session,
     starts: np.ndarray,
@@ -444,9 +444,7 @@ def condition_task(
         )
     onset = np.array([t.onset for t in pert])
     starts = onset - lead
-    window, u_pert = _window_kinematics(
-        pert, session, starts, lead + n_win, sg_window, force_source
-    )
+    window, u_pert = window_kinematics(pert, session, starts, lead + n_win, sg_window, force_source)
     need_jerk = task == "dynamic"
     jerk = _jerks(pert, session, sg_window) if need_jerk else []
     up_jerk = _jerks(unpert, session, sg_window) if need_jerk else []
@@ -461,7 +459,7 @@ def condition_task(
         twins = [by_index[int(i)] for i in twin]
         if all(tw.n_samples >= o + n_win for tw, o in zip(twins, onset, strict=True)):
             # twins (simulation only) that end before the window give no truth to compare
-            twin_window, _ = _window_kinematics(
+            twin_window, _ = window_kinematics(
                 twins, session, starts, lead + n_win, sg_window, force_source
             )
     shoulder = session.arm.shoulder

@@ -246,14 +246,14 @@ def sliding_window_sums(arrays: tuple[np.ndarray, ...], size: int) -> tuple[np.n
     return tuple(out)
 
 
-def _params_to_matrices(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def params_to_matrices(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``[D11, D12, D21, D22, K11, K12, K22]`` (..., 7) -> D, K (..., 2, 2)."""
     D = p[..., :4].reshape(p.shape[:-1] + (2, 2))
     K = np.stack([p[..., 4], p[..., 5], p[..., 5], p[..., 6]], axis=-1).reshape(D.shape)
     return D, K
 
 
-def _cost(p: np.ndarray, G: np.ndarray, g: np.ndarray, c: np.ndarray) -> np.ndarray:
+def quadratic_cost(p: np.ndarray, G: np.ndarray, g: np.ndarray, c: np.ndarray) -> np.ndarray:
     """``||A p - b||^2`` from the normal equations, broadcast over leading axes."""
     return np.einsum("...i,...ij,...j->...", p, G, p) - 2.0 * np.einsum("...i,...i->...", p, g) + c
 
@@ -282,13 +282,13 @@ def solve_psd_closed_form(
         ``||A p - b||^2`` at the optimum.
     """
     p = np.linalg.solve(G, g[..., None])[..., 0]
-    D, K = _params_to_matrices(p)
-    cost = _cost(p, G, g, c)
+    D, K = params_to_matrices(p)
+    cost = quadratic_cost(p, G, g, c)
     indefinite = np.linalg.eigvalsh(K)[:, 0] < 0.0
     for m in np.nonzero(indefinite)[0]:
         p_m, cost_m = _rank_one_optimum(G[m], g[m], float(c[m]), n_angles)
         p[m], cost[m] = p_m, cost_m
-    D, K = _params_to_matrices(p)
+    D, K = params_to_matrices(p)
     return D, K, cost
 
 
@@ -310,7 +310,7 @@ def _rank_one_optimum(
             yd = np.linalg.solve(G[:4, :4], g[:4])
             y[negative] = np.append(yd, 0.0)
         pt = np.einsum("tpi,ti->tp", T, y)
-        return pt, _cost(pt, G, g, c)
+        return pt, quadratic_cost(pt, G, g, c)
 
     theta = np.linspace(0.0, np.pi, n_angles, endpoint=False)
     pt, cost = solve_angles(theta)
@@ -379,8 +379,8 @@ def solve_cholesky_nlls(
             residual, xi0, jac=jac, method="lm", xtol=1e-14, ftol=1e-14, gtol=1e-14
         )
         P[w] = params(sol.x)
-        cost[w] = float(_cost(P[w], G[w], g[w], c[w]))
-    D, K = _params_to_matrices(P)
+        cost[w] = float(quadratic_cost(P[w], G[w], g[w], c[w]))
+    D, K = params_to_matrices(P)
     return D, K, cost
 
 

@@ -164,7 +164,7 @@ def integrate_from_onset(jerk_window: np.ndarray, dt: float) -> tuple[np.ndarray
     return d_xdd, d_xd, d_x
 
 
-def _with_force(
+def with_unperturbed_force(
     ct: ConditionedTask, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray, apparatus: Apparatus
 ) -> Kinematics:
     """Attach the unperturbed force: eq 25-26 in admittance mode, onset value otherwise."""
@@ -211,7 +211,7 @@ def unperturbed_from_feedback_jerk(
     feedback jerk, perturbed minus unperturbed = -Delta jerk; integrated from
     window sample 0 with zero initial conditions it gives the variational
     acceleration, velocity and position, and ``x* = x + Delta x`` etc.; the
-    unperturbed force by eq 25-26 (:func:`_with_force`).
+    unperturbed force by eq 25-26 (:func:`with_unperturbed_force`).
 
     Parameters
     ----------
@@ -225,7 +225,7 @@ def unperturbed_from_feedback_jerk(
     jerk_fb = np.stack([h[o : o + n] for h, o in zip(hp, ct.window_start, strict=True)])
     d_xdd, d_xd, d_x = integrate_from_onset(-jerk_fb, ct.dt)
     w = ct.window
-    return _with_force(ct, w.x + d_x, w.xd + d_xd, w.xdd + d_xdd, apparatus)
+    return with_unperturbed_force(ct, w.x + d_x, w.xd + d_xd, w.xdd + d_xdd, apparatus)
 
 
 def averaged_unbiased_dynamics(ct: ConditionedTask, apparatus: Apparatus) -> Isolation:
@@ -241,7 +241,7 @@ def averaged_unbiased_dynamics(ct: ConditionedTask, apparatus: Apparatus) -> Iso
         return a[:, :1] + (a - a[:, :1]).mean(axis=0, keepdims=True)
 
     return Isolation(
-        "gom", _with_force(ct, unbiased(w.x), unbiased(w.xd), unbiased(w.xdd), apparatus)
+        "gom", with_unperturbed_force(ct, unbiased(w.x), unbiased(w.xd), unbiased(w.xdd), apparatus)
     )
 
 

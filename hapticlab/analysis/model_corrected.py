@@ -52,10 +52,10 @@ from hapticlab.analysis.coupled_model import simulate_coupled_model
 from hapticlab.analysis.isolation import (
     Isolation,
     IsolationContext,
-    _with_force,
     feedback_jerk_isolation,
     highpass_filtfilt,
     integrate_from_onset,
+    with_unperturbed_force,
 )
 from hapticlab.analysis.plausibility import AnalysisWarning
 from hapticlab.session.model import Apparatus, ArmGeometry
@@ -165,7 +165,7 @@ def corrected_isolation(
     jerk = model_variational_jerk(ct, current, pi, D, K, arm, apparatus)
     c = highpass_distortion(ct, jerk, base.cutoff_hz)
     b = base.unperturbed
-    un = _with_force(ct, b.x - c.x, b.xd - c.xd, b.xdd - c.xdd, apparatus)
+    un = with_unperturbed_force(ct, b.x - c.x, b.xd - c.xd, b.xdd - c.xdd, apparatus)
     return Isolation(
         "mfji", un, base.spectra, base.cutoff_hz, dict(base.details), list(base.warnings)
     )

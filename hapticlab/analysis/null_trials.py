@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hapticlab.analysis.choices import method_info
-from hapticlab.analysis.conditioning import ConditionedTask, _window_kinematics
+from hapticlab.analysis.conditioning import ConditionedTask, window_kinematics
 from hapticlab.analysis.isolation import Isolation, IsolationContext, isolate
 from hapticlab.session.model import Apparatus, Session
 
@@ -118,7 +118,7 @@ def null_task(session: Session, ct: ConditionedTask) -> ConditionedTask:
         )
     up_pos = {int(i): k for k, i in enumerate(ct.up_index)}
     keep = [up_pos[t.index] for t in trials]
-    window, u_pert = _window_kinematics(
+    window, u_pert = window_kinematics(
         trials, session, pseudo - ct.lead, ct.n_window, ct.sg_window, ct.force_source
     )
     index = np.array([t.index for t in trials])
