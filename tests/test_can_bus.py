@@ -7,6 +7,7 @@ import uuid
 
 import pytest
 from pydantic import BaseModel
+from scripted_bus import SYNC, ScriptedBus
 
 from hapticlab.clock import SimulatedClock
 from hapticlab.config import ConfigError
@@ -20,7 +21,6 @@ from hapticlab.devices.can.bus import (
     frame_bits,
     master_bus,
 )
-from hapticlab.devices.can.sniffer import BusSniffer, Frame
 from hapticlab.devices.registry import register_backend
 from hapticlab.devices.simulated.backends import SimulatedStageBackend
 from hapticlab.rig import Rig
@@ -59,33 +59,29 @@ def test_budget_warns_above_70_and_refuses_above_90_percent_naming_the_devices()
         check_load(load(2000))
 
 
+@pytest.mark.protocol
 def test_cycle_sync_one_sync_per_cycle_shared_by_the_devices_on_the_bus():
-    channel = f"test-{uuid.uuid4().hex}"
     clock = SimulatedClock()
-    bus = CanBus("motion", CanBusSection(channel=channel), clock, 1000.0)
-    try:
-        with BusSniffer(channel) as sniffer:
-            assert bus.cycle_sync("a") == 1  # a first call always starts a new SYNC
-            assert bus.cycle_sync("b") == 2
+    with ScriptedBus([(SYNC, [])] * 11) as scripted:  # exactly 11 SYNCs (0x080, no data)
+        bus = CanBus("motion", CanBusSection(channel="scripted"), clock, 1000.0, scripted.network)
+        assert bus.cycle_sync("a") == 1  # a first call always starts a new SYNC
+        assert bus.cycle_sync("b") == 2
+        clock.sleep(1e-3)
+        assert bus.cycle_sync("a") == 3  # the first reader starts the cycle
+        assert bus.cycle_sync("b") == 3  # the second shares its SYNC
+        clock.sleep(1e-3)
+        assert bus.cycle_sync("b") == 4  # b first this time
+        assert bus.cycle_sync("a") == 4
+        assert bus.cycle_sync("a") == 5  # a second read in one cycle: a new SYNC
+        clock.sleep(1e-3)
+        for _ in range(3):  # a alone for a while (b's drive is being enabled, say)
+            assert bus.cycle_sync("a") > 5
             clock.sleep(1e-3)
-            assert bus.cycle_sync("a") == 3  # the first reader starts the cycle
-            assert bus.cycle_sync("b") == 3  # the second shares its SYNC
-            clock.sleep(1e-3)
-            assert bus.cycle_sync("b") == 4  # b first this time
-            assert bus.cycle_sync("a") == 4
-            assert bus.cycle_sync("a") == 5  # a second read in one cycle: a new SYNC
-            clock.sleep(1e-3)
-            for _ in range(3):  # a alone for a while (b's drive is being enabled, say)
-                assert bus.cycle_sync("a") > 5
-                clock.sleep(1e-3)
-            assert bus.cycle_sync("b") == 9  # the latest SYNC is a cycle old: not shared
-            clock.sleep(1e-3)
-            assert bus.cycle_sync("a") == 10
-            bus.forget("b")  # b's device (re)started: SYNCs sent before did not reach it
-            assert bus.cycle_sync("b") == 11
-            assert sniffer.frames() == [Frame(0x80, b"")] * 11
-    finally:
-        bus.close()
+        assert bus.cycle_sync("b") == 9  # the latest SYNC is a cycle old: not shared
+        clock.sleep(1e-3)
+        assert bus.cycle_sync("a") == 10
+        bus.forget("b")  # b's device (re)started: SYNCs sent before did not reach it
+        assert bus.cycle_sync("b") == 11
 
 
 class _Options(BaseModel):

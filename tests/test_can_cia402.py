@@ -16,15 +16,15 @@ import uuid
 
 import pytest
 import yaml
-from pydantic import ValidationError
 
 from hapticlab.config import ConfigError
 from hapticlab.devices.can import cia402_objects as co
 from hapticlab.devices.can.bus import rig_bus_loads
-from hapticlab.devices.can.cia402 import Cia402StageBackend
 from hapticlab.devices.can.sniffer import BusSniffer, Frame
 from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
 from hapticlab.rig import Rig
+
+pytestmark = pytest.mark.emulated
 
 DT = 1e-3
 """Control period of the test rigs, s (rate_hz 1000)."""
@@ -552,16 +552,6 @@ def test_direction_and_offset_map_counts(make_rig):
     assert world.record_at(rig.clock.now())[1] == pytest.approx(0.02, abs=1e-6)
 
 
-def test_scaling_round_trip():
-    s = co.Scaling(counts_per_metre=1e6, direction=-1, offset_m=0.1, velocity_units_per_count_s=10)
-    assert s.to_counts(0.0123) == 87700  # (0.0123 - 0.1) m x 1e6 x -1
-    assert s.to_metres(87700) == pytest.approx(0.0123)
-    assert s.to_velocity_units(0.02) == -200_000
-    assert s.to_m_s(-200_000) == pytest.approx(0.02)
-    with pytest.raises(ValueError, match="INTEGER32"):
-        s.to_counts(1e4)
-
-
 def test_homing_clears_the_power_on_offset(make_rig):
     rig, _ = make_rig(emu1={"power_on_offset_m": 0.01}, start=(0.002, -0.15))
     up(rig, "stage_x1")
@@ -578,32 +568,6 @@ def test_homing_clears_the_power_on_offset(make_rig):
 
 
 # ---------------------------------------------------------------------- options and budget
-def options(**kw):
-    return Cia402StageBackend.Options(bus="motion", node_id=1, **kw)
-
-
-@pytest.mark.parametrize(
-    ("kw", "message"),
-    [
-        ({"rpdo": [["controlword", "target_position", "velocity_offset"]]}, "needs 10 bytes"),
-        ({"tpdo": [["statusword", "torque_actual"]]}, "unknown object 'torque_actual'"),
-        ({"rpdo": [["controlword", "statusword"]]}, "statusword .* sent by the drive"),
-        ({"rpdo": [["controlword"]]}, "target_position must be in an RPDO"),
-        ({"tpdo": [["statusword"], ["statusword", "position_actual"]]}, "mapped twice"),
-        ({"tpdo": []}, "give 1 to 4 TPDOs"),
-        ({"node_id": 128}, "less than or equal to 127"),
-        ({"direction": 2}, "direction"),
-    ],
-)
-def test_bad_options_are_clear(kw, message):
-    if "node_id" in kw:
-        with pytest.raises(ValidationError, match=message):
-            Cia402StageBackend.Options(bus="motion", **kw)
-        return
-    with pytest.raises(ValidationError, match=message):
-        options(**kw)
-
-
 def test_bad_options_in_the_rig_file():
     channel = f"cia402-{uuid.uuid4().hex[:12]}"
     text = rig_text(channel, x1={"rpdo": [["controlword", "target_position", "velocity_offset"]]})

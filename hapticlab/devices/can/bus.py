@@ -214,6 +214,10 @@ class CanBus:
         The session clock (SYNC times).
     rate_hz : float
         The control-loop rate: one SYNC per control cycle.
+    network : canopen.Network, optional
+        A network already on a bus, used as it is instead of connecting one to
+        ``section``: a test's scripted bus, which delivers the frames it answers
+        through ``network.notify`` (no receive thread).
 
     Attributes
     ----------
@@ -225,16 +229,20 @@ class CanBus:
         Clock time of the last SYNC, s.
     """
 
-    def __init__(self, name: str, section: CanBusSection, clock, rate_hz: float) -> None:
+    def __init__(
+        self, name: str, section: CanBusSection, clock, rate_hz: float, network=None
+    ) -> None:
         import canopen
 
         self.name = name
         self.section = section
         self.clock = clock
         self.rate_hz = float(rate_hz)
-        self.network = canopen.Network()
-        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
-        self.network.connect(**section.bus_kwargs())
+        if network is None:
+            network = canopen.Network()
+            network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
+            network.connect(**section.bus_kwargs())
+        self.network = network
         self._lock = threading.Lock()
         self._traffic: dict[tuple[str, str], Traffic] = {}
         self._sync_users: set[str] = set()

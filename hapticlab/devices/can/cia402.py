@@ -229,6 +229,9 @@ class Cia402StageBackend:
         self._answered = False
         self._rpdo_out: list[tuple[int, co.PdoLayout]] = []
         self._tpdo_by_cob: dict[int, int] = {}
+        self.heartbeat_clock = time.monotonic
+        """The wall clock of the heartbeat monitor, s (a protocol test gives a scripted
+        one)."""
         self._reset_cyclic()
         self._clear_latches()
 
@@ -264,7 +267,7 @@ class Cia402StageBackend:
     def _clear_latches(self) -> None:
         self._emcy_text: str | None = None
         self._lost_text: str | None = None
-        self._last_heartbeat = time.monotonic()
+        self._last_heartbeat = self.heartbeat_clock()
         self._hb_checked = self._last_heartbeat  # the previous heartbeat check
         self._hb_silence = 0.0  # silence observed up to it, s
 
@@ -322,7 +325,7 @@ class Cia402StageBackend:
             self._cond.notify_all()
 
     def _on_heartbeat(self, state: int) -> None:
-        self._last_heartbeat = time.monotonic()
+        self._last_heartbeat = self.heartbeat_clock()
         if state == 0:  # boot-up message
             if self._monitoring and self._lost_text is None:
                 self._lost_text = f"{self.label}: the drive rebooted (boot-up message)"
@@ -642,7 +645,7 @@ class Cia402StageBackend:
         exceeds ``heartbeat_timeout_factor`` periods, as before.
         """
         if self._lost_text is None and self._monitoring:
-            now = time.monotonic()
+            now = self.heartbeat_clock()
             period = self.options.heartbeat_ms / 1000.0
             last = self._last_heartbeat
             interval = min(now - self._hb_checked, period)
