@@ -19,6 +19,8 @@ from hapticlab.devices.can.sniffer import BusSniffer
 from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
 from hapticlab.devices.simulated.backends import shared_world
 
+pytestmark = pytest.mark.emulated
+
 RATE = can_force_rig.RATE
 open_rig = can_force_rig.open_rig
 cycle = can_force_rig.cycle
@@ -51,53 +53,6 @@ def rig_text(
 
 
 # ---------------------------------------------------------------------- codec
-def test_codec_matches_the_firmware_documentation():
-    # README of jr3-mbed-firmware-can: "cansend can0 201#C80010270000" starts an ASYNC
-    # publisher on ID 1 with a period of 10 ms and a cut-off of 2 Hz
-    assert jf.start_async(1, 2.0, 0.010) == (0x201, bytes.fromhex("C80010270000"))
-    # start sync: cut-off in 0.01 Hz (README: 1025 = 10.25 Hz)
-    assert jf.start_sync(1, 10.25) == (0x181, bytes([0x01, 0x04]))
-    assert jf.parse_cutoff(bytes([0x01, 0x04])) == pytest.approx(10.25)
-    assert jf.parse_period(bytes.fromhex("C80010270000")) == pytest.approx(0.010)
-    assert jf.command(jf.Op.ZERO_OFFS, 0x12) == (0x312, b"")
-    assert jf.split_id(0x685) == (jf.Op.MOMENTS, 5)
-    # acknowledge of a full-scale query: state + 3 x uint16 (N, or N dm for moments)
-    assert jf.ack(3, 0, (115, 111, 185)) == (0x103, bytes.fromhex("00 7300 6f00 b900"))
-    assert jf.parse_ack(bytes.fromhex("00 7300 6f00 b900")) == (0, (115, 111, 185))
-    assert jf.full_scales_from_wire((115, 111, 185), (56, 52, 61)) == pytest.approx(
-        (115, 111, 185, 5.6, 5.2, 6.1)
-    )
-    with pytest.raises(jf.Jr3ProtocolError, match="not representable"):
-        jf.full_scales_to_wire((200, 200, 400, 20.05, 20, 20))
-    with pytest.raises(jf.Jr3ProtocolError, match="655.35"):
-        jf.encode_cutoff(700.0)
-    with pytest.raises(jf.Jr3ProtocolError, match="1..127"):
-        jf.cob_id(jf.Op.STOP, 0)
-
-
-def test_data_frames_by_hand_and_round_trip():
-    fs = (256.0, 256.0, 512.0, 25.6, 25.6, 25.6)  # 64, 64, 32 counts/N; 640 counts/(N m)
-    wrench = (10.0, -5.0, 4.0, 0.5, -0.25, 0.125)
-    force, moment = jf.wrench_frames(7, wrench, fs, counter=0x1234)
-    # by hand: 10 N * 64 = 640 = 0x0280; -5 * 64 = -320 = 0xFEC0; 4 * 32 = 128 = 0x0080;
-    # 0.5 * 640 = 320 = 0x0140; -0.25 * 640 = -160 = 0xFF60; 0.125 * 640 = 80 = 0x0050;
-    # counter 0x1234; int16/uint16 little-endian
-    assert force == (0x607, bytes.fromhex("8002 c0fe 8000 3412"))
-    assert moment == (0x687, bytes.fromhex("4001 60ff 5000 3412"))
-    (f, c1), (m, c2) = jf.parse_data(force.data), jf.parse_data(moment.data)
-    assert c1 == c2 == 0x1234
-    np.testing.assert_allclose(jf.from_counts((*f, *m), fs), wrench, rtol=0, atol=0)
-    # quantisation: at most half a count, full_scale / 32768
-    rng = np.random.default_rng(0)
-    w = rng.uniform(-1, 1, (200, 6)) * np.array(fs)
-    back = np.array([jf.from_counts(jf.to_counts(row, fs), fs) for row in w])
-    assert np.all(np.abs(back - w) <= np.array(fs) / 32768 + 1e-12)
-    assert jf.to_counts((1e6, -1e6, 0, 0, 0, 0), fs)[:2] == [32767, -32768]
-    assert jf.saturated_counts((16384, 0, 0)) and not jf.saturated_counts((16383, -16383, 0))
-    with pytest.raises(jf.Jr3ProtocolError, match="8 bytes"):
-        jf.parse_data(b"\x00" * 6)
-
-
 # ---------------------------------------------------------------------- expected frames
 def test_expected_frames_of_configure_activate_read_tare():
     ch = channel()

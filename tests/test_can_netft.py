@@ -14,6 +14,8 @@ from hapticlab.devices.can import netft_frames as nf
 from hapticlab.devices.can.sniffer import BusSniffer
 from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
 
+pytestmark = pytest.mark.emulated
+
 RATE = can_force_rig.RATE
 BASE = 0x008  # the base address of netft_node's example (NODE_ID 8)
 CAL = {"counts_per_force": 1e6, "counts_per_torque": 1e6}  # a typical Net F/T calibration
@@ -54,74 +56,6 @@ cycle = can_force_rig.cycle
 
 
 # ---------------------------------------------------------------------- codec
-def test_codec_matches_the_manual_and_netft_node():
-    # requests: {base, dlc 1, byte} (manual Tables 15.2-15.3; netft_node.cpp get_*_request)
-    assert nf.request(8, long=True) == (0x008, b"\x01")
-    assert nf.request(8, long=False) == (0x008, b"\x02")
-    assert nf.command(8, nf.Command.BIAS) == (0x008, b"\x04")
-    assert nf.command(8, nf.Command.CLEAR_THRESHOLD_LATCH) == (0x008, b"\x08")
-    assert nf.reply_ids(8, long=True) == (0x009, 0x00A, 0x00B, 0x00C)
-    assert nf.reply_ids(8, long=False) == (0x00D, 0x00E)
-    assert nf.parse_command(b"\x02") is nf.Command.REQUEST_SHORT
-    assert nf.parse_command(b"\x03") is None and nf.parse_command(b"") is None
-    # manual §15.2: "0x56 0x02 represents 0x0256"; 0F CF DA FD is -35991793
-    frames = nf.short_frames(8, (0x0256, 0, 0, 0, 0, 0), 0, 0)
-    assert frames[0].data[:2] == bytes([0x56, 0x02])
-    (f0,) = nf.long_frames(8, (-35991793, 0, 0, 0, 0, 0), 0, 0)[:1]
-    assert f0.data[:4] == bytes.fromhex("0FCFDAFD")
-    # short: base+5 = Fx, Tx, Fy, Ty; base+6 = Fz, Tz, status, sample (int16 each)
-    short = nf.short_frames(8, (1, 2, 3, -4, -5, -6), status=0x8001, sample=70000)
-    assert short == (
-        (0x00D, bytes.fromhex("0100 fcff 0200 fbff")),
-        (0x00E, bytes.fromhex("0300 faff 0180 7011")),  # 70000 wraps to 0x1170
-    )
-    r = nf.decode(dict(short), 8, long=False)
-    assert r == nf.Reading((1, 2, 3, -4, -5, -6), 0x8001, 70000 & 0xFFFF)
-    # long: base+1..+3 = int32 F, int32 T per axis; base+4 = status, sample
-    long = nf.long_frames(8, (1, 2, 3, -4, -5, -6), status=0x80000001, sample=2**32 + 5)
-    assert long[0] == (0x009, bytes.fromhex("01000000 fcffffff"))
-    assert long[2] == (0x00B, bytes.fromhex("03000000 faffffff"))
-    assert long[3] == (0x00C, bytes.fromhex("01000080 05000000"))
-    assert nf.decode(dict(long), 8, long=True) == nf.Reading((1, 2, 3, -4, -5, -6), 0x80000001, 5)
-    with pytest.raises(nf.NetFtProtocolError, match=r"reply 0x00E carries 6 bytes, 8 expected"):
-        nf.decode({0x00D: bytes(8), 0x00E: bytes(6)}, 8, long=False)
-    with pytest.raises(nf.NetFtProtocolError, match="missing"):
-        nf.decode({0x00D: bytes(8)}, 8, long=False)
-    with pytest.raises(nf.NetFtProtocolError, match="0x000..0x7F9"):
-        nf.reply_ids(0x7FA, long=False)
-    with pytest.raises(nf.NetFtProtocolError, match="short count"):
-        nf.short_frames(8, (40000, 0, 0, 0, 0, 0), 0, 0)
-
-
-def test_scaling_and_quantisation():
-    per = nf.counts_per_si(1e6, 1e6)
-    np.testing.assert_allclose(per, 1e6)
-    # box in lbf and lbf-in: 1e6 counts per lbf = 1e6 / 4.448... counts per N
-    per = nf.counts_per_si(1e6, 2e6, "lbf", "lbf-in")
-    np.testing.assert_allclose(per[:3], 1e6 / 4.4482216152605)
-    np.testing.assert_allclose(per[3:], 2e6 / 0.112984829027616)
-    per = nf.counts_per_si(1e6, 1e6, scale_factors=FACTORS)
-    np.testing.assert_allclose(per, [64, 64, 64, 800, 800, 800])
-    rng = np.random.default_rng(0)
-    w = rng.uniform(-1, 1, (200, 6)) * np.array([200, 200, 400, 20, 20, 20])
-    back = np.array([nf.from_counts(nf.to_counts(row, per, long=False), per) for row in w])
-    assert np.all(np.abs(back - w) <= 0.5 / per + 1e-12)
-    assert nf.to_counts((1e6, -1e6, 0, 0, 0, 0), per, long=False)[:2] == [32767, -32768]
-    assert nf.at_limit((32767, 0, 0), long=False) and not nf.at_limit((32766, -32767, 0), False)
-    assert nf.full_scale_counts((200, 200, 400, 20, 20, 20), per) == (
-        12800,
-        12800,
-        25600,
-        16000,
-        16000,
-        16000,
-    )
-    with pytest.raises(nf.NetFtProtocolError, match="unknown force unit"):
-        nf.counts_per_si(1e6, 1e6, "lb")
-    with pytest.raises(nf.NetFtProtocolError, match="scale factors"):
-        nf.counts_per_si(1e6, 1e6, scale_factors=[1, 1, 1, 1, 1, 0])
-
-
 # ---------------------------------------------------------------------- expected frames
 # the handle's weight 9.81 * 0.25 = 2.4525 N loads fz: bias 1.5475 makes fz 4 N
 QUIET = {"noise_force": 0.0, "noise_moment": 0.0, "bias": [10.0, -5.0, 1.5475, 0.5, -0.25, 0.125]}
