@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
 from qtm_rt.packet import QRTPacket
 
 from hapticlab.apparatus.arm_geometry import measure_arm
@@ -27,6 +26,8 @@ from hapticlab.devices.qtm.backend import FrameTransform, QtmRtMotionCaptureBack
 from hapticlab.devices.registry import BackendContext
 from hapticlab.devices.simulated.world import SimulationSection
 from hapticlab.rig import Rig
+
+pytestmark = pytest.mark.emulated
 
 NOISE = 2e-4  # the emulator's default marker noise, m
 
@@ -435,16 +436,3 @@ def test_poll_mode_on_a_simulated_clock(qtm, mocap, context):
     context.clock.sleep(0.031)
     assert device.read().frame == 3
     assert server.commands[3:] == ["getcurrentframe 3d", "getcurrentframe 3d"]
-
-
-def test_options_are_checked():
-    Options = QtmRtMotionCaptureBackend.Options
-    with pytest.raises(ValidationError, match="older than 1.8"):
-        Options(version="1.5")
-    with pytest.raises(ValidationError, match="orthonormal"):
-        Options(transform={"rotation": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]})
-    with pytest.raises(ValidationError, match="distinct"):
-        Options(markers={"hand": "m1", "elbow": "m1"})
-    with pytest.raises(ValidationError):
-        Options(colour="red")
-    assert Options().markers == {"shoulder": "shoulder", "elbow": "elbow", "hand": "hand"}

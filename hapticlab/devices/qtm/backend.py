@@ -36,7 +36,7 @@ import asyncio
 import concurrent.futures
 import threading
 import time
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from typing import Any, Literal
 
 import numpy as np
@@ -169,6 +169,11 @@ class QtmRtMotionCaptureBackend:
     """
 
     model = "Qualisys QTM (RT protocol over TCP)"
+
+    loop_runner: Callable[[str], _LoopThread] = _LoopThread
+    """Makes the event-loop runner of :meth:`configure` from a thread name (an object
+    with ``run(coro, timeout)`` and ``stop()``); a protocol test gives one that runs
+    the loop on the test's own thread."""
 
     class Options(BaseModel):
         """Options of the Qualisys backend.
@@ -343,7 +348,7 @@ class QtmRtMotionCaptureBackend:
         self._close()
         if self.options.emulator is not None:
             self._port = self._emulator_port()
-        self._runner = _LoopThread(f"qtm-rt-{self.device}")
+        self._runner = self.loop_runner(f"qtm-rt-{self.device}")
         try:
             return self._configure()
         except BaseException:
