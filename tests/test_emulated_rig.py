@@ -23,6 +23,8 @@ from hapticlab.control.loop import ControlLoop
 from hapticlab.devices.lifecycle import DeviceFault
 from hapticlab.rig import Rig
 
+pytestmark = pytest.mark.emulated
+
 ROOT = Path(__file__).resolve().parents[1]
 EMULATED = ROOT / "devices" / "emulated.yaml"
 
