@@ -7,6 +7,7 @@ import sys
 
 import h5py
 import numpy as np
+import pytest
 
 from hapticlab.cli import main
 
@@ -20,6 +21,7 @@ def run(*args):
     )
 
 
+@pytest.mark.slow
 def test_analyze_prints_table_and_writes_json(twin_session_path, tmp_path, capsys):
     out = tmp_path / "r.json"
     assert main(["analyze", str(twin_session_path), "--json", str(out)]) == 0
@@ -32,6 +34,7 @@ def test_analyze_prints_table_and_writes_json(twin_session_path, tmp_path, capsy
     assert data["n_windows"] == 41
 
 
+@pytest.mark.slow
 def test_analyze_several_files_gives_table_3(twin_session_path, tmp_path, capsys):
     other = tmp_path / "copy.h5"
     shutil.copy(twin_session_path, other)
@@ -46,6 +49,7 @@ def test_analyze_several_files_gives_table_3(twin_session_path, tmp_path, capsys
     assert len(data["participants"]) == 2 and "K11" in data["mean"]
 
 
+@pytest.mark.slow
 def test_corrupt_file_exits_2_naming_trial_and_dataset(twin_session_path, tmp_path):
     bad = tmp_path / "bad.h5"
     shutil.copy(twin_session_path, bad)
@@ -67,6 +71,7 @@ def test_missing_file_and_unknown_method(tmp_path):
     assert r.returncode == 2
 
 
+@pytest.mark.slow
 def test_too_short_record_is_a_clear_error(twin_session_path, tmp_path):
     bad = tmp_path / "short.h5"
     shutil.copy(twin_session_path, bad)
@@ -83,6 +88,7 @@ def test_too_short_record_is_a_clear_error(twin_session_path, tmp_path):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_simulate_and_demo(tmp_path):
     r = run("simulate", tmp_path / "s.h5", "--design", "experiment", "--seed", "2")
     assert r.returncode == 0, r.stderr

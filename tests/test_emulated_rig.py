@@ -172,6 +172,7 @@ def test_sdo_timeout_names_the_operation():
         rig.shutdown()
 
 
+@pytest.mark.slow
 def test_a_session_runs_unattended_over_the_emulated_buses_and_analyses(tmp_path, small):
     """``hapticlab run ... --rig devices/emulated.yaml --yes`` then ``hapticlab analyze``
     (a short protocol; the full experiment's figures are in docs/emulators.md)."""
@@ -277,6 +278,7 @@ def _perturbed_reach(text: str):
         return sink.data(), onset
 
 
+@pytest.mark.slow
 def test_a_perturbed_reach_over_the_buses_follows_the_simulated_rig():
     """The emulated rig against the simulated rig at the same 1 kHz, noise-free: the
     handle's response to a perturbation agrees within 15 um (measured 8 um of 3 mm; 43 um

@@ -28,6 +28,8 @@ import pytest
 from hapticlab.sim.arm import ArmParameters
 from hapticlab.sim.linear_arm import D_Q_SIM, K_Q_SIM
 
+pytestmark = pytest.mark.slow  # its module fixture records the whole experiment
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
