@@ -177,8 +177,7 @@ def test_a_drive_that_is_not_cia402_is_refused():
 
 
 def test_an_sdo_abort_names_the_operation():
-    script = configure_script()[:-1]  # all but NMT start
-    script += [(nmt(0x01, NODE), [])]
+    script = configure_script()
     request = sdo_download(NODE, 0x6060, 0, u8(8))[0][0]
     script += [(request, [sdo_abort(NODE, 0x6060, 0, 0x06090030)])]  # value range exceeded
     with ScriptedBus(script) as bus:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 from tiny_protocol import tiny_protocol
 
 from hapticlab.cli import main
@@ -49,6 +50,7 @@ def test_a_protocol_beyond_the_rig_limits_fails_before_any_motion(
     assert not list(tmp_path.glob("*.h5"))
 
 
+@pytest.mark.slow
 def test_small_session_completes_and_records_everything(small, tmp_path):
     result = run_session(small, SIMULATED, "P01", tmp_path, yes=True, operator=AutoOperator())
     assert result.summary.status == "completed"
@@ -79,6 +81,7 @@ class StallOnce(NullDisplay):
             self.participant_of().hold(np.array([0.0, -0.15]))  # the start, apparatus frame
 
 
+@pytest.mark.slow
 def test_an_aborted_trial_is_run_again_and_both_attempts_are_kept(small, tmp_path, monkeypatch):
     from hapticlab.protocols import session as session_module
 
@@ -125,6 +128,7 @@ class CtrlCAtSecondGo(NullDisplay):
             os.kill(os.getpid(), signal.SIGINT)
 
 
+@pytest.mark.slow
 def test_ctrl_c_pauses_at_the_next_boundary_and_resumes(small, tmp_path):
     operator = PauseOnce()
     result = run_session(
@@ -142,6 +146,7 @@ def test_ctrl_c_pauses_at_the_next_boundary_and_resumes(small, tmp_path):
     assert completed_design_indices(result.path) == list(range(8))
 
 
+@pytest.mark.slow
 def test_sigkill_mid_trial_then_resume_runs_every_trial_exactly_once(small, tmp_path):
     cmd = [
         sys.executable,
@@ -211,6 +216,7 @@ class FixTheCameras(AutoOperator):
         return super().confirm(question, default)
 
 
+@pytest.mark.slow
 def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(small, tmp_path, monkeypatch):
     from hapticlab.protocols import session as session_module
 

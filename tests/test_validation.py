@@ -60,6 +60,7 @@ def study(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # the study fixture runs a short validation study
 def test_short_study_writes_tables_figures_and_report(study):
     report = (study / "report.md").read_text()
     for text in ("Table 1A", "Table 2", "paper", "holds", "FJI, original"):
@@ -93,6 +94,7 @@ def test_short_study_writes_tables_figures_and_report(study):
         assert max(null["x"]["bias_z"]) < 4.0
 
 
+@pytest.mark.slow  # the study fixture
 def test_finished_runs_are_not_recomputed(study, capsys):
     jobs = plan(["original"], 2, 0, "neuromechanical")
     stamp = [result_path(study, j).stat().st_mtime_ns for j in jobs]
