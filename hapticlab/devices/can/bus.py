@@ -23,11 +23,14 @@ from __future__ import annotations
 import threading
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from hapticlab.config.types import integer
+
+if TYPE_CHECKING:
+    import canopen
 
 BUS_KEY = "can_bus"
 """``BackendContext.shared`` key prefix of a master-side bus: ``("can_bus", name)``."""
@@ -230,7 +233,12 @@ class CanBus:
     """
 
     def __init__(
-        self, name: str, section: CanBusSection, clock, rate_hz: float, network=None
+        self,
+        name: str,
+        section: CanBusSection,
+        clock,
+        rate_hz: float,
+        network: canopen.Network | None = None,
     ) -> None:
         import canopen
 
