@@ -16,6 +16,7 @@ import uuid
 
 import pytest
 import yaml
+from scripted_bus import SYNC, pdo_mapping, sdo_download, sdo_upload
 
 from hapticlab.config import ConfigError
 from hapticlab.devices.can import cia402_objects as co
@@ -99,18 +100,19 @@ def make_rig():
         rig.shutdown()
 
 
+def frames(exchanges) -> list[Frame]:
+    """The frames of scripted exchanges (``tests/scripted_bus.py``) in bus order."""
+    return [f for sent, replies in exchanges for f in (sent, *replies)]
+
+
 def sdo_read(node, index, sub, value: bytes):
     """Frames of an expedited SDO upload (CiA 301): request and response."""
-    head = struct.pack("<HB", index, sub)
-    response = bytes([0x43 | (4 - len(value)) << 2]) + head + value.ljust(4, b"\0")
-    return [Frame(0x600 + node, b"\x40" + head + bytes(4)), Frame(0x580 + node, response)]
+    return frames(sdo_upload(node, index, sub, value))
 
 
 def sdo_write(node, index, sub, value: bytes):
     """Frames of an expedited SDO download (CiA 301): request and response."""
-    head = struct.pack("<HB", index, sub)
-    request = bytes([0x23 | (4 - len(value)) << 2]) + head + value.ljust(4, b"\0")
-    return [Frame(0x600 + node, request), Frame(0x580 + node, b"\x60" + head + bytes(4))]
+    return frames(sdo_download(node, index, sub, value))
 
 
 def sdo_read_string(node, index, text: str):
@@ -144,24 +146,11 @@ def u32(v):
 def pdo_save(node, number, cob_id, entries, tx=False):
     """Frames of canopen's ``PdoMap.save``: disable, type 1, mapping, enable (CiA 301)."""
     comm = (0x1800 if tx else 0x1400) + number - 1
-    mapping = comm + 0x200
-    flags = 0x40000000 if tx else 0  # TPDOs: no RTR
-    frames = sdo_write(node, comm, 1, u32(cob_id | 0x80000000 | flags))
-    frames += sdo_write(node, comm, 2, u8(1))
-    frames += sdo_write(node, mapping, 0, u8(0))
-    for sub, entry in enumerate(entries, 1):
-        frames += sdo_write(node, mapping, sub, u32(entry))
-    frames += sdo_write(node, mapping, 0, u8(len(entries)))
-    if entries:
-        frames += sdo_write(node, comm, 1, u32(cob_id | flags))
-    return frames
+    return frames(pdo_mapping(node, comm, cob_id, entries, rtr_off=tx))
 
 
 def pdo(cob_id, fmt, *values):
     return Frame(cob_id, struct.pack("<" + fmt, *values))
-
-
-SYNC = Frame(0x080, b"")
 
 
 def up(rig, *names):
