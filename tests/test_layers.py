@@ -9,6 +9,7 @@ allowed only where listed below.
 from __future__ import annotations
 
 import ast
+import importlib
 import os
 import subprocess
 import sys
@@ -173,3 +174,27 @@ def test_no_private_name_is_imported_across_modules():
     assert not offending, "private names imported from other modules:\n" + "\n".join(offending)
     for rel in PRIVATE_IMPORTS_ALLOWED:
         assert private_imports(ROOT / rel), f"{rel} no longer needs its allowlist entry"
+
+
+@pytest.mark.parametrize(
+    "package",
+    [
+        "hapticlab.analysis",
+        "hapticlab.apparatus",
+        "hapticlab.config",
+        "hapticlab.control",
+        "hapticlab.devices",
+        "hapticlab.model",
+        "hapticlab.protocols",
+        "hapticlab.session",
+        "hapticlab.sim",
+        "hapticlab.validation",
+    ],
+)
+def test_every_subpackage_exports_its_public_names(package):
+    """Each subpackage lists its public names in ``__all__`` and every one resolves."""
+    module = importlib.import_module(package)
+    names = getattr(module, "__all__", None)
+    assert names, f"{package} has no __all__"
+    missing = [n for n in names if getattr(module, n, None) is None]
+    assert not missing, f"{package}.__all__ names what it does not have: {missing}"

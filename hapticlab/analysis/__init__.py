@@ -1,0 +1,43 @@
+"""Analysis of session files: isolation, estimation, intervals, reports (``docs/analysis.md``).
+
+The analysis reads only the session file (:mod:`hapticlab.session`) and the shared physics
+(:mod:`hapticlab.model`). The names below are exported lazily: importing the package, or
+:mod:`hapticlab.analysis.choices` (the command line's choices), loads neither NumPy nor SciPy.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "AnalysisConfig": "pipeline",
+    "AnalysisResult": "pipeline",
+    "analyze_session": "pipeline",
+    "collect_warnings": "pipeline",
+    "ISOLATION_METHODS": "choices",
+    "MethodInfo": "choices",
+    "method_info": "choices",
+    "DEFAULT_METHOD": "choices",
+    "FORCE_SOURCES": "choices",
+    "STATIC_REFERENCES": "choices",
+    "SOLVERS": "choices",
+    "bootstrap_result": "bootstrap",
+    "BootstrapIntervals": "bootstrap",
+    "write_report": "report",
+    "AnalysisWarning": "plausibility",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """The exported names, imported from their module on first use (PEP 562)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

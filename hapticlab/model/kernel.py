@@ -185,15 +185,6 @@ def evaluate(q1, q2, w1, w2, t, tau1, tau2, arm, servo1, seg1, servo2, seg2):
 
 
 @njit(cache=True)
-def arm_sample(state, t, tau1, tau2, arm, servo1, seg1, servo2, seg2):
-    """The sample at ``t`` of the arm in ``state`` with the torque ``tau``:
-    ``(qdd1, qdd2, record)``."""
-    q1, q2, w1, w2 = state
-    ev = _evaluate(q1, q2, w1, w2, t, tau1, tau2, arm, servo1, seg1, servo2, seg2)
-    return ev[0], ev[1], _record(t, ev, arm, servo1, servo2)
-
-
-@njit(cache=True)
 def linear_arm_sample(state, t, arm, servo1, seg1, servo2, seg2, now, mid, K, D):
     """The present sample of the linear arm: ``(qdd1, qdd2, record)``."""
     q1, q2, w1, w2 = state
@@ -476,9 +467,3 @@ def arm_evaluate(buf, q1, q2, w1, w2, t, tau1, tau2):
     """:func:`_evaluate` with the buffer's constants, servo and setpoints (an arm whose
     torque is not compiled)."""
     return _buffer_evaluate(buf, q1, q2, w1, w2, t, tau1, tau2)
-
-
-@njit(cache=True)
-def arm_record(buf, t, ev):
-    """The record of an evaluation :func:`arm_evaluate` returned."""
-    return _record(t, ev, buf[ARM : ARM + 11], buf[SERVO1 : SERVO1 + 4], buf[SERVO2 : SERVO2 + 4])

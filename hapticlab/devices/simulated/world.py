@@ -288,8 +288,7 @@ class SimulatedWorld:
                 buf, 0, 0, self.dt, on, off, P.copy(), noise, mv, hist.copy(), ring, present
             )
         else:
-            ev = kernel.arm_evaluate(buf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            kernel.arm_record(buf, 0.0, ev)
+            kernel.arm_evaluate(buf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             kernel.arm_present(buf, 0.0, 0.0, 0.0, present)
 
     @property
