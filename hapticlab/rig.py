@@ -47,10 +47,11 @@ from hapticlab.devices.registry import (
     grid_context,
     known_backends,
 )
+from hapticlab.devices.screen import ParticipantScreen
 from hapticlab.devices.stage import ServoStage
 from hapticlab.registry import UnknownChoiceError
 
-DeviceKind = Literal["stage", "force_sensor", "motion_capture"]
+DeviceKind = Literal["stage", "force_sensor", "motion_capture", "display"]
 
 DEFAULT_RIG = Path(__file__).resolve().parent / "data" / "simulated.yaml"
 """The simulated rig, shipped as package data; ``devices/simulated.yaml`` of the
@@ -63,6 +64,7 @@ _FRONT_ENDS: dict[str, type[Device]] = {
     "stage": ServoStage,
     "force_sensor": ForceSensor,
     "motion_capture": MotionCapture,
+    "display": ParticipantScreen,
 }
 
 
@@ -91,7 +93,7 @@ class DeviceEntry(BaseModel):
 
     Attributes
     ----------
-    kind : {"stage", "force_sensor", "motion_capture"}
+    kind : {"stage", "force_sensor", "motion_capture", "display"}
     backend : str
         Backend name in the registry (entry points of the kind's group).
     options : dict
@@ -240,6 +242,12 @@ def _check_apparatus(spec: RigFile, source: YamlSource) -> None:
     refs.append((("apparatus", "force_sensor"), app.force_sensor, "force_sensor"))
     if app.motion_capture is not None:
         refs.append((("apparatus", "motion_capture"), app.motion_capture, "motion_capture"))
+    screens = [n for n, e in spec.devices.items() if e.kind == "display"]
+    if len(screens) > 1:
+        raise source.error(
+            ("devices", screens[1], "kind"),
+            f"a rig has at most one display, {screens[0]!r} is one already",
+        )
     for path, name, kind in refs:
         allowed = [n for n, e in spec.devices.items() if e.kind == kind]
         given = source.get(path) is not None
@@ -518,6 +526,14 @@ class Rig:
         """The motion-capture system, None when the apparatus has none."""
         name = self.spec.apparatus.motion_capture
         return None if name is None else self.devices[name]  # type: ignore[return-value]
+
+    @property
+    def display(self) -> ParticipantScreen | None:
+        """The participant's screen (the device of kind ``display``), None when there is none."""
+        for device in self.devices.values():
+            if isinstance(device, ParticipantScreen):
+                return device
+        return None
 
     # ------------------------------------------------------------------ lifecycle
     def bring_up(self) -> None:

@@ -19,6 +19,7 @@ from hapticlab.devices.force_sensor import ForceSensor
 from hapticlab.devices.lifecycle import Device, DeviceStateError, LifecycleState
 from hapticlab.devices.motion_capture import MotionCapture
 from hapticlab.devices.readings import MocapFrame, StageFeedback, WrenchSample
+from hapticlab.devices.screen import ParticipantScreen
 from hapticlab.devices.stage import ServoStage
 
 if TYPE_CHECKING:
@@ -66,7 +67,13 @@ class CheckRow:
     hint: str = ""
 
 
+SCREEN_INFO = ("video_driver", "vsync", "size_px")
+"""What a display's row shows of :attr:`ParticipantScreen.info`."""
+
+
 def _reading_text(sample: Any) -> str:
+    if isinstance(sample, str):
+        return sample
     if isinstance(sample, StageFeedback):
         return f"x = {sample.position:.6f} m, v = {sample.velocity:.3f} m/s"
     if isinstance(sample, WrenchSample):
@@ -272,7 +279,11 @@ def check_device(
             step = "enable"
             device.enable()
         step = "read"
-        sample, rate, problem = _read(device, clock, max(1, reads), 1.0 / rate_hz)
+        if isinstance(device, ParticipantScreen):  # nothing to read: what it opened
+            info = device.info
+            sample = ", ".join(f"{k} {v}" for k, v in info.items() if k in SCREEN_INFO) or "-"
+        else:
+            sample, rate, problem = _read(device, clock, max(1, reads), 1.0 / rate_hz)
         if isinstance(device, ServoStage):
             step = "disable"
             device.disable()

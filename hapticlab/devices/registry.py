@@ -12,7 +12,7 @@ hapticlab by declaring, in its own package::
 A backend is a class with a nested pydantic model ``Options`` (its fields in
 the rig file) and a constructor ``Backend(options, context)``. Groups:
 ``hapticlab.stage_backends``, ``hapticlab.force_sensor_backends``,
-``hapticlab.motion_capture_backends`` (:data:`BACKENDS`),
+``hapticlab.motion_capture_backends``, ``hapticlab.display_backends`` (:data:`BACKENDS`),
 ``hapticlab.emulators`` (:data:`EMULATOR_KINDS`) and ``hapticlab.worlds``
 (:data:`WORLDS`). :func:`register_backend` adds a backend at run time (tests,
 notebooks).
@@ -28,7 +28,7 @@ from typing import Any, TypeVar
 from hapticlab.clock import Clock, GridClock
 from hapticlab.registry import Registry, UnknownChoiceError
 
-KINDS = ("stage", "force_sensor", "motion_capture")
+KINDS = ("stage", "force_sensor", "motion_capture", "display")
 """Device kinds; each has its own registry and entry-point group."""
 
 T = TypeVar("T")
@@ -70,6 +70,13 @@ BACKENDS: Mapping[str, Registry] = MappingProxyType(
             {
                 "simulated": "hapticlab.devices.simulated.backends:SimulatedMotionCaptureBackend",
                 "qtm_rt": "hapticlab.devices.qtm.backend:QtmRtMotionCaptureBackend",
+            },
+        ),
+        "display": _backends(
+            "display",
+            {
+                "none": "hapticlab.devices.display.backend:NoDisplayBackend",
+                "window": "hapticlab.devices.display.backend:WindowDisplayBackend",
             },
         ),
     }

@@ -35,7 +35,9 @@ from hapticlab.protocols.outputs import Display
 from hapticlab.session.errors import SessionWriteError
 from hapticlab.session.model import Trial
 
-DISPLAY_RATE_HZ = 60.0
+DISPLAY_RATE_HZ = 240.0
+"""Rate at which the cursor is published to the display: a few samples per frame of a
+60 Hz screen, so that the newest sample a frame shows is at most a few ms old."""
 MAX_TRIPS_IN_A_ROW = 3
 MAX_ATTEMPTS = 5
 """Attempts of one design entry in one run before it is left unfinished (for --resume)."""
@@ -242,6 +244,8 @@ class ExperimentRunner:
         self._exit: str | None = None
         self._trips_in_a_row = 0
         self._beep_at: float | None = None
+        self.screen = getattr(rig, "display", None)
+        """The rig's participant screen (a device of kind ``display``), or None."""
         self._attempts: dict[int, int] = {}
         self.entry: DesignEntry | None = None
         self.queue = TrialQueue([], self.rng)
@@ -307,6 +311,7 @@ class ExperimentRunner:
                 self.interrupts.restore()
                 self._safe_stop()
                 self.writer.close()
+                self._finish_display()
         except BaseException as exc:
             self.summary.status = "failed"
             self.summary.detail = f"{type(exc).__name__}: {exc}"
@@ -340,6 +345,7 @@ class ExperimentRunner:
                 f"{name.replace(' ', '_')}_{run:02d}", timing.as_attrs(), starts, compute
             )
             run += 1
+            self._store_frames()
             self.writer.drain()
             reason = self._exit
             if reason == "block_done":
@@ -405,9 +411,9 @@ class ExperimentRunner:
             m.emergency_stop("Ctrl-C twice")
         self._ticks[self.state](t)
         if self._beep_at is not None and t >= self._beep_at:
-            self._beep_at = None  # the timing beep, 2 s after the go cue, whatever the state
-            self.display.beep()
-            self._log("beep", "")
+            scheduled, self._beep_at = self._beep_at, None
+            self.display.beep()  # the timing beep, 2 s after the go cue, whatever the state
+            self._log("beep", f"scheduled {scheduled:.6f} s")
         if self._cycle % self._display_every == 0:
             self.display.cursor(m.x)
         if self.mocap_recorder is not None and self._cycle % self._mocap_every == 0:
@@ -539,6 +545,8 @@ class ExperimentRunner:
         self._onset = self.m.capture_count  # the path's first cycle is the next sample
         self._onset_t = self._t + 1.0 / self.rate
         self.m.follow_path(x, v)
+        self.display.cursor_visible(False)  # hidden from the perturbation to the trial's end
+        self._log("cursor", "hidden")
 
     def on_enter_static_record(self, event) -> None:
         self._until = self._onset_t + self.spec.static.record_after - 1.0 / self.rate
@@ -685,6 +693,47 @@ class ExperimentRunner:
             f"about {left / 60:.1f} min {'of simulated time ' if self.clock.simulated else ''}left"
         )
 
+    # ------------------------------------------------------------------ the screen's log
+    def _store_frames(self) -> None:
+        """Store the frames the screen showed during the last loop run (``/display``)."""
+        if self.screen is None:
+            return
+        frames = self.screen.take_frames()
+        if frames["flip_time"].shape[0]:
+            self.recording.store_display_frames(frames, _display_attrs(self.screen))
+
+    def _finish_display(self) -> None:
+        """At the end of the run: stop the screen, store its last frames and the beeps.
+
+        Each beep the sound backend played becomes a ``beep_played`` event at
+        the session time of the play call; with a measured onset (the disk
+        audio driver) the detail gives the onset and the latency from the
+        scheduled time.
+        """
+        screen = self.screen
+        if screen is None:
+            return
+        try:
+            sound = screen.finish()
+            self._store_frames()
+        except Exception as exc:  # noqa: BLE001 - the data of the run is already stored
+            self.operator.info(f"warning: the participant's screen: {exc}")
+            return
+        if not sound:
+            return
+        onsets = list(sound.get("onsets", ()))
+        played = list(sound.get("played", ()))
+        for i, (t_req, wall_req, wall_play) in enumerate(played):
+            t_play = t_req + (wall_play - wall_req)
+            detail = f"requested {t_req:.6f} s, play call +{1e3 * (wall_play - wall_req):.2f} ms"
+            if len(onsets) == len(played):
+                t_onset = t_req + (onsets[i] - wall_req)
+                detail += (
+                    f", onset {t_onset:.6f} s (+{1e3 * (onsets[i] - wall_play):.2f} ms "
+                    f"after the play call, {sound.get('driver', '')} audio)"
+                )
+            self.recording.log_event(t_play, self.state, self.state, "beep_played", detail)
+
     # ------------------------------------------------------------------ events
     def _on_state_change(self, event) -> None:
         self.recording.log_event(self._t, self._last_state, self.state, event.event.name)
@@ -696,6 +745,14 @@ class ExperimentRunner:
 
 def _nothing(t: float) -> None:
     pass
+
+
+def _display_attrs(screen) -> dict:
+    """The screen's report (driver, vsync, size) as HDF5 attributes."""
+    out: dict = {"device": screen.name, "backend": screen.backend_name}
+    for key, value in screen.info.items():
+        out[key] = value if isinstance(value, (bool, int, float, str)) else str(value)
+    return out
 
 
 def _blocks(entries: Sequence[DesignEntry]) -> list[tuple[str, list[DesignEntry]]]:

@@ -88,6 +88,8 @@ def _display(rig: Rig, display: Display | None) -> Display:
     participant = _simulated_participant(rig)
     if participant is not None:
         displays.append(SimulatedParticipantDisplay(participant))
+    if rig.display is not None:
+        displays.append(rig.display)  # the participant's screen of the rig file
     displays.append(display or NullDisplay())
     return Displays(displays)
 

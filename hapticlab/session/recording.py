@@ -68,6 +68,16 @@ GEOMETRY_SOURCES = ("typed", "motion capture")
 
 TRIAL_LIST = "design/trial_list"
 LOOP_TIMING = "loop_timing"
+DISPLAY = "display"
+DISPLAY_COLUMNS: dict[str, tuple[Any, tuple[int, ...]]] = {
+    "flip_time": (np.float64, ()),
+    "sample_time": (np.float64, ()),
+    "cursor": (np.float64, (2,)),
+    "cursor_visible": (np.bool_, ()),
+    "mode": (np.int8, ()),
+    "segment": (np.int32, ()),
+}
+"""Datasets of ``/display``: dtype and shape of one frame's row."""
 EVENT_STRINGS = ("source", "dest", "trigger", "detail")
 SEGMENT_NAME = re.compile(r"segment_(\d+)")
 TRIAL_NAME = re.compile(r"\d{4}")
@@ -935,6 +945,64 @@ class SessionRecording:
         for key, value in attrs.items():
             group.attrs[key] = value
         group.attrs["runs"] = np.int64(offsets.shape[0])
+        self._file.flush()
+
+    # -- the participant's screen --------------------------------------------------
+
+    def store_display_frames(
+        self, frames: Mapping[str, np.ndarray], attrs: Mapping[str, Any] | None = None
+    ) -> int:
+        """Append frames of the participant's screen to ``/display`` (``docs/data-format.md``).
+
+        Parameters
+        ----------
+        frames : mapping
+            ``flip_time`` and ``sample_time`` (frames,) s on the session clock,
+            ``cursor`` (frames, 2) m, ``cursor_visible`` (frames,) bool and
+            ``mode`` (frames,) int (other keys are ignored).
+        attrs : mapping, optional
+            What the display reported (driver, vsync, ...), stored as attributes.
+
+        Returns
+        -------
+        int
+            The number of frames appended.
+        """
+        self._check_open()
+        n = int(np.asarray(frames["flip_time"]).shape[0])
+        columns = {
+            key: np.asarray(frames[key], dtype=dtype).reshape((n, *shape))
+            for key, (dtype, shape) in DISPLAY_COLUMNS.items()
+            if key != "segment"
+        }
+        columns["segment"] = np.full(n, self._segment, dtype=np.int32)
+        with self.lock:
+            self._check_writable()
+            check_free_space(self._path, 2 * sum(c.nbytes for c in columns.values()))
+            self._guarded(lambda: self._append_display(columns, attrs or {}))
+        return n
+
+    def _append_display(self, columns: dict[str, np.ndarray], attrs: Mapping[str, Any]) -> None:
+        group = self._file.get(DISPLAY)
+        if group is None:
+            group = self._file.create_group(DISPLAY)
+            for key, (dtype, shape) in DISPLAY_COLUMNS.items():
+                group.create_dataset(
+                    key,
+                    shape=(0, *shape),
+                    maxshape=(None, *shape),
+                    dtype=dtype,
+                    chunks=(1024, *shape),
+                    fletcher32=True,
+                )
+        start = group["flip_time"].shape[0]
+        n = columns["flip_time"].shape[0]
+        for key, values in columns.items():
+            ds = group[key]
+            ds.resize(start + n, axis=0)
+            ds[start:] = values
+        for key, value in attrs.items():
+            group.attrs[key] = value
         self._file.flush()
 
     # -- events and status --------------------------------------------------------

@@ -38,7 +38,7 @@ from .reader import (
 from .safety import FileLock, check_free_space, create_exclusive, unique_path
 from .writer import metadata_groups, root_attrs, write_trial
 
-RECORDING_GROUPS = ("protocol", "rig", "design", "events", "raw")
+RECORDING_GROUPS = ("protocol", "rig", "design", "events", "raw", "display")
 """Groups a recorded session has besides the format's; copied dataset by dataset."""
 
 
