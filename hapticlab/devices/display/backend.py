@@ -2,8 +2,8 @@
 
 The control loop only writes the scene block (:class:`SceneWriter`); a
 ``spawn`` process renders it at the refresh and sends the frame log back on
-a queue, which a receiver thread of this process collects so that neither
-side ever waits on the other. pygame-ce is imported only in the display
+a queue, which this side reads between loop runs (:meth:`take_frames`), so
+that neither side ever waits on the other. pygame-ce is imported only in the display
 process; without it, :meth:`configure` fails naming the ``display`` extra.
 """
 
@@ -82,8 +82,6 @@ class WindowDisplayBackend:
         self.writer: SceneWriter | None = None
         self._process = None
         self._queue = None
-        self._receiver: threading.Thread | None = None
-        self._lock = threading.Lock()
         self._chunks: list[dict[str, np.ndarray]] = []
         self._sound: dict[str, Any] | None = None
         self._error: str | None = None
@@ -132,32 +130,39 @@ class WindowDisplayBackend:
             self.writer = None
             raise RuntimeError(f"the display process failed: {payload}")
         self.info = dict(payload)
-        self._receiver = threading.Thread(
-            target=self._receive, name="hapticlab-frames", daemon=True
-        )
-        self._receiver.start()
 
-    def _receive(self) -> None:
+    def _drain(self, until_done: bool = False) -> None:
+        """Take the display process's messages off the queue (on the caller's thread).
+
+        The queue is read only between loop runs and at the end, never while
+        the loop runs: no thread of this process competes with the loop for
+        the interpreter. The display process never waits for it (its queue
+        buffers in its own memory).
+        """
+        q = self._queue
+        if q is None:
+            return
         while True:
             try:
-                kind, payload = self._queue.get(timeout=1.0)
+                if until_done:
+                    kind, payload = q.get(timeout=STOP_TIMEOUT_S)
+                else:
+                    kind, payload = q.get_nowait()
             except queue.Empty:
-                if self._process is not None and not self._process.is_alive():
-                    self._error = self._error or "the display process ended unexpectedly"
-                    break
-                continue
+                if until_done:
+                    self._error = self._error or "the display process did not finish"
+                return
             except (EOFError, OSError):
-                break
-            with self._lock:
-                if kind == "frames":
-                    self._chunks.append(payload)
-                elif kind == "sound":
-                    self._sound = payload
-                elif kind == "error":
-                    self._error = payload
-                elif kind == "done":
-                    break
-        self._done.set()
+                return
+            if kind == "frames":
+                self._chunks.append(payload)
+            elif kind == "sound":
+                self._sound = payload
+            elif kind == "error":
+                self._error = payload
+            elif kind == "done":
+                self._done.set()
+                return
 
     def deactivate(self) -> None:
         self.finish()
@@ -168,7 +173,8 @@ class WindowDisplayBackend:
             return
         if self.writer is not None:
             self.writer.stop()
-        self._done.wait(STOP_TIMEOUT_S)
+        if not self._done.is_set():
+            self._drain(until_done=True)
         self._process.join(STOP_TIMEOUT_S)
         if self._process.is_alive():
             self._kill()
@@ -232,16 +238,17 @@ class WindowDisplayBackend:
     # ------------------------------------------------------------------ the log
     def take_frames(self) -> dict[str, np.ndarray]:
         """The frames logged since the last call, concatenated."""
-        with self._lock:
-            chunks, self._chunks = self._chunks, []
+        self._drain()
+        if self._process is not None and not self._process.is_alive() and not self._done.is_set():
+            self._error = self._error or "the display process ended unexpectedly"
+        chunks, self._chunks = self._chunks, []
         if not chunks:
             return _empty_frames()
         return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
 
     def take_sound(self) -> dict[str, Any] | None:
         """The beeps played (and their measured onsets) once the process has finished."""
-        with self._lock:
-            sound, self._sound = self._sound, None
+        sound, self._sound = self._sound, None
         return sound
 
     @property

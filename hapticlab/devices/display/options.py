@@ -56,6 +56,10 @@ class WindowOptions(BaseModel):
         Samples per audio buffer (smaller: lower onset latency, more risk of dropouts).
     cursor_radius_m, target_radius_m : float
         Dot radii in the apparatus frame, m.
+    niceness : int
+        Added to the display process's niceness (0..19): higher yields the
+        processor to the session's own threads on a busy machine, at the risk
+        of late frames.
     screenshot_dir : str or None
         Save a PNG of the first frame after each change of scene (mode or cursor
         visibility), at most ``screenshot_max``; for documentation and checks.
@@ -82,6 +86,7 @@ class WindowOptions(BaseModel):
     cursor_radius_m: real(gt=0.0, le=0.1) = 0.004
     target_radius_m: real(gt=0.0, le=0.1) = 0.01
     background: Colour = (0, 0, 0)
+    niceness: integer(ge=0, le=19) = 0
     screenshot_dir: str | None = Field(default=None, min_length=1)
     screenshot_max: integer(ge=1, le=1000) = 40
 

@@ -35,10 +35,8 @@ from hapticlab.devices.display import shared as S
 from hapticlab.devices.display.options import Calibration, WindowOptions
 from hapticlab.devices.display.scene import cursor_shown, draw
 
-CHUNK_FRAMES = 30
-"""Frames per message to the session (about half a second at 60 Hz)."""
-NICE = 10
-"""Niceness of the display process (less priority than the session's own threads)."""
+CHUNK_FRAMES = 120
+"""Frames per message to the session (two seconds at 60 Hz)."""
 SILENCE = 64
 """Absolute 16-bit sample value under which the audio stream counts as silent."""
 
@@ -150,12 +148,14 @@ class _Sound:
 def main(shm_name: str, options: dict, out, driver_env: dict) -> None:
     """The display process (the ``spawn`` target)."""
     os.environ.update(driver_env)
-    try:
-        os.nice(NICE)  # below the session's threads: the screen waits, the loop does not
-    except OSError:
-        pass
+    if options.get("niceness"):
+        try:
+            os.nice(int(options["niceness"]))  # below the session's threads
+        except OSError:
+            pass
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     reader = None
+    parent = os.getppid()
     try:
         opts = WindowOptions(**options)
         reader = S.SceneReader(shm_name)
@@ -166,6 +166,8 @@ def main(shm_name: str, options: dict, out, driver_env: dict) -> None:
         out.put(("error", f"{type(exc).__name__}: {exc}"))
     finally:
         out.put(("done", None))
+        if os.getppid() != parent:
+            out.cancel_join_thread()  # nobody reads the queue any more: do not wait at exit
         if reader is not None:
             reader.close()
 
@@ -215,9 +217,12 @@ def _run(pygame, reader: S.SceneReader, opts: WindowOptions, out) -> None:
         )
     )
     deadline = time.perf_counter()
+    parent = os.getppid()
     while not reader.stopped():
         for _ in pygame.event.get():
-            pass  # keep the window responsive; input goes nowhere
+            pass  # keep the window responsive; input (and closing it) goes nowhere
+        if os.getppid() != parent:
+            break  # the session died: do not outlive it
         if not vsync:  # paced by the clock: wait first, so the frame shows the newest state
             deadline += period
             now = time.perf_counter()

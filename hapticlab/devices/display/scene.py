@@ -58,7 +58,7 @@ def draw(surface, state: np.ndarray, cal: Calibration, options: WindowOptions, f
     if mode == S.HOLD and np.isnan(target).any():
         text = font.render(INSTRUCTION, True, TEXT)
         w, h = cal.size
-        surface.blit(text, ((w - text.get_width()) // 2, int(0.06 * h)))
+        surface.blit(text, ((w - text.get_width()) // 2, int(0.015 * h)))
     if cursor_shown(state):
         pygame.draw.circle(
             surface, CURSOR, cal.to_px(state[S.CURSOR]), cal.length_px(options.cursor_radius_m)
