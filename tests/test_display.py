@@ -186,20 +186,18 @@ def test_the_window_logs_frames_at_the_refresh_and_measures_the_beep(headless):
         screen.target(np.array([0.0, 0.1]))
         hidden = []
         start = clock.now()
-        k = 0
-        while clock.now() - start < 1.5:
+        for k in range(300):
             screen.cursor(np.array([0.0, -0.1 + 0.1 * (clock.now() - start)]))
             if k == 50:
                 screen.go(np.array([0.0, 0.1]), 1.0)
                 screen.beep()
             if k == 150:
-                screen.cursor_visible(False)
                 hidden.append(clock.now())
+                screen.cursor_visible(False)
             if k == 250:
                 hidden.append(clock.now())
                 screen.cursor_visible(True)
-            k += 1
-            time.sleep(0.004)
+            time.sleep(0.005)
         sound = screen.finish()
         frames = screen.take_frames()
     finally:
@@ -209,7 +207,9 @@ def test_the_window_logs_frames_at_the_refresh_and_measures_the_beep(headless):
     interval = np.median(np.diff(ft))
     assert abs(interval * REFRESH_HZ - 1.0) < 0.05
     inside = (st >= hidden[0]) & (st < hidden[1])
-    assert inside.sum() > 5 and not vis[inside].any() and vis[~inside & (st > start)].all()
+    outside = ~inside & (st > start)
+    assert inside.sum() > 5 and not vis[inside].any()
+    assert vis[outside].all(), (st[outside & ~vis] - start, np.array(hidden) - start)
     latency = (ft - st)[st > start]
     assert (latency > 0).all() and np.median(latency) < 2.0 / REFRESH_HZ
     # the beep: played once; its onset found in the disk driver's stream
@@ -289,7 +289,7 @@ def test_a_session_with_the_screen_writes_the_frame_log(screen_session):
         assert latency.size > 100 and (latency >= 0).all()
         assert np.median(latency) < 1.0 / REFRESH_HZ
         # the cursor hidden on every frame that shows a time inside a perturbation
-        pert = _perturbations(f, 0.15)
+        pert = _perturbations(f, 0.4)  # the static perturbation lasts 400 ms
         assert pert, "no perturbation ran"
         for a, b in pert:
             inside = (st >= a) & (st <= b)
@@ -306,7 +306,7 @@ def test_a_session_with_the_screen_writes_the_frame_log(screen_session):
 def test_the_session_file_with_a_frame_log_reads_and_recovers(screen_session, tmp_path):
     path, _ = screen_session
     session = read_session(path, with_truth=False)
-    assert session.static_trials or session.dynamic_trials
+    assert session.static or session.dynamic
     out = tmp_path / "recovered.h5"
     recover_session(path, out)
     with h5py.File(path, "r") as a, h5py.File(out, "r") as b:
