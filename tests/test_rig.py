@@ -328,7 +328,7 @@ def test_device_kind_lists_allowed_values(tmp_path):
     text = RIG.replace("kind: force_sensor", "kind: load_cell")
     err = load_error(tmp_path, text)
     assert err.field == "devices.force.kind" and err.line == line_of(text, "load_cell")
-    assert set(err.allowed) == {"'stage'", "'force_sensor'", "'motion_capture'"}
+    assert set(err.allowed) == {"'stage'", "'force_sensor'", "'motion_capture'", "'display'"}
 
 
 def test_missing_field_points_at_the_parent(tmp_path):
