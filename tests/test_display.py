@@ -218,7 +218,7 @@ def test_the_window_logs_frames_at_the_refresh_and_measures_the_beep(headless):
     _, wall_request, wall_play = sound["played"][0]
     onset_latency = sound["onsets"][0] - wall_play
     assert 0.0 <= wall_play - wall_request < 0.1
-    assert -0.01 < onset_latency < 0.25
+    assert -0.05 < onset_latency < 0.25  # the stream position is known at its 8 KB flushes
     shots = sorted(p.name for p in (headless / "png").glob("*.png"))
     assert any("ready-cursor" in s for s in shots) and any("reach-hidden" in s for s in shots)
 

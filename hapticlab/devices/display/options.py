@@ -57,9 +57,10 @@ class WindowOptions(BaseModel):
     cursor_radius_m, target_radius_m : float
         Dot radii in the apparatus frame, m.
     niceness : int
-        Added to the display process's niceness (0..19): higher yields the
-        processor to the session's own threads on a busy machine, at the risk
-        of late frames.
+        Niceness of every thread of the display process (0..19; SDL's audio
+        thread included, which SDL would raise above the session's threads):
+        higher yields the processor to the session on a busy machine, at the
+        risk of late frames.
     screenshot_dir : str or None
         Save a PNG of the first frame after each change of scene (mode or cursor
         visibility), at most ``screenshot_max``; for documentation and checks.

@@ -148,11 +148,6 @@ class _Sound:
 def main(shm_name: str, options: dict, out, driver_env: dict) -> None:
     """The display process (the ``spawn`` target)."""
     os.environ.update(driver_env)
-    if options.get("niceness"):
-        try:
-            os.nice(int(options["niceness"]))  # below the session's threads
-        except OSError:
-            pass
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     reader = None
     parent = os.getppid()
@@ -200,6 +195,7 @@ def _run(pygame, reader: S.SceneReader, opts: WindowOptions, out) -> None:
         mirror_cal = Calibration(opts, opts.operator_size_px)
         mirror_font = pygame.font.Font(None, max(12, opts.operator_size_px[1] // 24))
     sound = _Sound(reader, opts, pygame) if opts.sound else None
+    _no_priority_above(opts.niceness)
     shots = _Screenshots(opts)
     frames = _Frames()
     period = 1.0 / opts.refresh_hz
@@ -251,6 +247,25 @@ def _run(pygame, reader: S.SceneReader, opts: WindowOptions, out) -> None:
         out.put(("sound", {"played": played, "onsets": onsets, "driver": sound.driver}))
         pygame.mixer.quit()
     pygame.quit()
+
+
+def _no_priority_above(niceness: int) -> None:
+    """Every thread of this process at ``niceness`` (Linux).
+
+    SDL raises its audio thread to the highest priority it may (niceness -20
+    when it runs as root): on a machine whose other core is busy, that thread
+    would push aside the session's own threads, and the control loop waits for
+    them (they hold the interpreter). The display must not outrank the session.
+    """
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, niceness)
+        except OSError:
+            pass
 
 
 def _sleep_until(deadline: float) -> None:
