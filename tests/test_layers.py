@@ -27,6 +27,7 @@ CONTRACTS = {
     "layers",
     "model",
     "sim-no-analysis",
+    "testbed-independent",
     "analysis-file-only",
     "session-no-control",
     "runtime-no-sim",

@@ -36,8 +36,10 @@ independent unperturbed null reaches. The truth is in the file: ``/truth``
 parameters are a JSON root attribute ``testbed_case`` (readers ignore it).
 
 The arm is integrated with fixed-step RK4 at ``k`` × the record rate
-(``k = ceil(10 kHz / rate)``), all trials of a task at once; the delayed
-error, the noise and the perturbation force are held over a step.
+(``k = ceil(10 kHz / rate)``), compiled with numba (a dependency of the
+project, not its code); the impedance acts on every stage's state, while the
+delayed voluntary torque, the noise and the perturbation force are held over a
+step.
 """
 
 from __future__ import annotations
@@ -455,6 +457,31 @@ def _substeps(fs: float) -> int:
     return max(1, math.ceil(10_000.0 / fs))
 
 
+def sensor_force_position_mode(
+    seg: Segments,
+    K: np.ndarray,
+    D: np.ndarray,
+    posture: np.ndarray,
+    x: np.ndarray,
+    xd: np.ndarray,
+    xdd: np.ndarray,
+    noise: np.ndarray,
+) -> np.ndarray:
+    """Sensor force when the handle imposes the hand path x, ẋ, ẍ (shoulder frame), N.
+
+    ``u_ext = J⁻ᵀ (M q̈ + C q̇ − τ_int)``, ``τ_int = −K (q − q_d) − D q̇ + τ_N`` about
+    the held ``posture``, and ``f_sensor = −u_ext − M_handle ẍ`` (eq 25).
+    """
+    q, qd, qdd = joint_path(x, xd, xdd, seg.l1, seg.l2)
+    q_d = inverse_kinematics(posture, seg.l1, seg.l2)
+    tau = -_mv(K, q - q_d) - _mv(D, qd) + noise
+    J = hand_jacobian(q, seg.l1, seg.l2)
+    u_ext = np.linalg.solve(
+        np.swapaxes(J, -1, -2), (arm_torque(q, qd, qdd, seg.pi) - tau)[..., None]
+    )[..., 0]
+    return -u_ext - xdd @ M_HANDLE.T
+
+
 def static_trials(case: Case, seg: Segments, rng: np.random.Generator) -> list[Trial]:
     """Static task: hold, then the position perturbation; each followed by its twin.
 
@@ -483,14 +510,7 @@ def static_trials(case: Case, seg: Segments, rng: np.random.Generator) -> list[T
                 s = shape if perturbed else np.zeros_like(shape)
                 d = unit(angle)
                 x, xd, xdd = (posture + s[0][:, None] * d, s[1][:, None] * d, s[2][:, None] * d)
-                q, qd, qdd = joint_path(x, xd, xdd, seg.l1, seg.l2)
-                q_d = inverse_kinematics(posture, seg.l1, seg.l2)
-                tau = -_mv(K, q - q_d) - _mv(D, qd) + noise
-                J = hand_jacobian(q, seg.l1, seg.l2)
-                u_ext = np.linalg.solve(
-                    np.swapaxes(J, -1, -2), (arm_torque(q, qd, qdd, seg.pi) - tau)[..., None]
-                )[..., 0]
-                f = -u_ext - xdd @ M_HANDLE.T
+                f = sensor_force_position_mode(seg, K, D, posture, x, xd, xdd, noise)
                 index = len(trials)
                 trials.append(
                     _trial(
@@ -580,6 +600,21 @@ def _accel(q1, q2, w1, w2, tau1, tau2, u1, u2, pi, l1, l2, M_a, D_adm):  # pragm
 
 
 @numba.njit(cache=True)
+def _intrinsic(q1, q2, w1, w2, frac, q_d, qd_d, tau_ff, i, K, D):  # pragma: no cover
+    """Feed-forward and intrinsic impedance torque at step ``i + frac`` (desired interpolated)."""
+    j = min(i + 1, q_d.shape[0] - 1)
+    e1 = q1 - ((1.0 - frac) * q_d[i, 0] + frac * q_d[j, 0])
+    e2 = q2 - ((1.0 - frac) * q_d[i, 1] + frac * q_d[j, 1])
+    ed1 = w1 - ((1.0 - frac) * qd_d[i, 0] + frac * qd_d[j, 0])
+    ed2 = w2 - ((1.0 - frac) * qd_d[i, 1] + frac * qd_d[j, 1])
+    f1 = (1.0 - frac) * tau_ff[i, 0] + frac * tau_ff[j, 0]
+    f2 = (1.0 - frac) * tau_ff[i, 1] + frac * tau_ff[j, 1]
+    t1 = f1 - (K[0, 0] * e1 + K[0, 1] * e2) - (D[0, 0] * ed1 + D[0, 1] * ed2)
+    t2 = f2 - (K[1, 0] * e1 + K[1, 1] * e2) - (D[1, 0] * ed1 + D[1, 1] * ed2)
+    return t1, t2
+
+
+@numba.njit(cache=True)
 def _integrate_reaches(
     q_d,
     qd_d,
@@ -602,7 +637,12 @@ def _integrate_reaches(
     dt,
     k,
 ):  # pragma: no cover
-    """Fixed-step RK4 of every reach; inputs held over a step. See :func:`simulate_reaches`."""
+    """Fixed-step RK4 of every reach. See :func:`simulate_reaches`.
+
+    The intrinsic impedance acts on each stage's state against the desired path
+    (and feed-forward) interpolated to the stage's time; noise, the delayed
+    voluntary torque and the perturbation force are held over a step.
+    """
     n_trials, n_int = q_d.shape[0], q_d.shape[1]
     Q = np.empty((n_trials, n_int, 2))
     QD = np.empty((n_trials, n_int, 2))
@@ -625,68 +665,37 @@ def _integrate_reaches(
                 u1 = profile[i - onset[r]] * direction[r, 0]
                 u2 = profile[i - onset[r]] * direction[r, 1]
             U[r, i, 0], U[r, i, 1] = u1, u2
-            e1, e2 = q1 - q_d[r, i, 0], q2 - q_d[r, i, 1]
-            ed1, ed2 = w1 - qd_d[r, i, 0], w2 - qd_d[r, i, 1]
-            t1 = tau_ff[r, i, 0] + noise[r, i, 0] - (K[0, 0] * e1 + K[0, 1] * e2)
-            t1 -= D[0, 0] * ed1 + D[0, 1] * ed2
-            t2 = tau_ff[r, i, 1] + noise[r, i, 1] - (K[1, 0] * e1 + K[1, 1] * e2)
-            t2 -= D[1, 0] * ed1 + D[1, 1] * ed2
-            if i >= delay:
+            b1, b2 = noise[r, i, 0], noise[r, i, 1]
+            if i >= delay:  # the voluntary PD on the delayed error, held over the step
                 j = i - delay
                 e1, e2 = Q[r, j, 0] - q_d[r, j, 0], Q[r, j, 1] - q_d[r, j, 1]
                 ed1, ed2 = QD[r, j, 0] - qd_d[r, j, 0], QD[r, j, 1] - qd_d[r, j, 1]
-                t1 -= g * (K[0, 0] * e1 + K[0, 1] * e2 + D[0, 0] * ed1 + D[0, 1] * ed2)
-                t2 -= g * (K[1, 0] * e1 + K[1, 1] * e2 + D[1, 0] * ed1 + D[1, 1] * ed2)
-            a11, a12 = _accel(q1, q2, w1, w2, t1, t2, u1, u2, pi, l1, l2, M_a, D_adm)
-            QDD[r, i, 0], QDD[r, i, 1] = a11, a12
+                b1 -= g * (K[0, 0] * e1 + K[0, 1] * e2 + D[0, 0] * ed1 + D[0, 1] * ed2)
+                b2 -= g * (K[1, 0] * e1 + K[1, 1] * e2 + D[1, 0] * ed1 + D[1, 1] * ed2)
             h = 0.5 * dt
+            s1q1, s1q2, s1w1, s1w2 = q1, q2, w1, w2
+            t1, t2 = _intrinsic(s1q1, s1q2, s1w1, s1w2, 0.0, q_d[r], qd_d[r], tau_ff[r], i, K, D)
+            a11, a12 = _accel(
+                s1q1, s1q2, s1w1, s1w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
+            )
+            QDD[r, i, 0], QDD[r, i, 1] = a11, a12
+            s2q1, s2q2, s2w1, s2w2 = q1 + h * w1, q2 + h * w2, w1 + h * a11, w2 + h * a12
+            t1, t2 = _intrinsic(s2q1, s2q2, s2w1, s2w2, 0.5, q_d[r], qd_d[r], tau_ff[r], i, K, D)
             a21, a22 = _accel(
-                q1 + h * w1,
-                q2 + h * w2,
-                w1 + h * a11,
-                w2 + h * a12,
-                t1,
-                t2,
-                u1,
-                u2,
-                pi,
-                l1,
-                l2,
-                M_a,
-                D_adm,
+                s2q1, s2q2, s2w1, s2w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
             )
+            s3q1, s3q2, s3w1, s3w2 = q1 + h * s2w1, q2 + h * s2w2, w1 + h * a21, w2 + h * a22
+            t1, t2 = _intrinsic(s3q1, s3q2, s3w1, s3w2, 0.5, q_d[r], qd_d[r], tau_ff[r], i, K, D)
             a31, a32 = _accel(
-                q1 + h * (w1 + h * a11),
-                q2 + h * (w2 + h * a12),
-                w1 + h * a21,
-                w2 + h * a22,
-                t1,
-                t2,
-                u1,
-                u2,
-                pi,
-                l1,
-                l2,
-                M_a,
-                D_adm,
+                s3q1, s3q2, s3w1, s3w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
             )
+            s4q1, s4q2, s4w1, s4w2 = q1 + dt * s3w1, q2 + dt * s3w2, w1 + dt * a31, w2 + dt * a32
+            t1, t2 = _intrinsic(s4q1, s4q2, s4w1, s4w2, 1.0, q_d[r], qd_d[r], tau_ff[r], i, K, D)
             a41, a42 = _accel(
-                q1 + dt * (w1 + h * a21),
-                q2 + dt * (w2 + h * a22),
-                w1 + dt * a31,
-                w2 + dt * a32,
-                t1,
-                t2,
-                u1,
-                u2,
-                pi,
-                l1,
-                l2,
-                M_a,
-                D_adm,
+                s4q1, s4q2, s4w1, s4w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
             )
-            q1 += dt * (w1 + dt / 6.0 * (a11 + a21 + a31))
-            q2 += dt * (w2 + dt / 6.0 * (a12 + a22 + a32))
+            q1 += dt / 6.0 * (s1w1 + 2.0 * s2w1 + 2.0 * s3w1 + s4w1)
+            q2 += dt / 6.0 * (s1w2 + 2.0 * s2w2 + 2.0 * s3w2 + s4w2)
             w1 += dt / 6.0 * (a11 + 2.0 * a21 + 2.0 * a31 + a41)
             w2 += dt / 6.0 * (a12 + 2.0 * a22 + 2.0 * a32 + a42)
     return Q, QD, QDD, U, onset
