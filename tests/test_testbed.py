@@ -34,14 +34,23 @@ def test_the_test_bed_imports_nothing_of_the_estimator_or_the_other_simulator():
     hapticlab = {m for m in imported if m.split(".")[0] == "hapticlab"}
     assert hapticlab == {"hapticlab.session"}
     third_party = {m.split(".")[0] for m in imported} - {"hapticlab", "__future__"}
-    assert third_party <= {"numpy", "scipy", "numba", "h5py", "json", "math", "dataclasses", "pathlib"}
+    assert third_party <= {
+        "numpy",
+        "scipy",
+        "numba",
+        "h5py",
+        "json",
+        "math",
+        "dataclasses",
+        "pathlib",
+    }
 
 
 def test_mass_matrix_and_coriolis_conserve_energy_of_the_free_arm():
-    """d/dt ½ q̇ᵀ M q̇ = q̇ᵀ (τ − C q̇) ... with τ = 0: a free arm keeps its kinetic energy."""
+    """With Ṁ − 2C skew-symmetric, a free arm (τ = 0) keeps its kinetic energy ½ q̇ᵀ M q̇."""
     seg = tb.Segments()
     pi = seg.pi
-    dt = 1e-4
+    dt = 2.5e-4
     q, qd = np.array([0.4, 1.2]), np.array([1.5, -2.0])
     e0 = tb.kinetic_energy(q, qd, pi)
 
@@ -50,14 +59,14 @@ def test_mass_matrix_and_coriolis_conserve_energy_of_the_free_arm():
         M = np.array([[m11, m12], [m12, m22]])
         return np.linalg.solve(M, -tb.coriolis_torque(q[1], qd, pi))
 
-    for _ in range(5000):  # 0.5 s of RK4
+    for _ in range(2000):  # 0.5 s of RK4
         k1q, k1v = qd, acc(q, qd)
         k2q, k2v = qd + 0.5 * dt * k1v, acc(q + 0.5 * dt * k1q, qd + 0.5 * dt * k1v)
         k3q, k3v = qd + 0.5 * dt * k2v, acc(q + 0.5 * dt * k2q, qd + 0.5 * dt * k2v)
         k4q, k4v = qd + dt * k3v, acc(q + dt * k3q, qd + dt * k3v)
         q = q + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
         qd = qd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-    assert tb.kinetic_energy(q, qd, pi) == pytest.approx(e0, rel=1e-8)
+    assert tb.kinetic_energy(q, qd, pi) == pytest.approx(e0, rel=1e-9)
     assert not np.allclose(q, [0.4, 1.2])
 
 
@@ -228,3 +237,34 @@ def test_cases_are_named_seeded_and_cover_the_cohort():
         assert dp[0] == pytest.approx(0) and dp[-1] == pytest.approx(0, abs=1e-12)
         np.testing.assert_allclose(np.gradient(p, s)[1:-1], dp[1:-1], atol=1e-6)
         np.testing.assert_allclose(np.gradient(dp, s)[1:-1], ddp[1:-1], atol=1e-3)
+
+
+def test_a_perturbed_reach_and_its_twin_differ_by_the_joint_impedance_alone():
+    """Within δ_v of the onset the torque difference is −K Δq − D Δq̇ (eq 20), exactly."""
+    seg = tb.Segments()
+    case = replace(tb.SMALL, noise=0.0, stiffness=1.5, anisotropy=1.7)
+    fs = case.sample_rate_hz
+    k = tb._substeps(fs)
+    start, goal = tb.DIRECTIONS["lateral"]
+    t = np.arange(int(2.0 * fs * k)) / (fs * k) - 0.3
+    desired = tuple(a[None] for a in tb.reach_path("cosine", start, goal, 1.0, t))
+    noise = np.zeros((1, t.size, 2))
+    rec = tb.simulate_reaches(
+        case, seg, desired, np.array([2.0, np.nan]), noise, start, goal, rows=np.array([0, 0])
+    )
+    joint = []
+    for i in (0, 1):  # the arm's inverse dynamics on its own states: τ_int = M q̈ + C q̇ − Jᵀ u_ext
+        q, qd = rec.q[i], rec.qd[i]
+        J = tb.hand_jacobian(q, seg.l1, seg.l2)
+        acc = rec.xdd[i] - tb.jacobian_rate_times(q, qd, seg.l1, seg.l2)
+        qdd = np.linalg.solve(J, acc[..., None])[..., 0]
+        u_ext = rec.u_pert[i] - rec.xdd[i] @ (tb.M_ADM + tb.M_HANDLE).T - rec.xd[i] @ tb.D_ADM.T
+        tau = tb.arm_torque(q, qd, qdd, seg.pi) - np.einsum("nji,nj->ni", J, u_ext)
+        joint.append((q, qd, tau))
+    window = slice(rec.onset[0], rec.onset[0] + int(case.delay * fs))
+    dq, dqd, dtau = (a[window] - b[window] for a, b in zip(joint[0], joint[1], strict=True))
+    assert np.abs(dtau).max() > 0.1
+    np.testing.assert_allclose(dtau, -dq @ case.K.T - dqd @ case.D.T, atol=1e-9)
+    late = slice(rec.onset[0] + int(case.delay * fs) + 20, rec.onset[0] + int(0.3 * fs))
+    dq, dqd, dtau = (a[late] - b[late] for a, b in zip(joint[0], joint[1], strict=True))
+    assert np.abs(dtau + dq @ case.K.T + dqd @ case.D.T).max() > 1e-3  # the voluntary loop
