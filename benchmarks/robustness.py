@@ -98,7 +98,7 @@ def table(results: dict[str, list[dict]]) -> str:
             note = ", ".join(r["warnings"]) or ""
             lines.append(
                 f"{case:<14}{r['method']:<7}{_fmt(r['pi'])}{_fmt(r['D'])}{_fmt(r['K'])}"
-                f"{_cov(r['cov_D']):>7}{_cov(r['cov_K']):>7}  {note}"
+                f"{_cov(r['cov_D']):>7}{_cov(r['cov_K']):>7}  {note}".rstrip()
             )
     lines += [
         "",
