@@ -5,8 +5,8 @@ This generator shares no code with the estimator (``hapticlab.model``,
 of ``hapticlab.sim``): its rigid-body dynamics, Jacobian, inverse kinematics,
 perturbation profile, noise and integrator are written out here from the
 paper's equations (Börner, Endo & Hirche 2020), so that an error shared by the
-simulator and the estimator cannot cancel. It uses only NumPy, SciPy and the
-public session writer (``hapticlab.session``). ``tests/test_testbed.py``
+simulator and the estimator cannot cancel. It uses only NumPy, SciPy, numba,
+h5py and the public session writer (``hapticlab.session``). ``tests/test_testbed.py``
 checks the independence with ``ast``.
 
 The participant (shoulder frame, x2 forward):
@@ -49,6 +49,7 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+import h5py
 import numba
 import numpy as np
 from scipy import signal, special
@@ -867,9 +868,7 @@ def write_case(
     ) as writer:
         for trial in [*static, *dynamic]:
             writer.add_trial(trial)
-    import h5py  # the format allows extra root attributes; readers ignore them
-
-    with h5py.File(path, "r+") as f:
+    with h5py.File(path, "r+") as f:  # an extra root attribute: readers ignore it
         f.attrs["testbed_case"] = json.dumps(
             asdict(case) | {"K_q": case.K.tolist(), "D_q": case.D.tolist()}
         )
