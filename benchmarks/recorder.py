@@ -15,7 +15,11 @@ Prints
   (writing as fast as possible until ``close()`` returns) into a file in a
   temporary directory.
 
-Usage:  python benchmarks/recorder.py [--samples 200000] [--chunk 4096]
+``--session-filters`` writes the HDF5 datasets as a session's raw stream is
+written: with the format's compression (``hapticlab.session.model.COMPRESSION``)
+and the Fletcher32 checksum, instead of plain chunks.
+
+Usage:  python benchmarks/recorder.py [--samples 200000] [--chunk 4096] [--session-filters]
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import numpy as np
 from hapticlab.clock import RealTimeClock
 from hapticlab.control import ControlLoop
 from hapticlab.session import Channel, HDF5StreamSink, SampleRecorder
+from hapticlab.session.model import COMPRESSION
 
 CHANNELS = (
     Channel("t"),
@@ -105,9 +110,20 @@ def bench_write_cost(samples: int, chunk: int) -> dict[str, float]:
     }
 
 
-def bench_in_loop(path: Path, chunk: int) -> dict[str, float]:
+class SessionFilters(HDF5StreamSink):
+    """An HDF5StreamSink with the filters of a session's raw stream."""
+
+    FLETCHER32 = True
+    COMPRESSION = COMPRESSION
+
+
+class TimedSessionSink(SessionFilters, TimedSink):
+    """A TimedSink with the filters of a session's raw stream."""
+
+
+def bench_in_loop(path: Path, chunk: int, sink_class: type = HDF5StreamSink) -> dict[str, float]:
     values = _values(1)
-    with SampleRecorder(HDF5StreamSink(path, "loop"), CHANNELS, chunk_samples=chunk) as rec:
+    with SampleRecorder(sink_class(path, "loop"), CHANNELS, chunk_samples=chunk) as rec:
         write = rec.write
 
         def step(k: int, t: float) -> bool:
@@ -123,8 +139,10 @@ def bench_in_loop(path: Path, chunk: int) -> dict[str, float]:
     }
 
 
-def bench_throughput(path: Path, samples: int, chunk: int) -> dict[str, float]:
-    sink = TimedSink(path, "throughput")
+def bench_throughput(
+    path: Path, samples: int, chunk: int, sink_class: type = TimedSink
+) -> dict[str, float]:
+    sink = sink_class(path, "throughput")
     values = _values(1)
     t0 = time.perf_counter()
     rec = SampleRecorder(sink, CHANNELS, chunk_samples=chunk)
@@ -143,12 +161,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=200_000)
     parser.add_argument("--chunk", type=int, default=4096)
+    parser.add_argument(
+        "--session-filters", action="store_true", help="compression and Fletcher32, as a session"
+    )
     args = parser.parse_args()
+    loop_sink = SessionFilters if args.session_filters else HDF5StreamSink
+    timed_sink = TimedSessionSink if args.session_filters else TimedSink
     with tempfile.TemporaryDirectory() as tmp:
         cost = bench_write_cost(args.samples, args.chunk)
-        loop = bench_in_loop(Path(tmp) / "loop.h5", args.chunk)
-        thr = bench_throughput(Path(tmp) / "throughput.h5", args.samples, args.chunk)
-    print(f"sample: {len(CHANNELS)} channels, 16 values; chunk {args.chunk} samples")
+        loop = bench_in_loop(Path(tmp) / "loop.h5", args.chunk, loop_sink)
+        thr = bench_throughput(Path(tmp) / "throughput.h5", args.samples, args.chunk, timed_sink)
+        size = (Path(tmp) / "throughput.h5").stat().st_size
+    filters = "session filters (compression, Fletcher32)" if args.session_filters else "plain"
+    print(f"sample: {len(CHANNELS)} channels, 16 values; chunk {args.chunk} samples; {filters}")
     print(
         f"write(): median {cost['median_us']:.2f} µs per call (batches of 256), "
         f"p99 over batches {cost['p99_us']:.2f} µs, single-call median "
@@ -161,7 +186,7 @@ def main() -> None:
     print(
         f"writer: {thr['writer_samples_per_s']:,.0f} samples/s in write_chunk; "
         f"end to end {thr['end_to_end_samples_per_s']:,.0f} samples/s "
-        f"({args.samples} samples; extra chunks {thr['extra_chunks']})"
+        f"({args.samples} samples; extra chunks {thr['extra_chunks']}); file {size / 1e6:.1f} MB"
     )
 
 

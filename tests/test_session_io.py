@@ -151,6 +151,29 @@ def test_file_layout(session_file: Path) -> None:
             assert ds.dtype == np.float32 and ds.compression is None
 
 
+def test_samples_are_compressed_then_checksummed(session_file: Path) -> None:
+    with h5py.File(session_file, "r") as f:
+        for key in ("x", "f_sensor", "u_pert"):
+            ds = f["dynamic/trials/0001"][key]
+            assert ds.compression == "gzip" and ds.shuffle and ds.fletcher32
+            filters = ds.id.get_create_plist()
+            ids = [filters.get_filter(i)[0] for i in range(filters.get_nfilters())]
+            assert ids[-1] == h5py.h5z.FILTER_FLETCHER32  # the checksum covers the bytes on disk
+
+
+def test_uncompressed_file_of_the_same_version_reads(
+    session_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import hapticlab.session.writer as writer
+
+    monkeypatch.setattr(writer, "COMPRESSION", {})
+    old = tmp_path / "uncompressed.h5"
+    write_session(old, make_session())
+    with h5py.File(old, "r") as f:
+        assert f["dynamic/trials/0001/x"].compression is None
+    assert_same(read_session(old), read_session(session_file), skip=("path",))
+
+
 def test_without_truth_arrays(session_file: Path) -> None:
     back = read_session(session_file, with_truth=False)
     trial = back.trial("dynamic", 1)

@@ -13,6 +13,14 @@ import numpy as np
 
 FORMAT_NAME = "hapticlab.session"
 FORMAT_VERSION = 1
+
+COMPRESSION: dict = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+"""HDF5 filters of the numeric datasets that grow with the session (trial samples, raw
+streams, loop timing), before the Fletcher32 checksum, which HDF5 applies last (it covers
+the compressed bytes on disk). Deflate is built into every HDF5 library (MATLAB, h5py,
+NWB tools read it without a plugin); level 1 with the byte shuffle, see
+``docs/data-format.md``. Readers need no setting: HDF5 records the filters per dataset,
+so uncompressed files of the same format version read as before."""
 TASKS = ("static", "dynamic")
 MODES = ("admittance", "position")
 

@@ -164,6 +164,8 @@ class HDF5StreamSink:
     CHUNK_BYTES = 64 * 1024
     FLETCHER32 = False
     """Whether every dataset carries HDF5's Fletcher32 checksum filter."""
+    COMPRESSION: Mapping[str, Any] = {}
+    """HDF5 filter keywords of every dataset (``compression``, ``shuffle``, ...); none here."""
 
     def __init__(self, target: str | os.PathLike[str] | h5py.Group, group: str) -> None:
         if not group or not str(group).strip("/"):
@@ -201,6 +203,7 @@ class HDF5StreamSink:
                         dtype=c.dtype,
                         chunks=(rows, *(max(1, s) for s in c.shape)),
                         fletcher32=self.FLETCHER32,
+                        **self.COMPRESSION,
                     )
                 self._group = grp
                 self._flush()

@@ -36,7 +36,15 @@ import h5py
 import numpy as np
 
 from .errors import SessionDiskFull, SessionFileLost, SessionLocked, SessionWriteError
-from .model import FORMAT_NAME, TASKS, Apparatus, ArmGeometry, SessionFormatError, Trial
+from .model import (
+    COMPRESSION,
+    FORMAT_NAME,
+    TASKS,
+    Apparatus,
+    ArmGeometry,
+    SessionFormatError,
+    Trial,
+)
 from .reader import (
     H5_ERRORS,
     ReadContext,
@@ -197,15 +205,17 @@ def _write_table(group: h5py.Group, columns: Mapping[str, np.ndarray]) -> None:
 
 
 class _SessionStreamSink(HDF5StreamSink):
-    """An :class:`HDF5StreamSink` with checksummed chunks that refuses to fill the disk.
+    """An :class:`HDF5StreamSink` with compressed, checksummed chunks that refuses to fill the disk.
 
-    Every dataset has the Fletcher32 filter; before each chunk the free space
+    Every dataset has :data:`~hapticlab.session.model.COMPRESSION` and the
+    Fletcher32 filter (applied after it); before each chunk the free space
     is checked, so a full disk stops the stream at its last complete chunk
     (:class:`SessionDiskFull`) instead of failing half-way through HDF5's
     metadata.
     """
 
     FLETCHER32 = True
+    COMPRESSION = COMPRESSION
 
     def __init__(self, file: h5py.File, group: str, path: str) -> None:
         super().__init__(file, group)
@@ -915,6 +925,7 @@ class SessionRecording:
                     dtype=dtype,
                     chunks=(_TIMING_CHUNK,),
                     fletcher32=True,
+                    **COMPRESSION,
                 )
             group.create_dataset(
                 "run_offsets",

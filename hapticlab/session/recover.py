@@ -152,6 +152,12 @@ def _copy_tree(src: h5py.Group, dst: h5py.Group, report: RecoveryReport) -> None
             if data.dtype == object:
                 new = dst.create_dataset(key, data=data, dtype=h5py.string_dtype(), **kwargs)
             else:
+                if obj.compression is not None and data.size:  # keep the source's filters
+                    kwargs |= {
+                        "compression": obj.compression,
+                        "compression_opts": obj.compression_opts,
+                        "shuffle": obj.shuffle,
+                    }
                 new = dst.create_dataset(key, data=data, fletcher32=data.size > 0, **kwargs)
             _copy_attrs(obj, new, where, report)
             report.copied += 1

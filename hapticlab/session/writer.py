@@ -18,7 +18,17 @@ from types import TracebackType
 import h5py
 import numpy as np
 
-from .model import FORMAT_NAME, FORMAT_VERSION, MODES, TASKS, Apparatus, ArmGeometry, Session, Trial
+from .model import (
+    COMPRESSION,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MODES,
+    TASKS,
+    Apparatus,
+    ArmGeometry,
+    Session,
+    Trial,
+)
 from .reader import CRC_ATTR, data_crc32
 from .safety import (
     FileIdentity,
@@ -85,7 +95,9 @@ def check_trial(trial: Trial) -> None:
 def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
     """Write datasets and attributes of ``trial`` into the (empty) ``group``."""
     for key in SAMPLE_DATASETS:
-        _create_checked(group, key, np.asarray(getattr(trial, key), dtype=np.float64))
+        _create_checked(
+            group, key, np.asarray(getattr(trial, key), dtype=np.float64), compress=True
+        )
     attrs = group.attrs
     attrs["perturbed"] = np.bool_(trial.perturbed)
     attrs["onset"] = np.int64(trial.onset)
@@ -112,15 +124,17 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
             _create_checked(truth_group, key, np.asarray(value, dtype=np.float32))
 
 
-def _create_checked(group: h5py.Group, key: str, data: np.ndarray) -> None:
+def _create_checked(group: h5py.Group, key: str, data: np.ndarray, compress: bool = False) -> None:
     """A dataset with two checksums: Fletcher32 per chunk, CRC-32 of the whole in an attribute.
 
     The filter names a damaged chunk; the attribute (in the object header,
     itself checksummed) also catches damage to the chunk index, which moves
-    intact chunks.
+    intact chunks. ``compress`` adds :data:`~hapticlab.session.model.COMPRESSION`
+    (the checksum then covers the compressed chunk).
     """
     data = np.ascontiguousarray(data)
-    ds = group.create_dataset(key, data=data, fletcher32=True)
+    filters = COMPRESSION if compress and data.size else {}
+    ds = group.create_dataset(key, data=data, fletcher32=True, **filters)
     ds.attrs[CRC_ATTR] = np.uint32(data_crc32(data))
 
 
