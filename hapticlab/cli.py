@@ -286,6 +286,28 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_info(args: argparse.Namespace) -> int:
+    """What a session file holds (``hapticlab.session.info``)."""
+    from hapticlab.session.info import format_info, session_info
+    from hapticlab.session.model import SessionFormatError
+
+    try:
+        info = session_info(args.session)
+    except SessionFormatError as exc:
+        raise InputError(str(exc)) from exc
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
+def _add_info_parser(sub) -> None:
+    p = sub.add_parser(
+        "info", help="what a session file holds: participant, protocol, trials, timing, status"
+    )
+    p.add_argument("session", metavar="SESSION.h5")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_info)
+
+
 def _add_export_parser(sub) -> None:
     p = sub.add_parser("export", help="export a session file to NWB (docs/nwb.md)")
     p.add_argument("session", metavar="SESSION.h5")
@@ -788,6 +810,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
 
     _add_export_parser(sub)
+    _add_info_parser(sub)
 
     p = sub.add_parser("protocol", help="about the protocol state machine")
     proto = p.add_subparsers(dest="protocol_command", required=True)
