@@ -331,19 +331,102 @@ def _check_bootstrap(args: argparse.Namespace) -> None:
         raise InputError(f"--ci-level must be between 0 and 1, got {args.ci_level}")
 
 
+STUDY_SESSIONS = ("sub-*/ses-*/*.h5", "sub-*/*.h5")
+"""Where a study folder keeps its session files (a BIDS-like layout, docs/analysis.md)."""
+
+
+def study_sessions(folder: Path) -> list[tuple[str, Path]]:
+    """The session files of a study folder as ``(label, path)``, in participant order.
+
+    The layout is ``sub-XX/ses-YY/*.h5`` (or ``sub-XX/*.h5``) with a
+    ``participants.tsv`` whose ``participant_id`` column lists the ``sub-XX``
+    folders: its order is the order of the rows; a folder it does not list is
+    an error, as is a listed participant without a session file. The label is
+    ``sub-XX``, or ``sub-XX/ses-YY`` for a participant with several sessions.
+    """
+    files = sorted({p for pattern in STUDY_SESSIONS for p in folder.glob(pattern)})
+    if not files:
+        raise InputError(f"{folder}: no session files (sub-XX/ses-YY/*.h5) in the study folder")
+    by_sub: dict[str, list[Path]] = {}
+    for path in files:
+        sub = path.relative_to(folder).parts[0]
+        by_sub.setdefault(sub, []).append(path)
+    order = sorted(by_sub)
+    table = folder / "participants.tsv"
+    if table.exists():
+        rows = [line.split("\t") for line in table.read_text().splitlines() if line.strip()]
+        header = [h.strip() for h in rows[0]] if rows else []
+        if "participant_id" not in header:
+            raise InputError(f"{table}: no participant_id column")
+        col = header.index("participant_id")
+        listed = [r[col].strip() for r in rows[1:] if len(r) > col]
+        unlisted = sorted(set(by_sub) - set(listed))
+        if unlisted:
+            raise InputError(f"{table} does not list {', '.join(unlisted)}")
+        missing = [p for p in listed if p not in by_sub]
+        if missing:
+            raise InputError(f"{folder}: no session file of {', '.join(missing)}")
+        order = listed
+    out = []
+    for sub in order:
+        for path in by_sub[sub]:
+            several = len(by_sub[sub]) > 1 and len(path.relative_to(folder).parts) > 2
+            label = f"{sub}/{path.parent.name}" if several else sub
+            out.append((label, path))
+    return out
+
+
+def _session_list(names: Sequence[str]) -> list[tuple[str | None, str]]:
+    """Session files of the command line, a study folder expanded to its sessions."""
+    out: list[tuple[str | None, str]] = []
+    for name in names:
+        if Path(name).is_dir():
+            out += [(label, str(path)) for label, path in study_sessions(Path(name))]
+        else:
+            out.append((None, name))
+    return out
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
+    from hapticlab.console import progress
+    from hapticlab.parallel import SchedulerUnavailable, map_unordered, open_executor
+
     _check_bootstrap(args)
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
     config = _config(args)
-    summaries = []
-    for i, path in enumerate(args.sessions):
+    sessions = _session_list(args.sessions)
+    jobs = []
+    for i, (_, path) in enumerate(sessions):
         report = None
         if args.report is not None:
             report = Path(args.report)
-            if len(args.sessions) > 1:
+            if len(sessions) > 1:
                 report = report / f"{i:02d}_{Path(path).stem}"
-        summaries.append(
-            _analyze_file(path, config, report, args.bootstrap, args.ci_level, args.bootstrap_seed)
-        )
+        jobs.append((path, config, report, args.bootstrap, args.ci_level, args.bootstrap_seed))
+    results: list = [None] * len(jobs)
+    try:
+        with (
+            open_executor(args.scheduler) as executor,
+            progress(
+                len(jobs), "analysing", sys.stderr, bar=None if len(jobs) > 1 else False
+            ) as advance,
+        ):
+            done = map_unordered(_analyze_file, jobs, workers=args.workers, executor=executor)
+            for i, result in done:
+                if isinstance(result, InputError):
+                    raise result
+                if isinstance(result, BaseException):
+                    raise InputError(f"{jobs[i][0]}: {type(result).__name__}: {result}")
+                results[i] = result
+                advance()
+    except SchedulerUnavailable as exc:
+        raise InputError(str(exc)) from exc
+    summaries = results
+    for (label, _), summary in zip(sessions, summaries, strict=True):
+        if label is not None:  # the study's name of the participant, the file's kept beside
+            summary["participant_in_file"] = summary["participant"]
+            summary["participant"] = label
     if len(summaries) == 1:
         print(format_single(summaries[0]))
         payload: dict = summaries[0]
@@ -481,9 +564,16 @@ def format_demo(summaries: Sequence[dict]) -> str:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
+    from hapticlab.console import progress
     from hapticlab.validation.configurations import select
     from hapticlab.validation.report import format_table_1a, write_study_report
-    from hapticlab.validation.study import StudyError, arm_parameters, plan, run_study
+    from hapticlab.validation.study import (
+        StudyError,
+        arm_parameters,
+        plan,
+        result_path,
+        run_study,
+    )
     from hapticlab.validation.tables import summarise
 
     try:
@@ -498,10 +588,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"validation study: {len(configurations)} configuration(s) x {args.runs} run(s), "
         f"arm {args.arm}, {args.workers} worker(s) -> {args.report}"
     )
+    done = sum(result_path(Path(args.report), job).exists() for job in jobs)
     try:
-        results = run_study(
-            jobs, args.report, workers=args.workers, progress=lambda line: print(line, flush=True)
-        )
+        with progress(len(jobs) - done, "validation runs") as advance:
+
+            def line(text: str) -> None:
+                advance(text, 1 if text.startswith("[") else 0)  # "[k/n] ..." ends a run
+
+            results = run_study(jobs, args.report, workers=args.workers, progress=line)
     except StudyError as exc:
         print(f"hapticlab: error: {exc}", file=sys.stderr)
         return 1
@@ -578,7 +672,25 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("analyze", help="estimate pi, D, K from session files")
-    p.add_argument("sessions", nargs="+", metavar="SESSION.h5")
+    p.add_argument(
+        "sessions",
+        nargs="+",
+        metavar="SESSION.h5",
+        help="session files (.h5, or .nwb exports), or a study folder: sub-XX/ses-YY/*.h5 "
+        "with a participants.tsv (one Table 3 row per participant)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="analyse N files at once in worker processes (default 1: one after another)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on a Dask cluster, e.g. tcp://host:8786 (needs the extra 'dask')",
+    )
     p.add_argument(
         "--method",
         choices=METHODS,

@@ -4,10 +4,11 @@ Each job simulates a simulation-design session (section 2.3.2: 100 static
 trials; 60 perturbed reaches each with its unperturbed twin), analyses it with
 FJI, GOM and ERD under the same conditions (T_est = 115 ms), and stores what
 the tables and figures need as one JSON file per job in ``DIR/runs``. Jobs are
-independent and run through any ``concurrent.futures.Executor`` (a process
-pool by default; a ``dask.distributed`` client's ``get_executor()`` runs them
-on a cluster). Finished jobs are skipped when the study is run again, so an
-interrupted study continues where it stopped.
+independent and run through :func:`hapticlab.parallel.map_unordered` (this
+process, a process pool, or any ``concurrent.futures.Executor``: a
+``dask.distributed`` client's ``get_executor()`` runs them on a cluster).
+Finished jobs are skipped when the study is run again, so an interrupted study
+continues where it stopped.
 
 Run ``r`` of every configuration uses the same seed (common random numbers),
 so differences between configurations are not blurred by different noise.
@@ -20,7 +21,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from hapticlab.analysis.model_response import simulated_fit
 from hapticlab.analysis.null_trials import null_calibration
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session, samples
 from hapticlab.analysis.summary import result_summary
+from hapticlab.parallel import map_unordered
 from hapticlab.session import read_session
 from hapticlab.sim.linear_arm import LinearArmParameters
 from hapticlab.sim.neuromechanical import NeuromechanicalParameters
@@ -255,29 +257,12 @@ def run_study(
             f"(elapsed {elapsed:.0f} s, about {eta:.0f} s left)"
         )
 
-    if todo and executor is None and workers <= 1:
-        for k, job in enumerate(todo, 1):
-            try:
-                data = run_job(job, str(out))
-            except Exception as exc:  # a failed run must not lose the others
-                data = exc
-            report(job, data, k)
-    elif todo:
-        own = executor is None
-        pool = ProcessPoolExecutor(max_workers=workers) if own else executor
-        futures = {}
-        try:
-            futures = {pool.submit(run_job, job, str(out)): job for job in todo}
-            for k, future in enumerate(as_completed(futures), 1):
-                exc = future.exception()
-                report(futures[future], exc if exc is not None else future.result(), k)
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
-        finally:
-            if own:
-                pool.shutdown(wait=True, cancel_futures=True)
+    if todo:
+        results = map_unordered(
+            run_job, [(job, str(out)) for job in todo], workers=workers, executor=executor
+        )
+        for k, (i, data) in enumerate(results, 1):
+            report(todo[i], data, k)
     if failed:
         raise StudyError(
             f"{len(failed)} of {len(jobs)} runs failed (the others are kept; run again to "
