@@ -919,6 +919,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume", metavar="FILE.h5", help="continue this session file at its next trial"
     )
+    p.add_argument(
+        "--plain",
+        action="store_true",
+        help="one line per trial instead of the live view (the default without a terminal)",
+    )
     p.set_defaults(func=cmd_run)
 
     _add_export_parser(sub)
@@ -962,6 +967,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             handedness=args.handedness,
             seed=args.seed,
             file=args.file,
+            live=_live_view(args),
         )
     except (
         ConfigError,
@@ -986,6 +992,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     except DeviceError as exc:
         return _run_stopped(f"device: {exc}")
     return 0 if result.summary.status == "completed" else 1
+
+
+def _live_view(args: argparse.Namespace) -> bool:
+    """Draw the live view: stdout is a terminal and ``--plain`` was not given."""
+    from hapticlab.console import is_terminal
+
+    return not args.plain and is_terminal()
 
 
 def _run_stopped(message: str) -> int:

@@ -214,6 +214,19 @@ class ControlLoop:
         n = self._n
         return self._starts[:n].copy(), self._compute[:n].copy()
 
+    def recent_cycles(self, end: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Timing of cycles ``[end - n, end)`` of the run in progress, for a monitor thread.
+
+        The step receives ``k``; a monitor told ``end = k`` reads the cycles
+        before it while the loop runs (copies, no lock: the loop never waits
+        for a reader). Returns start times (s), compute durations (s) and
+        lateness (s), shortened where fewer cycles exist.
+        """
+        starts, compute, lateness = self._starts, self._compute, self._lateness
+        end = max(0, min(int(end), starts.size, compute.size, lateness.size))
+        lo = max(0, end - int(n))
+        return starts[lo:end].copy(), compute[lo:end].copy(), lateness[lo:end].copy()
+
     def cycle_lateness(self) -> np.ndarray:
         """Per-cycle start minus deadline of the last run, s (float64, shape (cycles,))."""
         return self._lateness[: self._n].copy()

@@ -17,6 +17,7 @@ import math
 import queue
 import signal
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from hapticlab.devices import LifecycleState
 from hapticlab.devices.lifecycle import DeviceError
 from hapticlab.perturbation import direction, force_profile, position_profile
 from hapticlab.protocols.design import DesignEntry
+from hapticlab.protocols.live import LiveSnapshot
 from hapticlab.protocols.machine import build_machine
 from hapticlab.protocols.operator import InputClosed, Operator
 from hapticlab.protocols.outputs import Display
@@ -200,6 +202,12 @@ class ExperimentRunner:
     interrupts : Interrupts
     mocap_recorder : SampleRecorder or None
         Receives motion-capture frames (t, frame, markers, missing).
+    total_entries : int, optional
+        Entries of the whole trial list (default: ``entries``).
+    live : LiveSnapshot, optional
+        Written for the operator's live view (:mod:`hapticlab.protocols.live`):
+        a few plain assignments every ``live.every`` cycles, the rest at state
+        changes and trial ends.
     """
 
     def __init__(
@@ -216,6 +224,7 @@ class ExperimentRunner:
         interrupts: Interrupts,
         mocap_recorder=None,
         total_entries: int | None = None,
+        live: LiveSnapshot | None = None,
     ) -> None:
         self.spec = spec
         self.m = manipulandum
@@ -269,6 +278,13 @@ class ExperimentRunner:
             "done": _nothing,
         }
         self._stored = 0
+        self.live = live
+        if live is not None:
+            live.blocks = len(self.blocks)
+            live.speed_limit = float(self.m.safety.speed_limit)
+            live.force_limit = float(self.m.safety.force_limit)
+            live.sim_start = self._t
+        self._live_every = live.every if live is not None else 0
         self.writer = TrialWriter(recording, self._written)
 
     # ------------------------------------------------------------------ setup
@@ -329,11 +345,17 @@ class ExperimentRunner:
         if pause and not self._confirm(f"Start {name} ({len(entries)} trials)?", True):
             return self._stopped(STOPPED, f"declined to start {name}")
         self.queue = TrialQueue(entries, self.rng)
+        live = self.live
+        if live is not None:
+            live.block = name
+            live.block_index += 1
         self._log("block_start", name)
         run = 0
         while True:
             self._exit = None
             loop = ControlLoop(self.clock, self.rate, realtime=not self.clock.simulated)
+            if live is not None:
+                live.loop, live.k = loop, 0
             timing = loop.run(self._step)
             starts, compute = loop.cycle_times()
             self.recording.store_loop_timing(
@@ -412,6 +434,14 @@ class ExperimentRunner:
             self.display.cursor(m.x)
         if self.mocap_recorder is not None and self._cycle % self._mocap_every == 0:
             self._record_mocap(t)
+        if self._live_every and self._cycle % self._live_every == 0:
+            live = self.live
+            i = live.n % live.size
+            live.path[i] = m.x
+            live.velocity[i] = m.v
+            live.force[i] = m.wrench[:2]
+            live.k, live.t, live.trip, live.mode = k, t, m.trip, m.mode
+            live.n += 1
         self._cycle += 1
         return self._exit is None
 
@@ -477,6 +507,8 @@ class ExperimentRunner:
             self._exit = "block_done"
             return
         self.entry = entry
+        if self.live is not None:
+            self.live.task = entry.task
         if entry.task == "static":
             self.begin_static()
         else:
@@ -647,6 +679,8 @@ class ExperimentRunner:
         )
         self._index[task] += 1
         self.writer.submit(trial)
+        if self.live is not None:
+            self.live.aborted += int(aborted)
         if aborted:
             self.summary.aborted += 1
             key = reason.split(":")[0]
@@ -674,6 +708,9 @@ class ExperimentRunner:
         """Progress, reported once a completed trial is in the file (writer thread)."""
         if not trial.aborted:
             self._stored += 1
+            if self.live is not None:
+                self.live.done = self.done_before + self._stored
+                self.live.wall_done.append(time.perf_counter())
             self._progress()
 
     def _progress(self) -> None:
@@ -688,10 +725,15 @@ class ExperimentRunner:
     # ------------------------------------------------------------------ events
     def _on_state_change(self, event) -> None:
         self.recording.log_event(self._t, self._last_state, self.state, event.event.name)
+        if self.live is not None:
+            self.live.state = self.state
+            self.live.events.append((self._t, f"{event.event.name} -> {self.state}"))
         self._last_state = self.state
 
     def _log(self, trigger: str, detail: str) -> None:
         self.recording.log_event(self._t, self.state, self.state, trigger, detail)
+        if self.live is not None:
+            self.live.events.append((self._t, f"{trigger} {detail}".strip()))
 
 
 def _nothing(t: float) -> None:

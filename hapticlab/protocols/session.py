@@ -31,6 +31,7 @@ from hapticlab.protocols.design import (
     trial_list_table,
 )
 from hapticlab.protocols.limits import check_against_rig
+from hapticlab.protocols.live import LiveOperator, LiveSnapshot, LiveView
 from hapticlab.protocols.operator import (
     AutoOperator,
     InputClosed,
@@ -175,13 +176,16 @@ def run_session(
     handedness: str | None = None,
     seed: int | None = None,
     file: str | Path | None = None,
+    live: bool = False,
 ) -> RunResult:
     """Run a protocol (or continue a session file with ``resume``) and return the result.
 
     ``seed`` overrides the protocol's seed of the trial list (both are stored).
     ``file`` names the new session file exactly (it must not exist); by default
     it is ``PARTICIPANT_PROTOCOL_STAMP.h5`` in ``out_dir``, numbered if taken.
-    Without ``operator`` and ``yes``, stdin must be a terminal.
+    Without ``operator`` and ``yes``, stdin must be a terminal. ``live`` draws
+    the operator's live view (:mod:`hapticlab.protocols.live`) on stdout while
+    the trials run (for a terminal; the prompts stop it while they wait).
 
     Raises
     ------
@@ -260,7 +264,7 @@ def run_session(
             check_against_rig(loaded, rig.spec, shoulder=info.shoulder, rig_file=str(rig.path))
             recording = _create(loaded, rig, info, out_dir, seed, entries, file)
             operator.info(f"Session file: {recording.path}")
-        summary = _run(loaded, rig, recording, operator, display, todo, len(entries), seed)
+        summary = _run(loaded, rig, recording, operator, display, todo, len(entries), seed, live)
         return RunResult(Path(recording.path), summary)
     finally:
         _close(rig, recording)
@@ -319,9 +323,10 @@ def _close(rig: Rig, recording: SessionRecording | None) -> None:
                     raise
 
 
-def _run(loaded, rig, recording, operator, display, todo, total, seed) -> RunSummary:
+def _run(loaded, rig, recording, operator, display, todo, total, seed, live=False) -> RunSummary:
     summary = RunSummary(status="failed", total=total, done_before=total - len(todo))
     samples = mocap = None
+    view = snapshot = None
     try:
         samples = recording.raw_recorder("samples", RECORD_CHANNELS)
         channels = _mocap_channels(rig)
@@ -331,21 +336,35 @@ def _run(loaded, rig, recording, operator, display, todo, total, seed) -> RunSum
         if operator.confirm("Nobody touching the handle: tare the force sensor now?", True):
             m.tare()
         m.enable()
+        run_operator = operator
+        if live:
+            snapshot = LiveSnapshot(
+                rig.spec.rate_hz, total, total - len(todo), rig.spec.apparatus.workspace
+            )
+            view = LiveView(snapshot)
+            run_operator = LiveOperator(operator, view)
         runner = ExperimentRunner(
             loaded.spec,
             todo,
             m,
             rig,
             recording,
-            operator,
+            run_operator,
             _display(rig, display),
             np.asarray(recording.participant.shoulder),
             seed,
             Interrupts(operator),
             mocap_recorder=mocap,
             total_entries=total,
+            live=snapshot,
         )
-        summary = runner.run()
+        if view is not None:
+            view.start()
+        try:
+            summary = runner.run()
+        finally:
+            if view is not None:
+                view.stop()
     except KeyboardInterrupt:
         summary.status, summary.detail = STOPPED, "Ctrl-C before the first trial"
         raise
