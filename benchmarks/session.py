@@ -14,6 +14,12 @@ quote the cost per simulated second in a minute. The wall time is that of
 ``run_session`` (rig, devices, session file and the loop), without the
 interpreter's start and imports.
 
+``--live`` measures what the operator's live view costs the loop: the
+protocol (``--quick`` for the small one) run alternately without and with the
+view (drawn into a buffer as on a terminal, at its refresh rate), ``--repeats``
+times each, and the compute time of the control cycles (the step's wall time,
+p50 and p99 over every cycle of the run, from the file's loop timing) of both.
+
 ``--world`` measures the simulated world alone instead: physics steps per
 wall second for each participant, the servo on (both stages hold the
 handle, the arm holds its posture) and off (the arm reaches with the free
@@ -23,6 +29,7 @@ with numba's cache empty (it compiles the kernel) and filled (it loads it).
 Usage:  python benchmarks/session.py [--repeats 1] [--protocol protocols/experiment.yaml]
         python benchmarks/session.py --quick [--repeats 3]
         python benchmarks/session.py --world [--repeats 3]
+        python benchmarks/session.py --live --quick [--repeats 2]
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import h5py
+import numpy as np
 
 import hapticlab
 from hapticlab.protocols.operator import AutoOperator
@@ -62,22 +70,64 @@ class Run(NamedTuple):
     trials: int
     size_mb: float
     status: str
+    compute_us: tuple[float, float] = (0.0, 0.0)
+    """p50 and p99 of the control cycles' compute time over the run, µs."""
 
 
-def one_run(protocol: Path, rig: Path, seed: int | None) -> Run:
+def one_run(protocol: Path, rig: Path, seed: int | None, live: bool = False) -> Run:
     with tempfile.TemporaryDirectory() as tmp:
         wall, cpu = time.perf_counter(), time.process_time()
         result = run_session(
-            protocol, rig, "BENCH", tmp, yes=True, operator=AutoOperator(io.StringIO()), seed=seed
+            protocol,
+            rig,
+            "BENCH",
+            tmp,
+            yes=True,
+            operator=AutoOperator(io.StringIO()),
+            seed=seed,
+            live=io.StringIO() if live else False,
         )
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         with h5py.File(result.path) as f:
             t = f["raw/segment_00/samples/t"]
             simulated = float(t[-1] - t[0])
             cycles = int(t.shape[0])
+            timing = f["raw/segment_00/loop_timing"]
+            compute = np.concatenate([g["compute"][()] for g in timing.values()])
+            p50, p99 = np.percentile(compute, [50, 99]) * 1e6
         size_mb = result.path.stat().st_size / 1e6
         summary = result.summary
-        return Run(wall, cpu, simulated, cycles, summary.completed, size_mb, summary.status)
+        return Run(
+            wall,
+            cpu,
+            simulated,
+            cycles,
+            summary.completed,
+            size_mb,
+            summary.status,
+            (float(p50), float(p99)),
+        )
+
+
+def live_main(protocol: Path, rig: Path, seed: int, repeats: int) -> None:
+    """Compute time of the cycles without and with the live view, runs interleaved."""
+    runs: dict[bool, list[Run]] = {False: [], True: []}
+    for _ in range(repeats):
+        for live in (False, True):
+            r = one_run(protocol, rig, seed, live)
+            runs[live].append(r)
+            print(
+                f"{'with' if live else 'without'} the view: compute p50 {r.compute_us[0]:.1f} µs, "
+                f"p99 {r.compute_us[1]:.1f} µs, wall {r.wall:.1f} s ({r.cycles} cycles)",
+                flush=True,
+            )
+    p99 = {k: statistics.median(r.compute_us[1] for r in v) for k, v in runs.items()}
+    wall = {k: statistics.median(r.wall for r in v) for k, v in runs.items()}
+    print(
+        f"median of {repeats}: compute p99 {p99[False]:.1f} µs without, {p99[True]:.1f} µs "
+        f"with the view ({100 * (p99[True] / p99[False] - 1):+.1f} %); wall "
+        f"{wall[False]:.1f} s without, {wall[True]:.1f} s with"
+    )
 
 
 FIRST_RUN = """
@@ -153,11 +203,15 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="the 8-trial protocol instead")
     p.add_argument("--seed", type=int, default=1, help="seed of the trial list (as the e2e test)")
     p.add_argument("--world", action="store_true", help="the simulated world alone")
+    p.add_argument("--live", action="store_true", help="loop timing without and with the view")
     a = p.parse_args()
     if a.world:
         world_main(a.repeats)
         return
     protocol = QUICK_PROTOCOL if a.quick else a.protocol
+    if a.live:
+        live_main(protocol, a.rig, a.seed, a.repeats)
+        return
     runs = [one_run(protocol, a.rig, a.seed) for _ in range(a.repeats)]
     for r in runs:
         print(

@@ -156,14 +156,17 @@ class LiveView:
     ----------
     snapshot : LiveSnapshot
     stream : text stream, optional
-        The terminal (default stdout).
+        The terminal (default stdout). Another stream (a benchmark's) is drawn
+        into as if it were a terminal.
     """
 
     def __init__(self, snapshot: LiveSnapshot, stream: TextIO | None = None) -> None:
         from rich.console import Console
 
         self.snapshot = snapshot
-        self.console = Console(file=stream or sys.stdout)
+        self.console = Console(
+            file=stream or sys.stdout, force_terminal=True if stream is not None else None
+        )
         self._live: Any = None
         self._rate = (0, time.perf_counter(), 0.0, 0.0)  # (k, wall, sim t, cycles per wall s)
         self._overruns = 0

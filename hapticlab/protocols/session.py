@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -176,7 +177,7 @@ def run_session(
     handedness: str | None = None,
     seed: int | None = None,
     file: str | Path | None = None,
-    live: bool = False,
+    live: bool | TextIO = False,
 ) -> RunResult:
     """Run a protocol (or continue a session file with ``resume``) and return the result.
 
@@ -185,7 +186,8 @@ def run_session(
     it is ``PARTICIPANT_PROTOCOL_STAMP.h5`` in ``out_dir``, numbered if taken.
     Without ``operator`` and ``yes``, stdin must be a terminal. ``live`` draws
     the operator's live view (:mod:`hapticlab.protocols.live`) on stdout while
-    the trials run (for a terminal; the prompts stop it while they wait).
+    the trials run (for a terminal; the prompts stop it while they wait); a
+    text stream instead of True gets the view drawn as on a terminal.
 
     Raises
     ------
@@ -341,7 +343,7 @@ def _run(loaded, rig, recording, operator, display, todo, total, seed, live=Fals
             snapshot = LiveSnapshot(
                 rig.spec.rate_hz, total, total - len(todo), rig.spec.apparatus.workspace
             )
-            view = LiveView(snapshot)
+            view = LiveView(snapshot, None if live is True else live)
             run_operator = LiveOperator(operator, view)
         runner = ExperimentRunner(
             loaded.spec,
