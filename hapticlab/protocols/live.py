@@ -93,12 +93,14 @@ class LiveSnapshot:
         self.trip: Any = None
         self.mode: Any = None
         self.speed_limit = math.nan
+        """The supervisor's speed limit in position mode, m/s."""
+        self.admittance_speed_limit = math.nan
+        """Its speed limit in admittance mode, m/s."""
         self.force_limit = math.nan
         self.events: deque[tuple[float, str]] = deque(maxlen=6)
         self.wall_start = time.perf_counter()
         self.wall_done: deque[float] = deque(maxlen=50)
         """Wall clock (``perf_counter``) at each completed trial, the latest 50."""
-        self.sim_start = math.nan
 
 
 def _eta(s: LiveSnapshot) -> str:
@@ -252,8 +254,9 @@ class LiveView:
         if trip is not None:
             return f"[bold red]SAFETY TRIP ({trip.code}): {trip.message}[/]"
         mode = getattr(s.mode, "name", str(s.mode)).lower()
+        limit = s.admittance_speed_limit if mode == "admittance" else s.speed_limit
         return (
-            f"[green]safety ok[/] ({mode}): speed {speed:.3f} m/s, "
+            f"[green]safety ok[/] ({mode}): speed {speed:.3f} / {limit:g} m/s, "
             f"force {force:.1f} / {s.force_limit:g} N"
         )
 

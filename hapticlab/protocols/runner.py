@@ -282,8 +282,8 @@ class ExperimentRunner:
         if live is not None:
             live.blocks = len(self.blocks)
             live.speed_limit = float(self.m.safety.speed_limit)
+            live.admittance_speed_limit = float(self.m.safety.admittance_speed_limit)
             live.force_limit = float(self.m.safety.force_limit)
-            live.sim_start = self._t
         self._live_every = live.every if live is not None else 0
         self.writer = TrialWriter(recording, self._written)
 

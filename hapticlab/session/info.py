@@ -1,8 +1,9 @@
 """What a session file holds, at a glance (``hapticlab info``).
 
 :func:`session_info` reads only metadata, attributes and dataset shapes (no
-sample is decompressed), so it answers at once also for a paper-sized file and
-for a file a run is still writing. It works on any session file of a
+sample is decompressed), so it answers at once also for a paper-sized file (a
+file a run is writing is locked by HDF5: the error names the process). It
+works on any session file of a
 supported format version; the groups of a recorded run (protocol, rig, trial
 list, raw streams, loop timing, events, run status, ``docs/data-format.md``)
 are reported when present.
