@@ -261,10 +261,12 @@ class LiveView:
         )
 
     def render(self) -> Any:
-        """The view of the snapshot now (called on rich's refresh thread)."""
-        from rich.console import Group
-        from rich.panel import Panel
-        from rich.table import Table
+        """The view of the snapshot now (called on rich's refresh thread).
+
+        One text of fixed-width lines (no tables to lay out), so a redraw
+        costs little of the interpreter the loop shares.
+        """
+        from rich.markup import escape
         from rich.text import Text
 
         s = self.snapshot
@@ -272,32 +274,35 @@ class LiveView:
         order = np.arange(max(0, n - size), n) % size
         path = s.path[order]
         force = np.hypot(*s.force[order].T) if order.size else np.zeros(0)
-        vel = np.hypot(*s.velocity[order[-1]]) if order.size else 0.0
+        vel = float(np.hypot(*s.velocity[order[-1]])) if order.size else 0.0
         f_now = float(force[-1]) if force.size else 0.0
-        head = (
-            f"[bold]{s.task or '-'}[/] · {s.block or '-'} ({s.block_index}/{s.blocks}) · "
-            f"trial [bold]{s.done}/{s.total}[/] done, {s.aborted} aborted · "
-            f"state [cyan]{s.state or '-'}[/] · ETA [bold]{_eta(s)}[/] (wall clock) · "
-            f"t = {s.t:.1f} s"
-        )
         pos = path[-1] if path.size else np.array([np.nan, np.nan])
-        right = Table.grid(padding=(0, 1))
-        right.add_row(f"handle x = [{pos[0]:+.3f}, {pos[1]:+.3f}] m")
         spark = force[-SPARK_SAMPLES:]
-        right.add_row(f"force |f| {f_now:6.2f} N, last {spark.size / PUBLISH_HZ:.1f} s:")
-        right.add_row(sparkline(spark, max(5.0, float(spark.max()) if spark.size else 0.0)))
-        right.add_row(Text.from_markup(self._safety(s, vel, f_now)))
-        right.add_row("last events:")
-        for t, text in list(s.events):
-            right.add_row(f"  {t:8.2f} s  {text}")
-        body = Table.grid(padding=(0, 2))
-        body.add_row(Text(workspace_plot(s, path)), right)
-        return Panel(
-            Group(Text.from_markup(head), body, Text(self._timing(s))),
-            title="hapticlab run",
-            title_align="left",
-            width=min(self.console.width, 130),
+        right = [
+            f"handle x = [{pos[0]:+.3f}, {pos[1]:+.3f}] m",
+            f"force |f| {f_now:6.2f} N, last {spark.size / PUBLISH_HZ:.1f} s:",
+            sparkline(spark, max(5.0, float(spark.max()) if spark.size else 0.0)),
+            self._safety(s, vel, f_now),
+            "last events:",
+            *(f"  {t:8.2f} s  {escape(text)}" for t, text in list(s.events)),
+        ]
+        plot = workspace_plot(s, path).split("\n")
+        right += [""] * (len(plot) - len(right))
+        head = (
+            f"[bold]{escape(s.task or '-')}[/] · {escape(s.block or '-')} "
+            f"({s.block_index}/{s.blocks}) · trial [bold]{s.done}/{s.total}[/] done, "
+            f"{s.aborted} aborted · state [cyan]{escape(s.state or '-')}[/] · "
+            f"ETA [bold]{_eta(s)}[/] (wall clock) · t = {s.t:.1f} s"
         )
+        lines = [
+            "[bold]hapticlab run[/]",
+            head,
+            *(f"{p}  {r}" for p, r in zip(plot, right, strict=True)),
+            *escape(self._timing(s)).split("\n"),
+        ]
+        text = Text.from_markup("\n".join(lines), overflow="ellipsis")
+        text.no_wrap = True
+        return text
 
 
 class LiveOperator:
