@@ -34,7 +34,7 @@ def test_a_run_with_the_view_fills_the_snapshot_and_draws_it(small, tmp_path):
     assert "dynamic_reach" in drawn  # the state machine's state
     text = messages.getvalue()
     assert "Start dynamic block 2 (3 trials)? -> yes" in text  # prompts still answered
-    assert "trial 1/8 done" not in text  # the view shows the progress instead
+    assert "trial 1/8 done" in drawn  # the log lines go above the view
 
 
 def test_the_snapshot_ring_buffers_give_the_latest_path_in_order():
@@ -90,7 +90,7 @@ class Asking:
         raise AssertionError("messages go above the running view")
 
     def progress(self, text: str) -> None:
-        raise AssertionError("progress is the view's")
+        raise AssertionError("progress lines go above the running view")
 
 
 def test_prompts_stop_the_view_and_start_it_again():

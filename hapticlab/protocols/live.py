@@ -308,8 +308,8 @@ class LiveView:
 class LiveOperator:
     """An :class:`~hapticlab.protocols.operator.Operator` that stops the view to prompt.
 
-    Messages go above the view; progress lines are left to the view (it shows
-    the trial counts and the ETA).
+    Messages and progress lines go above the view (the terminal keeps the log
+    of the trials it always had; the view shows the run now).
     """
 
     def __init__(self, operator: Any, view: LiveView) -> None:
@@ -337,3 +337,5 @@ class LiveOperator:
     def progress(self, text: str) -> None:
         if not self.view.running:
             self.operator.progress(text)
+        else:
+            self.view.print(text)
