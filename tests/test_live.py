@@ -31,7 +31,7 @@ def test_a_run_with_the_view_fills_the_snapshot_and_draws_it(small, tmp_path):
     drawn = screen.getvalue()
     assert "hapticlab run" in drawn and "ETA" in drawn and "safety ok" in drawn
     assert "dynamic block 2 (3/3)" in drawn and "p99 compute" in drawn
-    assert "dynamic_reach" in drawn  # the state machine's state
+    assert "state \x1b[36mdynamic_" in drawn  # the state machine's state
     text = messages.getvalue()
     assert "Start dynamic block 2 (3 trials)? -> yes" in text  # prompts still answered
     assert "trial 1/8 done" in drawn  # the log lines go above the view

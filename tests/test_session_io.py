@@ -24,6 +24,7 @@ from hapticlab.session import (
     read_session,
     write_session,
 )
+from hapticlab.session.model import BLOSC_FILTER_ID
 
 N = 50
 RATE = 1000.0
@@ -155,10 +156,10 @@ def test_samples_are_compressed_then_checksummed(session_file: Path) -> None:
     with h5py.File(session_file, "r") as f:
         for key in ("x", "f_sensor", "u_pert"):
             ds = f["dynamic/trials/0001"][key]
-            assert ds.compression == "gzip" and ds.shuffle and ds.fletcher32
             filters = ds.id.get_create_plist()
             ids = [filters.get_filter(i)[0] for i in range(filters.get_nfilters())]
-            assert ids[-1] == h5py.h5z.FILTER_FLETCHER32  # the checksum covers the bytes on disk
+            # Blosc, then the checksum: it covers the bytes on disk
+            assert ids == [BLOSC_FILTER_ID, h5py.h5z.FILTER_FLETCHER32]
 
 
 def test_uncompressed_file_of_the_same_version_reads(

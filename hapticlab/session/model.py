@@ -14,13 +14,18 @@ import numpy as np
 FORMAT_NAME = "hapticlab.session"
 FORMAT_VERSION = 1
 
-COMPRESSION: dict = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+BLOSC_FILTER_ID = 32001
+"""HDF5's registered id of the Blosc filter (hdf5plugin provides it)."""
+
+COMPRESSION: dict = {"compression": BLOSC_FILTER_ID, "compression_opts": (0, 0, 0, 0, 5, 1, 5)}
 """HDF5 filters of the numeric datasets that grow with the session (trial samples, raw
-streams, loop timing), before the Fletcher32 checksum, which HDF5 applies last (it covers
-the compressed bytes on disk). Deflate is built into every HDF5 library (MATLAB, h5py,
-NWB tools read it without a plugin); level 1 with the byte shuffle, see
-``docs/data-format.md``. Readers need no setting: HDF5 records the filters per dataset,
-so uncompressed files of the same format version read as before."""
+streams, loop timing): Blosc with zstd at level 5 and the byte shuffle (the options are
+``hdf5plugin.Blosc(cname="zstd", clevel=5, shuffle=SHUFFLE)``'s), before the Fletcher32
+checksum, which HDF5 applies last (it covers the compressed bytes on disk). Chosen for
+its cost: cheaper to write and faster to read than the uncompressed file, see
+``docs/data-format.md``. Readers must have the filter registered (``import hdf5plugin``,
+done by :mod:`hapticlab.session.reader`); HDF5 records the filters per dataset, so
+uncompressed files of the same format version read as before."""
 TASKS = ("static", "dynamic")
 MODES = ("admittance", "position")
 

@@ -16,6 +16,7 @@ import re
 import zlib
 
 import h5py
+import hdf5plugin  # noqa: F401 - registers the Blosc filter of the session files with HDF5
 import numpy as np
 
 from .model import (

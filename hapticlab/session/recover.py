@@ -22,7 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .model import TASKS, SessionFormatError, Trial
+from .model import COMPRESSION, TASKS, SessionFormatError, Trial
 from .reader import (
     H5_ERRORS,
     TRIAL_NAME,
@@ -152,17 +152,20 @@ def _copy_tree(src: h5py.Group, dst: h5py.Group, report: RecoveryReport) -> None
             if data.dtype == object:
                 new = dst.create_dataset(key, data=data, dtype=h5py.string_dtype(), **kwargs)
             else:
-                if obj.compression is not None and data.size:  # keep the source's filters
-                    kwargs |= {
-                        "compression": obj.compression,
-                        "compression_opts": obj.compression_opts,
-                        "shuffle": obj.shuffle,
-                    }
+                if data.size and _compressed(obj):  # compressed as the source was
+                    kwargs |= COMPRESSION
                 new = dst.create_dataset(key, data=data, fletcher32=data.size > 0, **kwargs)
             _copy_attrs(obj, new, where, report)
             report.copied += 1
         except H5_ERRORS as exc:
             report.lost.append((where, h5_message(exc)))
+
+
+def _compressed(ds: h5py.Dataset) -> bool:
+    """Whether ``ds`` has a filter besides the checksum and the shuffle (a compressor)."""
+    plist = ds.id.get_create_plist()
+    plain = (h5py.h5z.FILTER_FLETCHER32, h5py.h5z.FILTER_SHUFFLE)
+    return any(plist.get_filter(i)[0] not in plain for i in range(plist.get_nfilters()))
 
 
 def _read_trials(f: h5py.File, path: str, report: RecoveryReport) -> dict[str, list[Trial]]:
