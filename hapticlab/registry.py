@@ -19,7 +19,8 @@ This module imports nothing beyond the standard library.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Iterable, Iterator, Mapping
+import sys
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from types import MappingProxyType
@@ -165,3 +166,28 @@ class Registry:
             obj = target
         self._loaded[name] = obj
         return obj
+
+
+def lazy_exports(
+    package: str, exports: Mapping[str, str]
+) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
+    """``__getattr__`` and ``__dir__`` for a package that exports names of its modules
+    lazily (PEP 562): ``exports`` maps each name to the submodule that defines it, which
+    is imported on first use, so importing the package stays light.
+
+    Use in the package's ``__init__``: ``__getattr__, __dir__ = lazy_exports(__name__,
+    EXPORTS)`` with ``__all__ = sorted(EXPORTS)``.
+    """
+
+    def __getattr__(name: str) -> Any:
+        module = exports.get(name)
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(f"{package}.{module}"), name)
+        setattr(sys.modules[package], name, value)
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted(set(vars(sys.modules[package])) | set(exports))
+
+    return __getattr__, __dir__

@@ -54,3 +54,15 @@ def small(tmp_path) -> Path:
     path = tmp_path / "small.yaml"
     path.write_text(SMALL_PROTOCOL)
     return path
+
+
+@pytest.fixture
+def bus():
+    """A scripted CAN bus (tests/scripted_bus.py), checked after the test for frames the
+    script expected and the backend never sent."""
+    from scripted_bus import ScriptedBus
+
+    scripted = ScriptedBus()
+    yield scripted
+    scripted.shutdown()
+    scripted.done()

@@ -131,15 +131,6 @@ def enable_script(counts: int, two_pdos: bool = False) -> list:
     return s
 
 
-@pytest.fixture
-def bus():
-    """A scripted bus, checked for frames never sent after the test."""
-    scripted = ScriptedBus()
-    yield scripted
-    scripted.shutdown()
-    scripted.done()
-
-
 def make_stage(bus: ScriptedBus, **options) -> Cia402StageBackend:
     o = Cia402StageBackend.Options(bus="motion", node_id=NODE, heartbeat_ms=HEARTBEAT_MS, **options)
     return Cia402StageBackend(o, scripted_context(bus, "stage_x1"))

@@ -18,7 +18,12 @@ import struct
 
 import numpy as np
 import pytest
-from scripted_bus import SYNC, Frame, ScriptedBus, scripted_context
+from scripted_bus import (
+    SYNC,
+    Frame,
+    ScriptedBus,
+    scripted_context,
+)
 
 from hapticlab.devices.can import jr3_frames as jf
 from hapticlab.devices.can.jr3 import Jr3Error, Jr3ForceSensorBackend
@@ -28,15 +33,6 @@ pytestmark = pytest.mark.protocol
 NODE = 1
 READY = Frame(0x101, b"\x00")
 """The acknowledge, state ready."""
-
-
-@pytest.fixture
-def bus():
-    """A scripted bus, checked for frames never sent after the test."""
-    scripted = ScriptedBus()
-    yield scripted
-    scripted.shutdown()
-    scripted.done()
 
 
 def make_sensor(bus: ScriptedBus, **options) -> Jr3ForceSensorBackend:

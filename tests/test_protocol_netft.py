@@ -16,7 +16,11 @@ import struct
 
 import numpy as np
 import pytest
-from scripted_bus import Frame, ScriptedBus, scripted_context
+from scripted_bus import (
+    Frame,
+    ScriptedBus,
+    scripted_context,
+)
 
 from hapticlab.devices.can import netft_frames as nf
 from hapticlab.devices.can.netft import NetFtError, NetFtForceSensorBackend
@@ -28,15 +32,6 @@ REQUEST_LONG = Frame(BASE, b"\x01")
 REQUEST_SHORT = Frame(BASE, b"\x02")
 FACTORS = [15625, 15625, 15625, 1250, 1250, 1250]
 """16-bit scale factors giving 64 counts/N and 800 counts/(N m) in short format."""
-
-
-@pytest.fixture
-def bus():
-    """A scripted bus, checked for frames never sent after the test."""
-    scripted = ScriptedBus()
-    yield scripted
-    scripted.shutdown()
-    scripted.done()
 
 
 def make_box(bus: ScriptedBus, **options) -> NetFtForceSensorBackend:

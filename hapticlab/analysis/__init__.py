@@ -7,7 +7,7 @@ The analysis reads only the session file (:mod:`hapticlab.session`) and the shar
 
 from __future__ import annotations
 
-import importlib
+from hapticlab.registry import lazy_exports
 
 _EXPORTS = {
     "AnalysisConfig": "pipeline",
@@ -27,17 +27,4 @@ _EXPORTS = {
     "AnalysisWarning": "plausibility",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    """The exported names, imported from their module on first use (PEP 562)."""
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

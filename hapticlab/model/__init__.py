@@ -8,7 +8,7 @@ package loads numba only when a function is used.
 
 from __future__ import annotations
 
-import importlib
+from hapticlab.registry import lazy_exports
 
 _EXPORTS = {
     "forward_kinematics": "kinematics",
@@ -33,17 +33,4 @@ _EXPORTS = {
     "servo_force": "setpoint",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    """The exported names, imported from their module on first use (PEP 562)."""
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
