@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import subprocess
@@ -230,17 +231,26 @@ def test_full_tmpfs_stops_cleanly_and_stays_resumable(small_tmpfs):
     rec.add_trial(make_trial(rec, 0))
     recorder = rec.raw_recorder("samples", [Channel("t"), Channel("x", (2,))], chunk_samples=4096)
     stopped = None
-    for i in range(2000):  # about 100 KB a chunk: the 3 MB fill within ~30 chunks
-        try:
-            for _ in range(4096):
-                recorder.write((float(i), (0.1, 0.2)))
-            recorder.flush(wait=True)
-        except RecorderError as exc:
-            stopped = exc
-            break
-    assert stopped is not None and isinstance(stopped.__cause__, SessionDiskFull)
-    with pytest.raises(SessionDiskFull, match="disk full"):
-        rec.close()
+    rng = np.random.default_rng(0)
+    try:
+        # random positions, which compression cannot shrink: about 100 KB a chunk, so
+        # the 3 MB fill within ~30 chunks
+        for i in range(2000):
+            x = rng.random((4096, 2))
+            try:
+                for j in range(4096):
+                    recorder.write((float(i), x[j]))
+                recorder.flush(wait=True)
+            except RecorderError as exc:
+                stopped = exc
+                break
+        assert stopped is not None and isinstance(stopped.__cause__, SessionDiskFull)
+        with pytest.raises(SessionDiskFull, match="disk full"):
+            rec.close()
+    finally:
+        if stopped is None:  # let the fixture unmount the tmpfs
+            with contextlib.suppress(Exception):
+                rec.close()
     session = read_session(path)
     assert len(session.static) == 1 and session.warnings == []
     with h5py.File(path, "r") as f:
