@@ -253,7 +253,7 @@ class ExperimentRunner:
         self._exit: str | None = None
         self._trips_in_a_row = 0
         self._beep_at: float | None = None
-        self.screen = getattr(rig, "display", None)
+        self.screen = rig.display
         """The rig's participant screen (a device of kind ``display``), or None."""
         self._attempts: dict[int, int] = {}
         self.entry: DesignEntry | None = None
