@@ -22,7 +22,7 @@ import importlib
 import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from types import MappingProxyType
 from typing import Any
 
@@ -160,7 +160,7 @@ class Registry:
             obj = importlib.import_module(module)
             for part in attr.split(".") if attr else ():
                 obj = getattr(obj, part)
-        elif hasattr(target, "load") and hasattr(target, "group"):  # an entry point
+        elif isinstance(target, EntryPoint):
             obj = target.load()
         else:
             obj = target
