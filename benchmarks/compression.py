@@ -18,8 +18,13 @@ compressor, so it covers the bytes on disk). For each filter it prints
 The rewritten file is a valid session file (``hapticlab info``, ``analyze``
 read it). ``--keep DIR`` keeps the rewritten files.
 
+``--quantise`` also rounds each dataset that the format quantises (decision D65,
+``hapticlab.session.quantise``) to its step, as the writers do: run it on a file
+written before D65 to compare the sizes with and without the steps on the same
+data, then ``hapticlab analyze`` both kept files to compare the estimates.
+
 Usage:  python benchmarks/compression.py SESSION.h5 [--filters none,gzip1,lzf,...]
-                                                    [--keep DIR]
+                                                    [--quantise] [--keep DIR]
 Filters: none, lzf, gzipN (N = 1..9), blosc-lz4, blosc-zstd (need hdf5plugin);
 all with the byte shuffle except none.
 """
@@ -33,9 +38,28 @@ import time
 from pathlib import Path
 
 import h5py
+import numpy as np
 
+from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
 from hapticlab.session import read_session
+from hapticlab.session.quantise import DURATION_STEP, MARKER_STEP, STEP_ATTR, TRIAL_STEPS, quantise
+from hapticlab.session.reader import CRC_ATTR, data_crc32
 from hapticlab.session.recorder import HDF5StreamSink
+
+
+def format_step(path: str) -> float | tuple[float, ...] | None:
+    """The step with which the format's writers store the dataset at ``path`` (or None)."""
+    parts = path.strip("/").split("/")
+    name = parts[-1]
+    if parts[0] == "raw" and len(parts) == 4 and parts[2] == "samples":
+        return next((c.step for c in RECORD_CHANNELS if c.name == name), None)
+    if parts[0] == "raw" and len(parts) == 4 and parts[2:] == ["markers", "markers"]:
+        return MARKER_STEP
+    if parts[0] == "raw" and "loop_timing" in parts and name == "compute":
+        return DURATION_STEP
+    if parts[0] in ("static", "dynamic") and len(parts) == 4 and parts[1] == "trials":
+        return TRIAL_STEPS.get(name)
+    return None
 
 
 def filter_kwargs(name: str) -> dict:
@@ -64,8 +88,8 @@ def _read_dataset(_: str, obj: h5py.HLObject) -> None:
         obj[()]
 
 
-def rewrite(src_path: Path, dst_path: Path, name: str) -> dict[str, float]:
-    """Copy ``src_path`` to ``dst_path`` with filter ``name``; times and counts."""
+def rewrite(src_path: Path, dst_path: Path, name: str, steps: bool = False) -> dict[str, float]:
+    """Copy ``src_path`` to ``dst_path`` with filter ``name`` (and the format's steps)."""
     kwargs = filter_kwargs(name)
     write_s = 0.0
     raw_samples = 0
@@ -81,6 +105,9 @@ def rewrite(src_path: Path, dst_path: Path, name: str) -> dict[str, float]:
                     copy(obj, sub)
                     continue
                 data = obj[()]
+                step = format_step(obj.name) if steps else None
+                if step is not None:
+                    data = quantise(data, step)
                 string = h5py.check_string_dtype(obj.dtype) is not None
                 extra: dict = {} if string or data.size == 0 else dict(kwargs)
                 if obj.fletcher32 and data.size:
@@ -109,6 +136,10 @@ def rewrite(src_path: Path, dst_path: Path, name: str) -> dict[str, float]:
                     if key == "t":
                         raw_samples += data.shape[0]
                 _copy_attrs(obj, ds)
+                if step is not None:
+                    ds.attrs[STEP_ATTR] = step
+                    if CRC_ATTR in ds.attrs:
+                        ds.attrs[CRC_ATTR] = np.uint32(data_crc32(np.ascontiguousarray(data)))
 
         copy(src, dst)
     t0 = time.perf_counter()
@@ -131,16 +162,18 @@ def main() -> None:
     parser.add_argument("session", type=Path)
     parser.add_argument("--filters", default="none,lzf,gzip1,gzip4,blosc-lz4,blosc-zstd")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the rewritten files here")
+    parser.add_argument("--quantise", action="store_true", help="round to the format's steps")
     args = parser.parse_args()
     original = os.path.getsize(args.session) / 1e6
     print(f"{args.session}: {original:.1f} MB; raw-stream chunks {HDF5StreamSink.CHUNK_BYTES} B")
     print(f"{'filter':12}{'MB':>9}{'ratio':>8}{'write ns/sample':>17}{'read all s':>12}")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.filters.split(","):
-            out = (args.keep or Path(tmp)) / f"{args.session.stem}_{name}.h5"
-            r = rewrite(args.session, out, name)
+            label = name + ("+q" if args.quantise else "")
+            out = (args.keep or Path(tmp)) / f"{args.session.stem}_{label}.h5"
+            r = rewrite(args.session, out, name, steps=args.quantise)
             print(
-                f"{name:12}{r['mb']:>9.1f}{original / r['mb']:>8.2f}{r['raw_write_ns']:>17.0f}"
+                f"{label:12}{r['mb']:>9.1f}{original / r['mb']:>8.2f}{r['raw_write_ns']:>17.0f}"
                 f"{r['read_all_s']:>12.2f}   read_session {r['read_session_s']:.2f} s"
             )
             if args.keep is None:

@@ -19,12 +19,22 @@ Prints
 written: with the format's compression (``hapticlab.session.model.COMPRESSION``)
 and the Fletcher32 checksum, instead of plain chunks.
 
+``--manipulandum`` records the manipulandum's own channels (``RECORD_CHANNELS``,
+with their storage steps) filled with a session-like signal: a 1 Hz reach of
+0.25 m in position and velocity plus the encoders' and the sensor's noise (wrench
+noise SD 0.65 / 0.69 / 0.05 N and 0.035 / 0.033 / 0.005 N m, as the simulated
+sensor's). ``--no-quantise`` records the same channels without their steps (the
+values as measured, as before decision D65): the two give the writer's cost and the
+stream's size with and without quantisation.
+
 Usage:  python benchmarks/recorder.py [--samples 200000] [--chunk 4096] [--session-filters]
+                                      [--manipulandum [--no-quantise]]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import tempfile
 import time
@@ -32,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hapticlab.apparatus.manipulandum import RECORD_CHANNELS
 from hapticlab.clock import RealTimeClock
 from hapticlab.control import ControlLoop
 from hapticlab.session import Channel, HDF5StreamSink, SampleRecorder
@@ -80,6 +91,34 @@ class TimedSink(HDF5StreamSink):
 def _values(i: int) -> list[object]:
     v = np.array([0.1 * i, -0.1 * i])
     return [i * 2.5e-4, 0.5, 0.0, 1, v, v, v, v, v, v]
+
+
+WRENCH_NOISE_SD = np.array([0.65, 0.69, 0.05, 0.035, 0.033, 0.005])
+
+
+def manipulandum_rows(samples: int, seed: int = 0) -> list[list[object]]:
+    """Session-like samples of ``RECORD_CHANNELS`` (see the module docstring), one list each."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(samples) * 2.5e-4
+    phase = 2 * np.pi * t
+    x = np.stack([0.4 + 0.125 * np.sin(phase), 0.3 + 0.0 * t], axis=1)
+    x = np.round(x / 1e-6) * 1e-6
+    v = np.stack([0.125 * 2 * np.pi * np.cos(phase), 0.0 * t], axis=1) + rng.normal(
+        0, 1e-4, x.shape
+    )
+    wrench = rng.normal(0.0, WRENCH_NOISE_SD, (samples, 6)) + np.array([2.0, -1.0, 0, 0, 0, 0])
+    u = np.zeros((samples, 2))
+    return [[t[i], x[i], v[i], x[i], v[i], wrench[i], u[i], 3, i] for i in range(samples)]
+
+
+def channels_and_rows(args: argparse.Namespace, samples: int) -> tuple[tuple, list | None]:
+    """The channels to record and, with ``--manipulandum``, the rows to record."""
+    if not args.manipulandum:
+        return CHANNELS, None
+    channels = RECORD_CHANNELS
+    if args.no_quantise:
+        channels = tuple(dataclasses.replace(c, step=None) for c in channels)
+    return channels, manipulandum_rows(samples)
 
 
 def bench_write_cost(samples: int, chunk: int) -> dict[str, float]:
@@ -140,14 +179,23 @@ def bench_in_loop(path: Path, chunk: int, sink_class: type = HDF5StreamSink) -> 
 
 
 def bench_throughput(
-    path: Path, samples: int, chunk: int, sink_class: type = TimedSink
+    path: Path,
+    samples: int,
+    chunk: int,
+    sink_class: type = TimedSink,
+    channels: tuple = CHANNELS,
+    rows: list | None = None,
 ) -> dict[str, float]:
     sink = sink_class(path, "throughput")
     values = _values(1)
     t0 = time.perf_counter()
-    rec = SampleRecorder(sink, CHANNELS, chunk_samples=chunk)
-    for _ in range(samples):
-        rec.write(values)
+    rec = SampleRecorder(sink, channels, chunk_samples=chunk)
+    if rows is None:
+        for _ in range(samples):
+            rec.write(values)
+    else:
+        for row in rows:
+            rec.write(row)
     rec.close()
     elapsed = time.perf_counter() - t0
     return {
@@ -164,16 +212,30 @@ def main() -> None:
     parser.add_argument(
         "--session-filters", action="store_true", help="compression and Fletcher32, as a session"
     )
+    parser.add_argument(
+        "--manipulandum",
+        action="store_true",
+        help="the manipulandum's channels, a session's signal",
+    )
+    parser.add_argument(
+        "--no-quantise", action="store_true", help="with --manipulandum: the channels without steps"
+    )
     args = parser.parse_args()
+    channels, rows = channels_and_rows(args, args.samples)
     loop_sink = SessionFilters if args.session_filters else HDF5StreamSink
     timed_sink = TimedSessionSink if args.session_filters else TimedSink
     with tempfile.TemporaryDirectory() as tmp:
         cost = bench_write_cost(args.samples, args.chunk)
         loop = bench_in_loop(Path(tmp) / "loop.h5", args.chunk, loop_sink)
-        thr = bench_throughput(Path(tmp) / "throughput.h5", args.samples, args.chunk, timed_sink)
+        thr = bench_throughput(
+            Path(tmp) / "throughput.h5", args.samples, args.chunk, timed_sink, channels, rows
+        )
         size = (Path(tmp) / "throughput.h5").stat().st_size
     filters = "session filters (compression, Fletcher32)" if args.session_filters else "plain"
-    print(f"sample: {len(CHANNELS)} channels, 16 values; chunk {args.chunk} samples; {filters}")
+    what = "the manipulandum's" if args.manipulandum else "16 values"
+    if args.manipulandum:
+        what += " (without steps)" if args.no_quantise else " (with their steps)"
+    print(f"writer channels: {len(channels)}, {what}; chunk {args.chunk} samples; {filters}")
     print(
         f"write(): median {cost['median_us']:.2f} µs per call (batches of 256), "
         f"p99 over batches {cost['p99_us']:.2f} µs, single-call median "

@@ -25,6 +25,7 @@ from hapticlab.session import (
     write_session,
 )
 from hapticlab.session.model import BLOSC_FILTER_ID
+from hapticlab.session.quantise import TRIAL_STEPS, quantise
 
 N = 50
 RATE = 1000.0
@@ -106,6 +107,10 @@ def assert_same(a: object, b: object, skip: tuple[str, ...] = ()) -> None:
         elif field.name in ("K_q_truth", "D_q_truth") and va is not None:
             # truth is stored as float32 (docs/data-format.md)
             np.testing.assert_allclose(vb, va, rtol=1e-6, atol=1e-6, err_msg=field.name)
+        elif field.name in TRIAL_STEPS:
+            # stored as the nearest multiple of its step (docs/data-format.md, D65)
+            np.testing.assert_equal(vb, quantise(np.asarray(va), TRIAL_STEPS[field.name]))
+            assert np.max(np.abs(vb - va)) <= TRIAL_STEPS[field.name] / 2, field.name
         else:
             np.testing.assert_equal(vb, va, err_msg=field.name)
 

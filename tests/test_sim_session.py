@@ -5,6 +5,7 @@ import pytest
 
 from hapticlab.design import perturbation_angles
 from hapticlab.session import read_session
+from hapticlab.session.quantise import POSITION_STEP
 from hapticlab.sim.session import SimulationConfig, simulate_session
 
 
@@ -50,5 +51,7 @@ def test_twin_design_and_determinism(tmp_path):
 
 
 def test_encoder_quantisation(experiment):
+    # the 1 um encoder counts, stored at the file's position step (D65), stay recoverable
     x = experiment.dynamic[0].x
-    np.testing.assert_allclose(x * 1e6, np.round(x * 1e6), atol=1e-6)
+    np.testing.assert_allclose(x * 1e6, np.round(x * 1e6), atol=1e6 * POSITION_STEP / 2)
+    assert 1e6 * POSITION_STEP / 2 < 1e-3

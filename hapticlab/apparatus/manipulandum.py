@@ -31,6 +31,7 @@ from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
 from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage
+from hapticlab.session.quantise import FORCE_STEP, TORQUE_STEP, VELOCITY_STEP
 from hapticlab.session.recorder import Channel, SampleRecorder
 
 
@@ -48,10 +49,10 @@ class Mode(enum.IntEnum):
 RECORD_CHANNELS: tuple[Channel, ...] = (
     Channel("t", ()),
     Channel("x", (2,), np.float32),
-    Channel("v", (2,), np.float32),
+    Channel("v", (2,), np.float32, step=VELOCITY_STEP),
     Channel("x_cmd", (2,), np.float32),
-    Channel("v_cmd", (2,), np.float32),
-    Channel("wrench", (6,), np.float32),
+    Channel("v_cmd", (2,), np.float32, step=VELOCITY_STEP),
+    Channel("wrench", (6,), np.float32, step=(FORCE_STEP,) * 3 + (TORQUE_STEP,) * 3),
     Channel("u_pert", (2,), np.float32),
     Channel("mode", (), np.int8),
     Channel("sensor_counter", (), np.int64),

@@ -58,6 +58,7 @@ from hapticlab.session.errors import (
     SessionWriteError,
 )
 from hapticlab.session.model import Apparatus
+from hapticlab.session.quantise import MARKER_STEP
 from hapticlab.session.recorder import Channel
 from hapticlab.session.recording import ParticipantInfo, SessionRecording
 from hapticlab.session.safety import check_unlocked
@@ -155,7 +156,7 @@ def _mocap_channels(rig: Rig) -> tuple[Channel, ...] | None:
     return (
         Channel("t", ()),
         Channel("frame", (), np.int64),
-        Channel("markers", (n, 3)),
+        Channel("markers", (n, 3), step=MARKER_STEP),
         Channel("missing", (n,), np.bool_),
     )
 

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from .model import TASKS, Apparatus, ArmGeometry, Session, SessionFormatError, Trial
+from .quantise import POSITION_STEP
 from .reader import read_session
 from .writer import check_trial
 
@@ -204,22 +205,26 @@ def _find_starts(f, session: Session, segments: list[dict[str, Any]]) -> dict:
 
     The raw ``samples`` stream stores every cycle's handle position as float32
     beside the clock time; a trial's record is a run of those cycles, so its
-    float32 positions occur there exactly. Empty unless every trial is found.
+    positions occur there: to float32's rounding and the trial's storage step
+    (:data:`~hapticlab.session.quantise.POSITION_STEP`, D65), far below the
+    encoders' increment by which successive moving samples differ. Empty unless
+    every trial is found.
     """
     streams = []
     for seg in segments:
         raw = f.get(f"raw/segment_{seg['segment']:02d}/samples")
         if raw is not None and "t" in raw and "x" in raw:
-            streams.append((raw["t"][()], raw["x"][()], seg["offset_s"]))
+            streams.append((raw["t"][()], raw["x"][()].astype(np.float64), seg["offset_s"]))
     if not streams:
         return {}
     starts = {}
     for trial in session.static + session.dynamic:
-        x32 = trial.x.astype(np.float32)
-        n = x32.shape[0]
+        x = np.asarray(trial.x, dtype=np.float64)
+        tol = np.spacing(np.abs(x).astype(np.float32)).astype(np.float64) + POSITION_STEP
+        n = x.shape[0]
         # probe samples: the first, the first that differs from it, the middle, the last;
         # candidates must match all of them before the whole record is compared
-        moved = np.flatnonzero((x32 != x32[0]).any(axis=1))
+        moved = np.flatnonzero((np.abs(x - x[0]) > tol).any(axis=1))
         probes = sorted({0, int(moved[0]) if moved.size else 0, n // 2, n - 1})
         for t, rx, offset in streams:
             if rx.ndim != 2 or rx.shape[1] != 2 or rx.shape[0] < n:
@@ -227,9 +232,9 @@ def _find_starts(f, session: Session, segments: list[dict[str, Any]]) -> dict:
             last = rx.shape[0] - n + 1
             ok = np.ones(last, dtype=bool)
             for j in probes:
-                ok &= (rx[j : j + last] == x32[j]).all(axis=1)
+                ok &= (np.abs(rx[j : j + last] - x[j]) <= tol[j]).all(axis=1)
             hits = np.flatnonzero(ok)
-            match = next((i for i in hits if np.array_equal(rx[i : i + n], x32)), None)
+            match = next((i for i in hits if (np.abs(rx[i : i + n] - x) <= tol).all()), None)
             if match is not None:
                 starts[(trial.task, trial.index)] = float(t[match]) + offset
                 break

@@ -34,6 +34,8 @@ import h5py
 import numpy as np
 from numpy.typing import DTypeLike
 
+from .quantise import STEP_ATTR, check_step, quantise
+
 
 def normal_scheduling_for_this_thread() -> None:
     """Put the calling thread under ``SCHED_OTHER`` if it runs real-time.
@@ -64,11 +66,17 @@ class Channel:
         Shape of one sample, ``()`` for a scalar.
     dtype : numpy dtype
         Storage type (default float64; normalised to a ``numpy.dtype``).
+    step : float, tuple of float or None
+        Storage resolution: an HDF5 sink rounds the values to multiples of this power of
+        two (one, or one per element of the last axis) and stores it in the dataset's
+        ``quantisation_step`` attribute (:mod:`hapticlab.session.quantise`). None: the
+        values as recorded.
     """
 
     name: str
     shape: tuple[int, ...] = ()
     dtype: DTypeLike = np.float64
+    step: float | tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name in (".", ".."):
@@ -78,6 +86,15 @@ class Channel:
             raise ValueError(f"channel {self.name!r}: negative dimension in {shape}")
         object.__setattr__(self, "shape", shape)
         object.__setattr__(self, "dtype", np.dtype(self.dtype))
+        if self.step is not None:
+            if self.dtype.kind != "f":
+                raise ValueError(f"channel {self.name!r}: a step needs a float dtype")
+            steps = check_step(self.step)
+            if len(steps) not in (1, shape[-1] if shape else 1):
+                raise ValueError(
+                    f"channel {self.name!r}: {len(steps)} steps for samples of shape {shape}"
+                )
+            object.__setattr__(self, "step", steps[0] if len(steps) == 1 else steps)
 
 
 @runtime_checkable
@@ -181,6 +198,8 @@ class HDF5StreamSink:
         self._owns_file = False
         self._group: h5py.Group | None = None
         self._datasets: dict[str, h5py.Dataset] = {}
+        self._steps: dict[str, float | tuple[float, ...]] = {}
+        self._scratch: dict[str, np.ndarray] = {}  # the rounded chunk of a quantised channel
 
     def open(self, channels: Sequence[Channel]) -> None:
         with self.lock:
@@ -208,6 +227,10 @@ class HDF5StreamSink:
                         fletcher32=self.FLETCHER32,
                         **self.COMPRESSION,
                     )
+                    if c.step is not None:
+                        self._datasets[c.name].attrs[STEP_ATTR] = np.asarray(c.step, np.float64)
+                        self._steps[c.name] = c.step
+                        self._scratch[c.name] = np.empty((0, *c.shape), c.dtype)
                 self._group = grp
                 self._flush()
             except BaseException:
@@ -221,7 +244,15 @@ class HDF5StreamSink:
             start = self.samples
             for name, ds in self._datasets.items():
                 ds.resize(start + n, axis=0)
-                ds[start : start + n] = arrays[name][:n]
+                values = arrays[name][:n]
+                step = self._steps.get(name)
+                if step is not None:
+                    scratch = self._scratch[name]
+                    if scratch.shape[0] < n:
+                        scratch = np.empty((n, *scratch.shape[1:]), scratch.dtype)
+                        self._scratch[name] = scratch
+                    values = quantise(values, step, out=scratch[:n])
+                ds[start : start + n] = values
             self.samples = start + n
             self._file.flush()
 
@@ -247,6 +278,8 @@ class HDF5StreamSink:
         self._owns_file = False
         self._group = None
         self._datasets = {}
+        self._steps = {}
+        self._scratch = {}
 
 
 class _Chunk:

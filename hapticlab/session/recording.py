@@ -45,6 +45,7 @@ from .model import (
     SessionFormatError,
     Trial,
 )
+from .quantise import DURATION_STEP, STEP_ATTR, quantise
 from .reader import (
     H5_ERRORS,
     ReadContext,
@@ -937,6 +938,7 @@ class SessionRecording:
                     fletcher32=True,
                     **COMPRESSION,
                 )
+            group["compute"].attrs[STEP_ATTR] = np.float64(DURATION_STEP)
             group.create_dataset(
                 "run_offsets",
                 shape=(0,),
@@ -946,6 +948,7 @@ class SessionRecording:
                 fletcher32=True,
             )
         start = group["cycle_starts"].shape[0]
+        durations = quantise(np.asarray(durations, dtype=np.float32), DURATION_STEP)
         for key, values in (("cycle_starts", starts), ("compute", durations)):
             ds = group[key]
             ds.resize(start + values.size, axis=0)

@@ -29,6 +29,7 @@ from .model import (
     Session,
     Trial,
 )
+from .quantise import STEP_ATTR, TRIAL_STEPS, quantise
 from .reader import CRC_ATTR, data_crc32
 from .safety import (
     FileIdentity,
@@ -96,7 +97,11 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
     """Write datasets and attributes of ``trial`` into the (empty) ``group``."""
     for key in SAMPLE_DATASETS:
         _create_checked(
-            group, key, np.asarray(getattr(trial, key), dtype=np.float64), compress=True
+            group,
+            key,
+            np.asarray(getattr(trial, key), dtype=np.float64),
+            compress=True,
+            step=TRIAL_STEPS.get(key),
         )
     attrs = group.attrs
     attrs["perturbed"] = np.bool_(trial.perturbed)
@@ -124,17 +129,22 @@ def _write_trial_group(group: h5py.Group, trial: Trial) -> None:
             _create_checked(truth_group, key, np.asarray(value, dtype=np.float32))
 
 
-def _create_checked(group: h5py.Group, key: str, data: np.ndarray, compress: bool = False) -> None:
+def _create_checked(
+    group: h5py.Group, key: str, data: np.ndarray, compress: bool = False, step: float | None = None
+) -> None:
     """A dataset with two checksums: Fletcher32 per chunk, CRC-32 of the whole in an attribute.
 
     The filter names a damaged chunk; the attribute (in the object header,
     itself checksummed) also catches damage to the chunk index, which moves
     intact chunks. ``compress`` adds :data:`~hapticlab.session.model.COMPRESSION`
-    (the checksum then covers the compressed chunk).
+    (the checksum then covers the compressed chunk). ``step`` rounds the values to its
+    multiples first (:func:`~hapticlab.session.quantise.quantise`) and is stored with them.
     """
-    data = np.ascontiguousarray(data)
+    data = np.ascontiguousarray(data if step is None else quantise(data, step))
     filters = COMPRESSION if compress and data.size else {}
     ds = group.create_dataset(key, data=data, fletcher32=True, **filters)
+    if step is not None:
+        ds.attrs[STEP_ATTR] = np.float64(step)
     ds.attrs[CRC_ATTR] = np.uint32(data_crc32(data))
 
 
