@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
+from hapticlab.apparatus.manipulandum import Mode
 from hapticlab.clock import RealTimeClock
 from hapticlab.config import ConfigError
 from hapticlab.devices.display import shared as S
@@ -271,6 +272,17 @@ def _perturbations(f: h5py.File, T_static: float) -> list[tuple[float, float]]:
             later = [tt for tt, d in zip(times[i:], dests[i:], strict=True) if d != dest]
             out.append((times[i], min([times[i] + T_static, *later])))
     return out
+
+
+def test_a_session_with_the_screen_completes_every_trial_without_a_trip(screen_session):
+    path, proc = screen_session
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "Session completed: 8 trials completed" in proc.stdout, out
+    assert "SAFETY TRIP" not in out
+    with h5py.File(path, "r") as f:
+        mode = f["raw/segment_00/samples/mode"][()]
+    assert not np.isin(mode, (Mode.TRIPPED, Mode.STOPPED)).any()
 
 
 def test_a_session_with_the_screen_writes_the_frame_log(screen_session):

@@ -8,7 +8,12 @@ import pytest
 import yaml
 
 from hapticlab.apparatus.exercise import ReachingExercise
-from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Manipulandum, manipulandum_from_rig
+from hapticlab.apparatus.manipulandum import (
+    RECORD_CHANNELS,
+    Manipulandum,
+    Mode,
+    manipulandum_from_rig,
+)
 from hapticlab.clock import GridClock
 from hapticlab.control.loop import ControlLoop
 from hapticlab.rig import DEFAULT_RIG, Rig
@@ -86,3 +91,49 @@ def test_a_stall_in_admittance_is_restarted_bumplessly(monkeypatch):
     # drives extrapolated the reference for 13 ms: the stiff servo yanks the handle back
     trip, _, _ = reach_with({1500: 0.0133}, restart=False, monkeypatch=monkeypatch)
     assert trip is not None and trip.code in ("force", "speed")
+
+
+def move_with(stalls: dict[int, float], rejoin: bool = True, monkeypatch=None):
+    """A 0.1 m minimum-jerk move in position mode on the scripted real-time clock."""
+    spec = yaml.safe_load(DEFAULT_RIG.read_text())
+    spec.update(clock="realtime", rate_hz=1000)
+    spec["devices"]["force"]["options"]["rate_hz"] = 1000
+    clock = ScriptedRealTimeClock(stalls)
+    if not rejoin:
+        monkeypatch.setattr(Manipulandum, "_rejoin_path", lambda self, t, stall, x, v: None)
+    with Rig.from_text(yaml.safe_dump(spec), "rig.yaml", clock=clock) as rig:
+        rig.bring_up()
+        sink = MemorySink()
+        recorder = SampleRecorder(sink, RECORD_CHANNELS)
+        m = manipulandum_from_rig(rig, recorder)
+        m.enable()
+        m.move_to(m.x + np.array([0.0, 0.1]))
+
+        def step(k: int, t: float) -> bool:
+            m.step(k, t)
+            return k < 100 or m.mode is Mode.POSITION or m.mode is Mode.TRIPPED
+
+        timing = ControlLoop(clock, 1000.0).run(step, max_cycles=5000)
+        recorder.close(timing.as_attrs())
+        data = sink.data()
+    return m.trip, np.abs(data["wrench"][:, :2]).max(), data
+
+
+def test_a_stall_in_position_mode_rejoins_the_path_bumplessly(monkeypatch):
+    trip, peak, _ = move_with({})
+    assert trip is None and peak < 5.0
+    # a 34 ms stall (a machine whose hypervisor takes the CPU away) early in the move,
+    # where the path accelerates: the drives extrapolated a straight line meanwhile
+    trip, stalled_peak, data = move_with({150: 0.034})
+    assert trip is None
+    assert stalled_peak < 20.0
+    assert np.diff(data["t"]).max() > 0.03  # the stall happened
+    # the first setpoint after the stall continues the drives' extrapolated reference
+    j = int(np.argmax(np.diff(data["t"])))
+    dt = data["t"][j + 1] - data["t"][j]
+    extrapolated = data["x_cmd"][j] + data["v_cmd"][j] * dt
+    assert np.abs(data["x_cmd"][j + 1] - extrapolated).max() < 2e-5
+    # commanding the path's row at once: the drives close the gap within one period
+    trip, peak_without, _ = move_with({150: 0.034}, rejoin=False, monkeypatch=monkeypatch)
+    print(peak, stalled_peak, peak_without, trip)
+    assert trip is not None or peak_without > 3 * stalled_peak

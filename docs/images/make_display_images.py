@@ -1,69 +1,83 @@
-"""Draw the participant's scene at four moments of a trial into docs/images/display-*.png.
+"""Screenshots of the participant's scene taken during a run: docs/images/display-*.png.
 
-The same drawing code as the display process (``hapticlab.devices.display.scene``),
-with the calibration of ``devices/simulated-screen.yaml`` and the small protocol's
-start and goal (shoulder at [0, -0.45] m). Headless:
-``SDL_VIDEODRIVER=dummy python docs/images/make_display_images.py``.
+Runs ``hapticlab run protocols/small.yaml`` headless on ``devices/simulated-screen.yaml``
+with the display's ``screenshot_dir`` set (the display process saves the first
+frame after each change of scene, named by the scene state it showed:
+``frame-t<session time>-<mode>-<cursor|hidden>.png``), then copies four of
+them:
+
+- ``start``: the first frame of a dynamic trial's ready phase (start, goal, cursor);
+- ``reach``: the cursor shown again in a reach after a perturbation (goal green,
+  the bar partly run out), or the first frame of a reach when none was perturbed;
+- ``perturbation``: the first reach frame with the cursor hidden;
+- ``static``: the first frame of the static task's posture (posture, instruction).
+
+Headless: ``SDL_VIDEODRIVER=dummy SDL_AUDIODRIVER=dummy python docs/images/make_display_images.py``
+(the run takes about a minute on the real-time clock).
 """
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
-import numpy as np
 import yaml
-
-from hapticlab.clock import SimulatedClock
-from hapticlab.devices.display import shared as S
-from hapticlab.devices.display.options import Calibration, WindowOptions
-from hapticlab.devices.display.scene import draw
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = Path(__file__).resolve().parent
+NAME = re.compile(r"frame-t(?P<t>[0-9.]+)-(?P<mode>[a-z]+)-(?P<cursor>cursor|hidden)\.png")
+
+
+def run_session(tmp: Path) -> list[tuple[float, str, bool, Path]]:
+    """Run the small protocol with screenshots; the frames as (t, mode, cursor shown, path)."""
+    spec = yaml.safe_load((ROOT / "devices" / "simulated-screen.yaml").read_text())
+    options = spec["devices"]["screen"]["options"]
+    options.update(screenshot_dir=str(tmp / "png"), screenshot_max=400, sound=False)
+    rig = tmp / "rig.yaml"
+    rig.write_text(yaml.safe_dump(spec, sort_keys=False))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.setdefault("SDL_VIDEODRIVER", "dummy")
+    env.setdefault("SDL_AUDIODRIVER", "dummy")
+    cmd = [sys.executable, "-m", "hapticlab.cli", "run", str(ROOT / "protocols" / "small.yaml")]
+    cmd += ["--rig", str(rig), "--participant", "S", "--yes", "--file", str(tmp / "s.h5")]
+    proc = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
+    print(proc.stdout.strip().splitlines()[-3] if proc.stdout.strip() else proc.stderr)
+    frames = []
+    for p in (tmp / "png").glob("*.png"):
+        m = NAME.fullmatch(p.name)
+        if m:
+            frames.append((float(m["t"]), m["mode"], m["cursor"] == "cursor", p))
+    return sorted(frames)
+
+
+def pick(frames: list[tuple[float, str, bool, Path]]) -> dict[str, Path]:
+    """The four frames of the docs, chosen by the scene state they showed."""
+    ready = [f for f in frames if f[1] == "ready" and f[2]]
+    hidden = [f for f in frames if f[1] == "reach" and not f[2]]
+    reach = [f for f in frames if f[1] == "reach" and f[2]]
+    static = [f for f in frames if f[1] == "hold" and ready and f[0] < ready[0][0]]
+    if not (ready and hidden and reach and static):
+        raise SystemExit(f"the run did not show every scene: {[f[3].name for f in frames]}")
+    after = [f for f in reach if f[0] > hidden[0][0]]
+    return {
+        "start": ready[0][3],
+        "reach": (after or reach)[0][3],
+        "perturbation": hidden[0][3],
+        "static": static[0][3],
+    }
 
 
 def main() -> None:
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    import pygame
-
-    pygame.display.init()
-    pygame.font.init()
-    rig = yaml.safe_load((ROOT / "devices" / "simulated-screen.yaml").read_text())
-    opts = WindowOptions(**rig["devices"]["screen"]["options"])
-    surface = pygame.Surface(opts.size_px)
-    cal = Calibration(opts)
-    font = pygame.font.Font(None, max(16, opts.size_px[1] // 24))
-    clock = SimulatedClock()
-    w = S.SceneWriter(clock)
-    shoulder = np.array([0.0, -0.45])
-    start, goal = shoulder + [0.0, 0.30], shoulder + [0.0, 0.55]
-    posture = shoulder + [0.0, 0.45]
-    try:
-        w.boundary(rig["apparatus"]["workspace"])
-
-        def shot(name: str) -> None:
-            draw(surface, w.a.copy(), cal, opts, font)
-            pygame.image.save(surface, str(OUT / f"display-{name}.png"))
-
-        w.scene(S.HOLD, start)
-        w.scene(S.READY, start, goal)
-        w.cursor(start + [0.001, -0.002])
-        shot("start")
-        w.scene(S.REACH, start, goal, 0.6)
-        clock.sleep(0.25)
-        w.cursor(start + [0.004, 0.09])
-        shot("reach")
-        clock.sleep(0.05)
-        w.cursor(start + [0.012, 0.11])
-        w.visible(False)
-        shot("perturbation")
-        w.scene(S.HOLD, posture)
-        w.cursor(posture + [0.0005, 0.0003])
-        shot("static")
-    finally:
-        w.close()
-        pygame.quit()
+    with tempfile.TemporaryDirectory() as tmp:
+        chosen = pick(run_session(Path(tmp)))
+        for name, path in chosen.items():
+            shutil.copyfile(path, OUT / f"display-{name}.png")
+            print(f"display-{name}.png <- {path.name}")
 
 
 if __name__ == "__main__":

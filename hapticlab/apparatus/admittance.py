@@ -58,6 +58,9 @@ class AdmittanceModel:
         self.D = D
         self.period = float(period)
         self.lead_s = 0.5 * self.period if lead_s is None else float(lead_s)
+        # the lead's matrices now, not in the first admittance cycle: that first
+        # discretisation took 12-105 ms there (a late cycle at every first reach)
+        self._half = self.discretise(self.lead_s)
         self.state = np.zeros(4)
         """Reference ``[x1, x2, xd1, xd2]`` in m and m/s (apparatus frame)."""
 

@@ -31,6 +31,7 @@ from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
 from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage
+from hapticlab.model.setpoint import quintic_segment, reference_state
 from hapticlab.session.recorder import Channel, SampleRecorder
 
 
@@ -81,6 +82,12 @@ BRAKE_DECELERATION = 1.0
 
 STALL_FACTOR = 1.5
 """A cycle more than this many periods after the previous one is a stall."""
+
+REJOIN_S = 0.1
+"""After a stall in position mode, the time over which the setpoints rejoin the path, s."""
+
+MAX_REJOIN_STALL_S = 0.5
+"""Longer gaps are pauses between loop runs (the stages hold): no rejoin."""
 
 
 class Manipulandum:
@@ -158,6 +165,8 @@ class Manipulandum:
         self._path_v: np.ndarray | None = None
         self._path_i = 0
         self._path_t0 = 0.0
+        self._rejoin: tuple[tuple, tuple] | None = None
+        """Per axis, the setpoint segment of the offset from the path after a stall."""
         self._pert_t0 = 0.0
         self._pert: np.ndarray | None = None
         self._pert_i = 0
@@ -235,6 +244,7 @@ class Manipulandum:
                 f"the path is faster than the speed limit {self.safety.speed_limit} m/s"
             )
         self._path_x, self._path_v, self._path_i = x, v, 0
+        self._rejoin = None
         self._hold[:] = x[-1]
         self.mode = Mode.POSITION
 
@@ -292,6 +302,7 @@ class Manipulandum:
         x = x0 + (T * (s - s**3 + 0.5 * s**4))[:, None] * v0
         v = (1.0 - 3.0 * s**2 + 2.0 * s**3)[:, None] * v0
         self._path_x, self._path_v, self._path_i = x, v, 0
+        self._rejoin = None
         self._hold[:] = x[-1]
         self.mode = Mode.POSITION
 
@@ -522,10 +533,15 @@ class Manipulandum:
                 self._path_t0 = t
             i = max(self._path_i, int(round((t - self._path_t0) * self.rate_hz)))
             i = min(i, self._path_x.shape[0] - 1)
-            self.x_cmd[:] = self._path_x[i]
-            self.v_cmd[:] = self._path_v[i]
+            if self._stall and self._path_i and self._stall <= MAX_REJOIN_STALL_S:
+                self._rejoin_path(t, self._stall, self._path_x[i], self._path_v[i])
+            if self._rejoin is None:
+                self.x_cmd[:] = self._path_x[i]
+                self.v_cmd[:] = self._path_v[i]
+            else:
+                self._rejoined(t, self._path_x[i], self._path_v[i])
             self._path_i = i + 1
-            if self._path_i >= self._path_x.shape[0]:
+            if self._path_i >= self._path_x.shape[0] and self._rejoin is None:
                 self.mode = Mode.HOLD
         elif mode is Mode.HOLD or mode is Mode.TRIPPED:
             self.x_cmd[:] = self._hold
@@ -574,6 +590,37 @@ class Manipulandum:
         if self.mode is Mode.ADMITTANCE:
             lead = self.admittance.lead_s
             self.admittance.reset(self.x_cmd + self.v_cmd * (stall - lead), self.v_cmd.copy())
+
+    def _rejoin_path(self, t: float, stall: float, x: np.ndarray, v: np.ndarray) -> None:
+        """Start a bumpless return to the path after a cycle ``stall`` s late.
+
+        During the stall the drives extrapolated their last setpoint at the
+        commanded velocity (:mod:`hapticlab.model.setpoint`); the path, indexed
+        by time, curved away from that line by ``a stall^2 / 2`` (0.6 mm and
+        70 mm/s for a 34 ms stall at 1 m/s^2). Commanding the path's row at once
+        would make the drives close that gap within one interpolation period:
+        hundreds of N on the force sensor and a speed spike, a safety trip.
+        Instead the setpoints carry the offset from the path, starting at the
+        drives' extrapolated reference one period on and its velocity, and
+        fading to zero over :data:`REJOIN_S` with the drive's own quintic.
+        """
+        ex = self.x_cmd + self.v_cmd * (stall + self.period) - x
+        ev = self.v_cmd - v
+        segments = []
+        for p, w in zip(ex.tolist(), ev.tolist(), strict=True):
+            start = (t, 0.0, p, w, 0.0, 0.0, 0.0, 0.0, p, w, 0.0)
+            segments.append(quintic_segment(start, t, REJOIN_S, 0.0, 0.0))
+        self._rejoin = (segments[0], segments[1])
+
+    def _rejoined(self, t: float, x: np.ndarray, v: np.ndarray) -> None:
+        """The path's row ``x``, ``v`` plus the fading offset of :meth:`_rejoin_path`."""
+        s1, s2 = self._rejoin
+        o1, w1, _ = reference_state(s1, t)
+        o2, w2, _ = reference_state(s2, t)
+        self.x_cmd[0], self.x_cmd[1] = x[0] + o1, x[1] + o2
+        self.v_cmd[0], self.v_cmd[1] = v[0] + w1, v[1] + w2
+        if t >= s1[0] + s1[1]:
+            self._rejoin = None
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:

@@ -504,6 +504,8 @@ class ExperimentRunner:
             if m.stopped:
                 self._exit = "trip"
             return
+        if (self.interrupts.pause_requested or not self.queue) and not self._at_rest():
+            return  # the loop run ends only with the stages holding still
         if self.interrupts.pause_requested:
             self.pause()
             self._exit = "pause"
@@ -520,6 +522,22 @@ class ExperimentRunner:
             self.begin_static()
         else:
             self.begin_dynamic()
+
+    def _at_rest(self) -> bool:
+        """True once the stages hold still; else brake the admittance to a hold first.
+
+        A loop run must not end with the handle in admittance mode: between
+        runs (the operator's prompt, the block's storage) nothing renders it,
+        and the drives extrapolate their last setpoint at its velocity (the
+        last trial of a dynamic block ends moving, 10-20 mm/s). The next run's
+        first cycle then finds the handle mm away and the brake starts from a
+        stale state: a force or speed trip at the block's start.
+        """
+        m = self.m
+        if m.mode is Mode.ADMITTANCE:
+            m.stop_admittance()
+            self.display.release()
+        return m.mode is not Mode.ADMITTANCE and m.mode is not Mode.POSITION
 
     # ------------------------------------------------------------------ generic ticks
     def _tick_until_held(self, trigger: str):
