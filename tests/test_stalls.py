@@ -135,5 +135,4 @@ def test_a_stall_in_position_mode_rejoins_the_path_bumplessly(monkeypatch):
     assert np.abs(data["x_cmd"][j + 1] - extrapolated).max() < 2e-5
     # commanding the path's row at once: the drives close the gap within one period
     trip, peak_without, _ = move_with({150: 0.034}, rejoin=False, monkeypatch=monkeypatch)
-    print(peak, stalled_peak, peak_without, trip)
     assert trip is not None or peak_without > 3 * stalled_peak
