@@ -29,25 +29,12 @@ import hdf5plugin  # noqa: F401 - the session file's compression filter
 import numpy as np
 import yaml
 
+from hapticlab.session.info import perturbation_intervals
+
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "devices" / "simulated-screen.yaml"
 T_STATIC = 0.4
 """The small protocol's static perturbation, s."""
-
-
-def perturbations(f: h5py.File) -> list[tuple[float, float]]:
-    """(start, end) session times of every perturbation that ran (as tests/test_display.py)."""
-    seg = f["raw/segment_00/samples"]
-    t, u = seg["t"][()], np.abs(seg["u_pert"][()]).sum(axis=1) > 0
-    edges = np.flatnonzero(np.diff(np.r_[0, u.astype(int), 0]))
-    out = [(t[a], t[b - 1]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
-    ev = f["events/segment_00"]
-    times, dests = ev["t"][()], ev["dest"].asstr()[()]
-    for i, dest in enumerate(dests):
-        if dest == "static_perturb" and (i == 0 or dests[i - 1] != "static_perturb"):
-            later = [tt for tt, d in zip(times[i:], dests[i:], strict=True) if d != dest]
-            out.append((times[i], min([times[i] + T_STATIC, *later])))
-    return out
 
 
 def report(path: Path, stdout: str) -> None:
@@ -80,7 +67,7 @@ def report(path: Path, stdout: str) -> None:
             f"  sample-to-flip latency: p50 {np.median(lat):.2f}, p95 "
             f"{np.percentile(lat, 95):.2f}, p99 {np.percentile(lat, 99):.2f} ms"
         )
-        pert = perturbations(f)
+        pert = perturbation_intervals(f, T_STATIC)
         inside = np.zeros(ft.size, dtype=bool)
         for a, b in pert:
             inside |= (st >= a) & (st <= b)

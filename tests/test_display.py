@@ -27,6 +27,7 @@ from hapticlab.devices.lifecycle import DeviceFault
 from hapticlab.devices.registry import BackendContext, known_backends
 from hapticlab.devices.screen import ParticipantScreen
 from hapticlab.rig import Rig
+from hapticlab.session.info import perturbation_intervals
 from hapticlab.session.reader import read_session
 from hapticlab.session.recover import recover_session
 
@@ -255,25 +256,6 @@ def screen_session(tmp_path_factory):
     return tmp / "s.h5", proc
 
 
-def _perturbations(f: h5py.File, T_static: float) -> list[tuple[float, float]]:
-    """(start, end) session times of every perturbation that ran.
-
-    Dynamic: the cycles with a perturbation force; static: from entering
-    ``static_perturb`` for ``T_static`` s or until the next event (an abort).
-    """
-    seg = f["raw/segment_00/samples"]
-    t, u = seg["t"][()], np.abs(seg["u_pert"][()]).sum(axis=1) > 0
-    edges = np.flatnonzero(np.diff(np.r_[0, u.astype(int), 0]))
-    out = [(t[a], t[b - 1]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
-    ev = f["events/segment_00"]
-    times, dests = ev["t"][()], ev["dest"].asstr()[()]
-    for i, dest in enumerate(dests):
-        if dest == "static_perturb" and (i == 0 or dests[i - 1] != "static_perturb"):
-            later = [tt for tt, d in zip(times[i:], dests[i:], strict=True) if d != dest]
-            out.append((times[i], min([times[i] + T_static, *later])))
-    return out
-
-
 def test_a_session_with_the_screen_completes_every_trial_without_a_trip(screen_session):
     path, proc = screen_session
     out = proc.stdout + proc.stderr
@@ -302,7 +284,7 @@ def test_a_session_with_the_screen_writes_the_frame_log(screen_session):
         assert latency.size > 100 and (latency >= 0).all()
         assert np.median(latency) < 1.0 / REFRESH_HZ
         # the cursor hidden on every frame that shows a time inside a perturbation
-        pert = _perturbations(f, 0.4)  # the static perturbation lasts 400 ms
+        pert = perturbation_intervals(f, 0.4)  # the static perturbation lasts 400 ms
         assert pert, "no perturbation ran"
         for a, b in pert:
             inside = (st >= a) & (st <= b)

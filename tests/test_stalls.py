@@ -3,6 +3,8 @@ bumpless admittance restart after a stall (D35), on a scripted clock."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 import yaml
@@ -58,19 +60,26 @@ def test_grid_clock_gives_the_running_cycle_on_the_physics_grid():
     assert grid.now() == pytest.approx(1.003)
 
 
-def reach_with(stalls: dict[int, float], restart: bool = True, monkeypatch=None):
+@contextlib.contextmanager
+def scripted_rig(clock):
+    """The default rig at 1 kHz on ``clock``, brought up, with an enabled manipulandum."""
     spec = yaml.safe_load(DEFAULT_RIG.read_text())
     spec.update(clock="realtime", rate_hz=1000)
     spec["devices"]["force"]["options"]["rate_hz"] = 1000
-    clock = ScriptedRealTimeClock(stalls)
-    if not restart:
-        monkeypatch.setattr(Manipulandum, "_restart_after_stall", lambda self, stall: None)
     with Rig.from_text(yaml.safe_dump(spec), "rig.yaml", clock=clock) as rig:
         rig.bring_up()
         sink = MemorySink()
         recorder = SampleRecorder(sink, RECORD_CHANNELS)
         m = manipulandum_from_rig(rig, recorder)
         m.enable()
+        yield rig, m, recorder, sink
+
+
+def reach_with(stalls: dict[int, float], restart: bool = True, monkeypatch=None):
+    clock = ScriptedRealTimeClock(stalls)
+    if not restart:
+        monkeypatch.setattr(Manipulandum, "_restart_after_stall", lambda self, stall: None)
+    with scripted_rig(clock) as (rig, m, recorder, sink):
         exercise = ReachingExercise.on_rig(m, rig, duration_s=2.5)
         timing = ControlLoop(clock, 1000.0).run(exercise)
         recorder.close(timing.as_attrs())
@@ -95,18 +104,10 @@ def test_a_stall_in_admittance_is_restarted_bumplessly(monkeypatch):
 
 def move_with(stalls: dict[int, float], rejoin: bool = True, monkeypatch=None):
     """A 0.1 m minimum-jerk move in position mode on the scripted real-time clock."""
-    spec = yaml.safe_load(DEFAULT_RIG.read_text())
-    spec.update(clock="realtime", rate_hz=1000)
-    spec["devices"]["force"]["options"]["rate_hz"] = 1000
     clock = ScriptedRealTimeClock(stalls)
     if not rejoin:
         monkeypatch.setattr(Manipulandum, "_rejoin_path", lambda self, t, stall, x, v: None)
-    with Rig.from_text(yaml.safe_dump(spec), "rig.yaml", clock=clock) as rig:
-        rig.bring_up()
-        sink = MemorySink()
-        recorder = SampleRecorder(sink, RECORD_CHANNELS)
-        m = manipulandum_from_rig(rig, recorder)
-        m.enable()
+    with scripted_rig(clock) as (_, m, recorder, sink):
         m.move_to(m.x + np.array([0.0, 0.1]))
 
         def step(k: int, t: float) -> bool:

@@ -263,3 +263,24 @@ def format_info(info: dict[str, Any]) -> str:
             f"compute {loop['compute_us_p99_worst']:.1f} µs; overruns {loop['overruns']}"
         )
     return "\n".join(lines)
+
+
+def perturbation_intervals(f: h5py.File, T_static: float) -> list[tuple[float, float]]:
+    """(start, end) session times of every perturbation that ran in segment 0.
+
+    Dynamic: the raw stream's cycles with a perturbation force; static (position
+    perturbations, no force): from entering ``static_perturb`` for ``T_static`` s or
+    until the next event (an abort). Used to check the screen's frame log
+    (``docs/devices-display.md``).
+    """
+    seg = f["raw/segment_00/samples"]
+    t, u = seg["t"][()], np.abs(seg["u_pert"][()]).sum(axis=1) > 0
+    edges = np.flatnonzero(np.diff(np.r_[0, u.astype(int), 0]))
+    out = [(t[a], t[b - 1]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    ev = f["events/segment_00"]
+    times, dests = ev["t"][()], ev["dest"].asstr()[()]
+    for i, dest in enumerate(dests):
+        if dest == "static_perturb" and (i == 0 or dests[i - 1] != "static_perturb"):
+            later = [tt for tt, d in zip(times[i:], dests[i:], strict=True) if d != dest]
+            out.append((times[i], min([times[i] + T_static, *later])))
+    return out
