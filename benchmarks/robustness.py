@@ -29,7 +29,7 @@ import numpy as np
 
 from hapticlab.sim import testbed
 
-METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin")
+METHODS = ("fji", "rfji", "afji", "mfji", "jfit", "gom", "erd", "twin")
 RUN_CLI = "import sys; from hapticlab.cli import main; sys.exit(main())"
 
 

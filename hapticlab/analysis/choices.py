@@ -125,6 +125,15 @@ ISOLATION_METHODS.builtin(
     **_FJI,
 )
 ISOLATION_METHODS.builtin(
+    "jfit",
+    "hapticlab.analysis.joint_fit:isolate_jfit",
+    label="jfit",
+    origin="hapticlab",
+    help="GOM plus a per-trial jerk of the unperturbed movement fitted jointly with D, K, "
+    "docs/analysis.md",
+    refines_with_estimate=True,
+)
+ISOLATION_METHODS.builtin(
     "gom",
     "hapticlab.analysis.isolation:isolate_gom",
     label="GOM",

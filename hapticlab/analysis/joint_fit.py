@@ -1,0 +1,240 @@
+"""Joint fit of isolation and impedance (jfit): per-trial nuisance torques fitted with D, K.
+
+Every isolation method estimates a perturbed trial's unperturbed movement from
+*other* records (GOM: the mean of the task's perturbed trials; FJI: the
+high-pass of the trial's own jerk), so it misses what is particular to the
+trial. On the independent test bed (docs/robustness.md,
+``benchmarks/isolation_errors.py``) a trial's unperturbed acceleration drifts
+away from any such reference by 0.03-0.05 m/s^2 RMS over the estimation
+interval, driven by the arm's slow torque noise; through the admittance's and
+the arm's inertia (eq 1, 25-26) that is a torque error as large as the
+stiffness torque ``K Delta q`` itself, smooth and growing from onset, and the
+least squares of eq 38 put much of it into K.
+
+Whatever the reference misses, the residual of eq 38 about it is the torque
+that would move the arm from the reference to the trial's true unperturbed
+movement: zero at window sample 0 (the last sample the perturbation does not
+reach, where the trial's own state is its unperturbed state) and, over
+``T_est``, close to a ramp in time, since the noise and the voluntary
+command change slowly (below about 3 Hz). jfit makes that ramp an unknown of
+the fit:
+
+1. the reference ``s*_i`` is Gomi & Kawato's averaged unbiased dynamics
+   (:func:`hapticlab.analysis.isolation.averaged_unbiased_dynamics`), which
+   starts from the trial's own position, velocity and acceleration;
+2. about it, eq 37-38 get two more unknowns per trial, a joint-torque ramp
+   ``c_i t`` from window sample 0 (the nuisance torque), and three for the
+   session, a correction ``delta pi`` of the static task's inertial
+   parameters (the residual is ``b - A [D, K] - Delta Y delta pi - c_i t``);
+3. ``D, K = L L^T``, ``delta pi`` and every ``c_i`` minimise the residual over
+   all perturbed trials jointly: the ramps are projected out of each trial
+   (Frisch-Waugh-Lovell) and ``delta pi`` out of the sum (Schur complement),
+   and eq 38 is solved on what remains (:func:`joint_fit`);
+4. the isolation is the reference moved by the response of the estimated
+   model (eq 1 with ``pi``, D and K, coupled to the admittance by eq 25-26;
+   :func:`hapticlab.analysis.coupled_model.simulate_coupled_model`) to each
+   trial's fitted nuisance torque ``c_i t + Delta Y_i delta pi``: about it the
+   residual of eq 38 with the static task's pi is the joint fit's, so the
+   pipeline's sliding windows (and the bootstrap) estimate D and K from it as
+   from any isolation.
+
+``delta pi`` is there because the ramps make D and K sensitive to the inertia:
+the perturbation's torque is mostly inertial, and once the ramps have taken
+the slow part of the residual, a 1 % error of pi biases K by 10-20 % on the
+test bed (with the static task's pi, K NAE up to 25 %; with the joint
+correction within 10 %, docs/robustness.md). The dynamic task identifies
+``delta pi`` well (its accelerations are large).
+
+The perturbation response cannot hide in the ramps: it is not a ramp from
+window sample 0 (the force pulse, eq 27-29, rises from zero and reverses), and
+its direction changes from trial to trial. What the ramps cost is the part of
+the response a ramp can explain: on the exact reference (twin) with the true
+pi, K moves by 1-5 %.
+
+Assumptions: dynamic task in admittance mode (eq 25-26); the trial-to-trial
+variation of the unperturbed movement's torque is, over ``T_est`` after
+window sample 0, linear in time; the perturbation directions vary across the
+trials. SI units throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hapticlab.analysis.conditioning import ConditionedTask, Kinematics
+from hapticlab.analysis.coupled_model import simulate_coupled_model
+from hapticlab.analysis.estimation import (
+    dynamic_observation_matrix,
+    params_to_matrices,
+    solve_cholesky_nlls,
+    variational_dynamics,
+)
+from hapticlab.analysis.isolation import (
+    Isolation,
+    IsolationContext,
+    averaged_unbiased_dynamics,
+    with_unperturbed_force,
+)
+from hapticlab.model.kinematics import jacobian, joint_kinematics, solve2
+from hapticlab.session.model import Apparatus, ArmGeometry
+
+N_RAMPS = 2
+"""Nuisance unknowns per trial: a joint-torque ramp on each joint."""
+
+
+@dataclass
+class JointFit:
+    """Result of step 3 (module docstring).
+
+    Attributes
+    ----------
+    D, K : (2, 2) arrays
+        The session's damping (N m s/rad) and PSD stiffness (N m/rad).
+    delta_pi : (3,) array
+        Correction of the static task's pi (kg m^2).
+    ramps : (n, 2) array
+        Each trial's nuisance-torque slope per joint, N m/s.
+    """
+
+    D: np.ndarray
+    K: np.ndarray
+    delta_pi: np.ndarray
+    ramps: np.ndarray
+
+    @property
+    def params(self) -> np.ndarray:
+        """``[D11, D12, D21, D22, K11, K12, K22]``."""
+        return np.concatenate([self.D.ravel(), [self.K[0, 0], self.K[0, 1], self.K[1, 1]]])
+
+
+def ramp_columns(n_samples: int, start: int, dt: float) -> np.ndarray:
+    """Columns (2 S, 2) of a unit joint-torque ramp per joint, ``t`` from window sample 0.
+
+    Rows are ordered as the residual of eq 38 flattened over (sample, joint),
+    for the samples ``start .. start + n_samples - 1`` of the window.
+    """
+    t = (start + np.arange(n_samples)) * dt
+    cols = np.zeros((n_samples, 2, N_RAMPS))
+    cols[:, 0, 0] = t
+    cols[:, 1, 1] = t
+    return cols.reshape(-1, N_RAMPS)
+
+
+def joint_fit(A: np.ndarray, Y: np.ndarray, b: np.ndarray, ramps: np.ndarray) -> JointFit:
+    """Step 3: D, K (eq 38, K = L L^T), delta pi and the ramps by joint least squares.
+
+    Parameters
+    ----------
+    A : (n, S, 2, 7) array
+        Rows of ``D dqd + K dq`` over the estimation interval (eq 38).
+    Y : (n, S, 2, 3) array
+        ``Delta Y`` (eq 19) over the same samples, the columns of ``delta pi``.
+    b : (n, S, 2) array
+        ``Delta tau - Delta Y pi`` with the static task's pi (eq 37), N m.
+    ramps : (2 S, 2) array
+        The nuisance columns of every trial (:func:`ramp_columns`).
+    """
+    n = b.shape[0]
+    X = np.concatenate([A, Y], axis=-1).reshape(n, -1, 10)
+    y = b.reshape(n, -1)
+    Q = np.eye(ramps.shape[0]) - ramps @ np.linalg.pinv(ramps)  # the ramps projected out
+    Xq = np.einsum("st,ntp->nsp", Q, X)
+    yq = np.einsum("st,nt->ns", Q, y)
+    G = np.einsum("nsp,nsq->pq", Xq, Xq)
+    g = np.einsum("nsp,ns->p", Xq, yq)
+    c = float(np.einsum("ns,ns->", yq, yq))
+    # delta pi out of the sum (Schur complement), then eq 38 with K = L L^T
+    G_pp_inv = np.linalg.inv(G[7:, 7:])
+    G7 = G[:7, :7] - G[:7, 7:] @ G_pp_inv @ G[7:, :7]
+    g7 = g[:7] - G[:7, 7:] @ G_pp_inv @ g[7:]
+    c7 = c - g[7:] @ G_pp_inv @ g[7:]
+    D, K, _ = solve_cholesky_nlls(G7[None], g7[None], np.array([c7]))
+    p = np.concatenate([D[0].ravel(), [K[0, 0, 0], K[0, 0, 1], K[0, 1, 1]]])
+    delta_pi = G_pp_inv @ (g[7:] - G[7:, :7] @ p)
+    r = y - X @ np.concatenate([p, delta_pi])
+    slopes = np.linalg.lstsq(ramps, r.T, rcond=None)[0].T
+    D_, K_ = params_to_matrices(p)
+    return JointFit(D_, K_, delta_pi, slopes)
+
+
+def nuisance_force(
+    ct: ConditionedTask,
+    ref: Kinematics,
+    Y: np.ndarray,
+    fit: JointFit,
+    arm: ArmGeometry,
+) -> np.ndarray:
+    """Each trial's nuisance torque of step 4 as an endpoint force over the window, (n, W, 2).
+
+    ``tau_n = c_i t + Delta Y_i delta pi`` (N m) on the joints, mapped to the
+    endpoint by ``J(q*)^-T`` so that the coupled model, which takes forces at
+    the handle, applies it.
+    """
+    t = np.arange(ct.n_window) * ct.dt
+    tau = fit.ramps[:, None, :] * t[None, :, None] + Y @ fit.delta_pi
+    q_ref = joint_kinematics(ref.x, ref.xd, ref.xdd, arm.l1, arm.l2)[0]
+    J = jacobian(q_ref, arm.l1, arm.l2)
+    return solve2(np.swapaxes(J, -1, -2), tau)
+
+
+def moved_reference(
+    ct: ConditionedTask,
+    ref: Kinematics,
+    force: np.ndarray,
+    pi: np.ndarray,
+    fit: JointFit,
+    arm: ArmGeometry,
+    apparatus: Apparatus,
+) -> Kinematics:
+    """Step 4: ``ref`` moved by the estimated model's response to the nuisance force.
+
+    The response is the model driven by the force minus the model undriven, so
+    the integrator's own drift from the reference cancels.
+    """
+
+    def run(u: np.ndarray) -> Kinematics:
+        return simulate_coupled_model(
+            ref, u, pi, fit.D, fit.K, arm.l1, arm.l2, apparatus, ct.dt
+        ).kinematics
+
+    driven, free = run(force), run(np.zeros_like(force))
+    x, xd, xdd = (
+        getattr(ref, k) + getattr(driven, k) - getattr(free, k) for k in ("x", "xd", "xdd")
+    )
+    return with_unperturbed_force(ct, x, xd, xdd, apparatus)
+
+
+def isolate_jfit(ct: ConditionedTask, context: IsolationContext) -> Isolation:
+    """jfit as a registered method: steps 1-4 of the module docstring.
+
+    Needs the static task's ``pi`` and the session (its arm) in the context
+    (``MethodInfo.refines_with_estimate``). ``details`` hold the joint fit's
+    ``D``, ``K``, ``delta_pi`` and the RMS of the ramps per joint (N m/s).
+    """
+    if context.pi is None or context.session is None:
+        raise ValueError(
+            "the joint fit needs pi and the session: "
+            "use hapticlab.analysis.pipeline.analyze_session"
+        )
+    if ct.mode != "admittance":
+        raise ValueError(f"the joint fit needs a task in admittance mode, not {ct.mode!r}")
+    arm, apparatus, pi = context.session.arm, context.apparatus, np.asarray(context.pi)
+    ref = averaged_unbiased_dynamics(ct, apparatus).unperturbed
+    n_est = ct.n_window - ct.lead if context.n_est is None else context.n_est
+    vd = variational_dynamics(ct.window, ref, arm.l1, arm.l2)
+    part = vd.interval(ct.lead, n_est)
+    A = dynamic_observation_matrix(part)
+    b = part.dtau - part.dY @ pi
+    fit = joint_fit(A, part.dY, b, ramp_columns(n_est, ct.lead, ct.dt))
+    with np.errstate(all="ignore"):
+        force = nuisance_force(ct, ref, vd.dY, fit, arm)
+        moved = moved_reference(ct, ref, force, pi, fit, arm, apparatus)
+    details = {
+        "joint_D": fit.D.tolist(),
+        "joint_K": fit.K.tolist(),
+        "delta_pi": fit.delta_pi.tolist(),
+        "ramp_rms": np.sqrt((fit.ramps**2).mean(axis=0)).tolist(),
+    }
+    return Isolation("jfit", moved, details=details)
