@@ -66,6 +66,7 @@ import numpy as np
 from hapticlab.analysis.conditioning import ConditionedTask, Kinematics
 from hapticlab.analysis.coupled_model import simulate_coupled_model
 from hapticlab.analysis.estimation import (
+    VariationalDynamics,
     dynamic_observation_matrix,
     params_to_matrices,
     solve_cholesky_nlls,
@@ -206,6 +207,31 @@ def moved_reference(
     return with_unperturbed_force(ct, x, xd, xdd, apparatus)
 
 
+def joint_estimate(
+    ct: ConditionedTask, pi: np.ndarray, arm: ArmGeometry, apparatus: Apparatus, n_est: int
+) -> tuple[Kinematics, VariationalDynamics, JointFit]:
+    """Steps 1-3: the GOM reference, its variational dynamics over the window and the joint fit.
+
+    Also the plausibility cross-check of the other methods
+    (:func:`hapticlab.analysis.plausibility.disagreement_warnings`).
+
+    Parameters
+    ----------
+    ct : ConditionedTask
+        The dynamic task (admittance mode).
+    pi : (3,) array
+        The static task's inertial parameters, kg m^2.
+    n_est : int
+        Samples of the estimation interval from the onset.
+    """
+    ref = averaged_unbiased_dynamics(ct, apparatus).unperturbed
+    vd = variational_dynamics(ct.window, ref, arm.l1, arm.l2)
+    part = vd.interval(ct.lead, n_est)
+    A = dynamic_observation_matrix(part)
+    b = part.dtau - part.dY @ pi
+    return ref, vd, joint_fit(A, part.dY, b, ramp_columns(n_est, ct.lead, ct.dt))
+
+
 def isolate_jfit(ct: ConditionedTask, context: IsolationContext) -> Isolation:
     """jfit as a registered method: steps 1-4 of the module docstring.
 
@@ -221,13 +247,8 @@ def isolate_jfit(ct: ConditionedTask, context: IsolationContext) -> Isolation:
     if ct.mode != "admittance":
         raise ValueError(f"the joint fit needs a task in admittance mode, not {ct.mode!r}")
     arm, apparatus, pi = context.session.arm, context.apparatus, np.asarray(context.pi)
-    ref = averaged_unbiased_dynamics(ct, apparatus).unperturbed
     n_est = ct.n_window - ct.lead if context.n_est is None else context.n_est
-    vd = variational_dynamics(ct.window, ref, arm.l1, arm.l2)
-    part = vd.interval(ct.lead, n_est)
-    A = dynamic_observation_matrix(part)
-    b = part.dtau - part.dY @ pi
-    fit = joint_fit(A, part.dY, b, ramp_columns(n_est, ct.lead, ct.dt))
+    ref, vd, fit = joint_estimate(ct, pi, arm, apparatus, n_est)
     with np.errstate(all="ignore"):
         force = nuisance_force(ct, ref, vd.dY, fit, arm)
         moved = moved_reference(ct, ref, force, pi, fit, arm, apparatus)

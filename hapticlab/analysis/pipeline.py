@@ -50,8 +50,10 @@ from hapticlab.analysis.isolation import (
     onset_reference,
     twin_reference,
 )
+from hapticlab.analysis.joint_fit import joint_estimate
 from hapticlab.analysis.plausibility import (
     AnalysisWarning,
+    disagreement_warnings,
     impedance_warnings,
     inertia_warnings,
 )
@@ -366,7 +368,35 @@ def collect_warnings(result: AnalysisResult) -> list[AnalysisWarning]:
         q2 = None
     out += inertia_warnings(result.pi, q2)
     out += impedance_warnings(result.D_q, result.K_q, result.K_q_sd)
+    out += cross_check_warnings(result)
     return out
+
+
+CROSS_CHECK_EXEMPT = ("jfit",)
+"""Methods not cross-checked against the joint fit (the joint fit itself)."""
+
+
+def cross_check_warnings(result: AnalysisResult) -> list[AnalysisWarning]:
+    """The method's D, K against the joint fit's of the same session (``isolation_disagreement``).
+
+    Skipped for the joint fit itself and where the joint fit cannot run (a
+    dynamic task not in admittance mode, a singular fit).
+    """
+    if (
+        result.config.method in CROSS_CHECK_EXEMPT
+        or result.dynamic.conditioned.mode != "admittance"
+    ):
+        return []
+    cfg, session = result.config, result.session
+    n_est = samples(cfg.T_est_dynamic, session.sample_rate_hz)
+    try:
+        with np.errstate(all="ignore"):
+            fit = joint_estimate(
+                result.dynamic.conditioned, result.pi, session.arm, session.apparatus, n_est
+            )[2]
+    except (ValueError, np.linalg.LinAlgError):
+        return []
+    return disagreement_warnings(cfg.method, result.D_q, result.K_q, fit.D, fit.K)
 
 
 def dynamic_estimate(

@@ -20,6 +20,15 @@ message that says what to look at. What the model implies:
 - **Identifiability**: a stiffness diagonal smaller than its spread over the
   sliding windows (``stiffness_below_spread``) is not distinguishable from
   zero by this session.
+- **Agreement with the joint fit** (``isolation_disagreement``): the
+  session's D and K are estimated a second time by the joint fit of
+  :mod:`hapticlab.analysis.joint_fit` (GOM's reference with per-trial
+  nuisance torques; within 10 % of the truth on every case of the independent
+  test bed); a method whose D or K differs from it by more than
+  :data:`DISAGREEMENT` (mean relative difference over the elements) has
+  likely failed to isolate the unperturbed movement. This catches what the
+  checks above cannot: a positive definite, well-identified and wrong
+  estimate (docs/robustness.md).
 - **Finite values** (``non_finite``).
 """
 
@@ -31,6 +40,10 @@ import numpy as np
 
 PD_RTOL = 1e-6
 """An eigenvalue at or below this fraction of the largest counts as zero."""
+
+DISAGREEMENT = 0.5
+"""Mean relative difference of D or K from the joint fit's above which a method is warned of
+(docs/robustness.md: the real methods' errors below it are those of working isolations)."""
 
 
 @dataclass(frozen=True)
@@ -168,3 +181,41 @@ def impedance_warnings(
                 )
             )
     return out
+
+
+def relative_difference(matrix: np.ndarray, reference: np.ndarray, symmetric: bool) -> float:
+    """Mean of ``|m - r| / |r|`` over the elements (the three distinct ones if ``symmetric``)."""
+    m, r = np.asarray(matrix, dtype=float), np.asarray(reference, dtype=float)
+    idx = [(0, 0), (0, 1), (1, 1)] if symmetric else [(0, 0), (0, 1), (1, 0), (1, 1)]
+    return float(np.mean([abs(m[i] - r[i]) / max(abs(r[i]), 1e-12) for i in idx]))
+
+
+def disagreement_warnings(
+    method: str, D: np.ndarray, K: np.ndarray, D_joint: np.ndarray, K_joint: np.ndarray
+) -> list[AnalysisWarning]:
+    """``isolation_disagreement`` if D or K differ from the joint fit's by more than
+    :data:`DISAGREEMENT` (module docstring).
+
+    Parameters
+    ----------
+    method : str
+        The method that gave ``D`` and ``K`` (for the message).
+    D, K : (2, 2) arrays
+        Its mean damping (N m s/rad) and stiffness (N m/rad) over windows.
+    D_joint, K_joint : (2, 2) arrays
+        The joint fit's of the same session.
+    """
+    if not all(np.all(np.isfinite(a)) for a in (D, K, D_joint, K_joint)):
+        return []
+    dD = relative_difference(D, D_joint, symmetric=False)
+    dK = relative_difference(K, K_joint, symmetric=True)
+    if max(dD, dK) <= DISAGREEMENT:
+        return []
+    return [
+        AnalysisWarning(
+            "isolation_disagreement",
+            f"{method}'s D and K differ from the joint fit's (--method jfit) of this session by "
+            f"{dD:.0%} and {dK:.0%} (mean over the elements): its isolation of the unperturbed "
+            "movement has likely failed; compare --method jfit",
+        )
+    ]
