@@ -93,7 +93,7 @@ def test_the_registry_is_known_without_numpy_or_the_analysis():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.splitlines() == ["['mfji']", "[]"]
+    assert r.stdout.splitlines() == ["['mfji', 'jfit']", "[]"]
 
 
 def test_every_builtin_method_loads_and_declares_known_needs():
@@ -180,8 +180,8 @@ def test_a_method_of_the_entry_point_group_is_registered(monkeypatch, session, d
 
 
 def test_report_rows_come_from_the_registry():
-    assert part_methods("A") == ["fji", "gom", "erd", "mfji", "afji", "rfji"]
-    assert part_methods("C") == ["fji", "gom", "mfji", "afji", "rfji"]
+    assert part_methods("A") == ["fji", "gom", "erd", "jfit", "mfji", "afji", "rfji"]
+    assert part_methods("C") == ["fji", "gom", "jfit", "mfji", "afji", "rfji"]
 
 
 def test_a_setting_out_of_range_on_the_command_line_is_one_line(capsys, tmp_path):

@@ -125,15 +125,6 @@ ISOLATION_METHODS.builtin(
     **_FJI,
 )
 ISOLATION_METHODS.builtin(
-    "jfit",
-    "hapticlab.analysis.joint_fit:isolate_jfit",
-    label="jfit",
-    origin="hapticlab",
-    help="GOM plus a per-trial jerk of the unperturbed movement fitted jointly with D, K, "
-    "docs/analysis.md",
-    refines_with_estimate=True,
-)
-ISOLATION_METHODS.builtin(
     "gom",
     "hapticlab.analysis.isolation:isolate_gom",
     label="GOM",
@@ -154,6 +145,16 @@ ISOLATION_METHODS.builtin(
     origin="simulation",
     help="the simulated unperturbed twin, simulation only",
     needs_twins=True,
+)
+
+ISOLATION_METHODS.builtin(
+    "jfit",
+    "hapticlab.analysis.joint_fit:isolate_jfit",
+    label="jfit",
+    origin="hapticlab",
+    help="GOM plus a per-trial jerk of the unperturbed movement fitted jointly with D, K, "
+    "docs/analysis.md",
+    refines_with_estimate=True,
 )
 
 _INFO_KEYS = frozenset(f.name for f in fields(MethodInfo))

@@ -40,7 +40,7 @@ from hapticlab.sim.neuromechanical import NeuromechanicalParameters
 from hapticlab.sim.session import SimulationConfig, simulate_session
 from hapticlab.validation.configurations import CONFIGURATIONS
 
-METHODS = ("fji", "rfji", "afji", "mfji", "gom", "erd")
+METHODS = ("fji", "rfji", "afji", "mfji", "jfit", "gom", "erd")
 """Methods compared on the same data (section 3.1.3; rfji, afji, mfji are hapticlab's, issue 7)."""
 NULL_METHODS = ("fji", "rfji", "gom")
 """Methods whose error is measured on null trials (ERD's is the movement itself)."""
