@@ -140,12 +140,13 @@ def joint_fit(A: np.ndarray, Y: np.ndarray, b: np.ndarray, ramps: np.ndarray) ->
     n = b.shape[0]
     X = np.concatenate([A, Y], axis=-1).reshape(n, -1, 10)
     y = b.reshape(n, -1)
-    Q = np.eye(ramps.shape[0]) - ramps @ np.linalg.pinv(ramps)  # the ramps projected out
-    Xq = np.einsum("st,ntp->nsp", Q, X)
-    yq = np.einsum("st,nt->ns", Q, y)
-    G = np.einsum("nsp,nsq->pq", Xq, Xq)
-    g = np.einsum("nsp,ns->p", Xq, yq)
-    c = float(np.einsum("ns,ns->", yq, yq))
+    ramps_pinv = np.linalg.pinv(ramps)  # the ramps projected out of every trial (FWL)
+    Xq = X - ramps @ (ramps_pinv @ X)
+    yq = y - (ramps @ (ramps_pinv @ y.T)).T
+    Xf = Xq.reshape(-1, 10)
+    G = Xf.T @ Xf
+    g = Xf.T @ yq.reshape(-1)
+    c = float(yq.reshape(-1) @ yq.reshape(-1))
     # delta pi out of the sum (Schur complement), then eq 38 with K = L L^T
     G_pp_inv = np.linalg.inv(G[7:, 7:])
     G7 = G[:7, :7] - G[:7, 7:] @ G_pp_inv @ G[7:, :7]
@@ -195,14 +196,13 @@ def moved_reference(
     the integrator's own drift from the reference cancels.
     """
 
-    def run(u: np.ndarray) -> Kinematics:
-        return simulate_coupled_model(
-            ref, u, pi, fit.D, fit.K, arm.l1, arm.l2, apparatus, ct.dt
-        ).kinematics
-
-    driven, free = run(force), run(np.zeros_like(force))
+    n = force.shape[0]
+    both = Kinematics(*(np.concatenate([a, a]) for a in (ref.x, ref.xd, ref.xdd, ref.u_ext)))
+    u = np.concatenate([force, np.zeros_like(force)])  # driven and free in one batch
+    sim = simulate_coupled_model(both, u, pi, fit.D, fit.K, arm.l1, arm.l2, apparatus, ct.dt)
     x, xd, xdd = (
-        getattr(ref, k) + getattr(driven, k) - getattr(free, k) for k in ("x", "xd", "xdd")
+        getattr(ref, k) + getattr(sim.kinematics, k)[:n] - getattr(sim.kinematics, k)[n:]
+        for k in ("x", "xd", "xdd")
     )
     return with_unperturbed_force(ct, x, xd, xdd, apparatus)
 
