@@ -5,8 +5,8 @@ the configurations of Tables 1A-D, the neuromechanical arm by default) and
 analyses each with the methods, printing per configuration the NAE (%) of D
 and K (mean over the elements; mean over the sliding windows as ``hapticlab
 analyze`` reports it) and the NRMSE (%, eq 42) of the isolated Delta x and
-Delta u_ext against the twin, averaged over the runs; then, per row, whether
-jfit is worse than mFJI on D or K NAE.
+Delta u_ext against the twin, averaged over the runs; then every row and
+column where jfit is worse than mFJI.
 
 Usage:  python benchmarks/jfit_validation.py [--config original tmov1 ...] [--runs N]
                                              [--seed S] [--arm neuromechanical|linear]
@@ -86,7 +86,7 @@ def main() -> None:
                     flush=True,
                 )
                 rows[m] = mean
-            for k in ("D", "K"):
+            for k in ("D", "K", "x", "u_ext"):
                 if rows["jfit"][k] > rows["mfji"][k]:
                     worse.append(
                         f"{name} {k}: jfit {rows['jfit'][k]:.1f} > mfji {rows['mfji'][k]:.1f}"
