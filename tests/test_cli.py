@@ -142,5 +142,5 @@ def test_demo_with_an_unknown_method_is_one_line(capsys):
     err = capsys.readouterr().err
     assert err.strip() == (
         "hapticlab: error: --methods: unknown isolation method 'magic'; "
-        "allowed: 'fji', 'rfji', 'afji', 'mfji', 'gom', 'erd', 'twin'"
+        "allowed: 'fji', 'rfji', 'afji', 'mfji', 'gom', 'erd', 'twin', 'jfit'"
     )

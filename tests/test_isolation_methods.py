@@ -37,7 +37,7 @@ def dynamic(session):
 @pytest.mark.parametrize(
     ("field", "value", "allowed"),
     [
-        ("method", "fjj", "'fji', 'rfji', 'afji', 'mfji', 'gom', 'erd', 'twin'"),
+        ("method", "fjj", "'fji', 'rfji', 'afji', 'mfji', 'gom', 'erd', 'twin', 'jfit'"),
         ("static_reference", "twinn", "'onset', 'twin'"),
         ("solver", "x", "'nlls', 'closed_form'"),
         ("external_force", "torque", "'admittance', 'sensor'"),
