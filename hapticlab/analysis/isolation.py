@@ -45,6 +45,10 @@ erd
 twin
     Simulation only: the unperturbed twin trial itself (the truth the
     others are measured against).
+jfit
+    Joint fit (hapticlab's, issue 16): GOM's reference plus per-trial
+    nuisance torque ramps and a correction of pi, fitted jointly with D, K
+    (:mod:`hapticlab.analysis.joint_fit`).
 
 In admittance mode the unperturbed force is eq 25-26 applied to the estimated
 unperturbed kinematics (u_pert = 0), for fji, rfji, gom and twin; erd keeps the

@@ -93,7 +93,7 @@ class AnalysisConfig:
     method : str
         Isolation of the unperturbed movement in the dynamic task, one of
         :data:`hapticlab.analysis.choices.ISOLATION_METHODS` (fji, rfji, afji,
-        mfji, gom, erd, twin and any a lab registered; docs/analysis.md).
+        mfji, gom, erd, twin, jfit and any a lab registered; docs/analysis.md).
     T_est_static, T_est_dynamic : float
         Estimation intervals in s (400 ms and 115 ms).
     window_trials : int
