@@ -104,11 +104,6 @@ class JointFit:
     delta_pi: np.ndarray
     ramps: np.ndarray
 
-    @property
-    def params(self) -> np.ndarray:
-        """``[D11, D12, D21, D22, K11, K12, K22]``."""
-        return np.concatenate([self.D.ravel(), [self.K[0, 0], self.K[0, 1], self.K[1, 1]]])
-
 
 def ramp_columns(n_samples: int, start: int, dt: float) -> np.ndarray:
     """Columns (2 S, 2) of a unit joint-torque ramp per joint, ``t`` from window sample 0.
@@ -157,8 +152,8 @@ def joint_fit(A: np.ndarray, Y: np.ndarray, b: np.ndarray, ramps: np.ndarray) ->
     delta_pi = G_pp_inv @ (g[7:] - G[7:, :7] @ p)
     r = y - X @ np.concatenate([p, delta_pi])
     slopes = np.linalg.lstsq(ramps, r.T, rcond=None)[0].T
-    D_, K_ = params_to_matrices(p)
-    return JointFit(D_, K_, delta_pi, slopes)
+    D_fit, K_fit = params_to_matrices(p)
+    return JointFit(D_fit, K_fit, delta_pi, slopes)
 
 
 def nuisance_force(
