@@ -19,7 +19,7 @@ from hapticlab.cli import build_parser, main
 from hapticlab.registry import UnknownChoiceError
 from hapticlab.validation.report import new_methods, part_methods
 
-BUILTIN = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin")
+BUILTIN = ("fji", "rfji", "afji", "mfji", "gom", "erd", "twin", "jfit")
 
 
 @pytest.fixture(scope="module")
