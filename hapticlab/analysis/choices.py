@@ -147,6 +147,16 @@ ISOLATION_METHODS.builtin(
     needs_twins=True,
 )
 
+ISOLATION_METHODS.builtin(
+    "jfit",
+    "hapticlab.analysis.joint_fit:isolate_jfit",
+    label="jfit",
+    origin="hapticlab",
+    help="GOM plus a per-trial jerk of the unperturbed movement fitted jointly with D, K, "
+    "docs/analysis.md",
+    refines_with_estimate=True,
+)
+
 _INFO_KEYS = frozenset(f.name for f in fields(MethodInfo))
 
 
