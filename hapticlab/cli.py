@@ -24,15 +24,19 @@ import numpy as np
 
 from hapticlab import design
 from hapticlab.analysis.choices import (
+    BOOTSTRAP_ISOLATIONS,
+    DEFAULT_BOOTSTRAP_ISOLATION,
     DEFAULT_FORCE_SOURCE,
     DEFAULT_LEVEL,
     DEFAULT_METHOD,
     DEFAULT_N_BOOT,
+    DEFAULT_N_BOOT_RERUN,
     DEFAULT_SEED,
     DEFAULT_SOLVER,
     FORCE_SOURCES,
     ISOLATION_METHODS,
     SOLVERS,
+    default_n_boot,
     methods_help,
 )
 from hapticlab.registry import UnknownChoiceError
@@ -50,7 +54,7 @@ def _lazy(module: str, name: str) -> Callable:
 
 AnalysisConfig = _lazy("hapticlab.analysis.pipeline", "AnalysisConfig")
 analyze_session = _lazy("hapticlab.analysis.pipeline", "analyze_session")
-bootstrap_result = _lazy("hapticlab.analysis.bootstrap", "bootstrap_result")
+session_intervals = _lazy("hapticlab.analysis.reisolation", "session_intervals")
 mean_sd = _lazy("hapticlab.analysis.metrics", "mean_sd")
 bootstrap_note = _lazy("hapticlab.analysis.summary", "bootstrap_note")
 json_safe = _lazy("hapticlab.analysis.summary", "json_safe")
@@ -229,6 +233,8 @@ def _analyze_file(
     n_boot: int = DEFAULT_N_BOOT,
     ci_level: float = DEFAULT_LEVEL,
     boot_seed: int = DEFAULT_SEED,
+    boot_isolation: str = DEFAULT_BOOTSTRAP_ISOLATION,
+    boot_workers: int = 1,
 ) -> dict:
     from hapticlab.session import SessionFormatError
 
@@ -240,7 +246,9 @@ def _analyze_file(
         for warning in session.warnings:
             print(warning, file=sys.stderr)
         result = analyze_session(session, config)
-        boot = bootstrap_result(result, n_boot, ci_level, boot_seed)
+        boot = session_intervals(
+            result, n_boot, ci_level, boot_seed, boot_isolation, workers=boot_workers
+        )
     except SessionFormatError as exc:
         raise InputError(str(exc)) from exc
     except ValueError as exc:
@@ -335,6 +343,8 @@ def _add_export_parser(sub) -> None:
 
 
 def _check_bootstrap(args: argparse.Namespace) -> None:
+    if args.bootstrap is None:
+        args.bootstrap = default_n_boot(args.bootstrap_isolation)
     if args.bootstrap < 0 or args.bootstrap == 1:
         raise InputError(f"--bootstrap must be 0 (off) or at least 2, got {args.bootstrap}")
     if not 0.0 < args.ci_level < 1.0:
@@ -413,7 +423,18 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             report = Path(args.report)
             if len(sessions) > 1:
                 report = report / f"{i:02d}_{Path(path).stem}"
-        jobs.append((path, config, report, args.bootstrap, args.ci_level, args.bootstrap_seed))
+        jobs.append(
+            (
+                path,
+                config,
+                report,
+                args.bootstrap,
+                args.ci_level,
+                args.bootstrap_seed,
+                args.bootstrap_isolation,
+                args.workers if len(sessions) == 1 else 1,  # one file: workers for replicates
+            )
+        )
     results: list = [None] * len(jobs)
     try:
         with (
@@ -422,7 +443,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                 len(jobs), "analysing", sys.stderr, bar=None if len(jobs) > 1 else False
             ) as advance,
         ):
-            done = map_unordered(_analyze_file, jobs, workers=args.workers, executor=executor)
+            file_workers = args.workers if len(jobs) > 1 else 1
+            done = map_unordered(_analyze_file, jobs, workers=file_workers, executor=executor)
             for i, result in done:
                 if isinstance(result, InputError):
                     raise result
@@ -696,7 +718,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         metavar="N",
-        help="analyse N files at once in worker processes (default 1: one after another)",
+        help="analyse N files at once in worker processes (default 1: one after another); "
+        "with one file, run its bootstrap replicates in N processes",
     )
     p.add_argument(
         "--scheduler",
@@ -756,10 +779,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--bootstrap",
         type=int,
-        default=DEFAULT_N_BOOT,
+        default=None,
         metavar="N",
         help="replicates of the bootstrap over trials for the confidence intervals "
-        f"(default {DEFAULT_N_BOOT}; 0 = off)",
+        f"(default {DEFAULT_N_BOOT_RERUN} with the isolation re-run, {DEFAULT_N_BOOT} with "
+        "it fixed; 0 = off)",
+    )
+    p.add_argument(
+        "--bootstrap-isolation",
+        choices=BOOTSTRAP_ISOLATIONS,
+        default=DEFAULT_BOOTSTRAP_ISOLATION,
+        help="rerun (default): re-run the isolation (and mFJI's correction) on every "
+        "resample, so the intervals hold the isolation's error over trials; fixed: hold it "
+        "fixed (fast; the intervals leave that error out)",
     )
     p.add_argument(
         "--ci-level",

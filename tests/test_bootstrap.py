@@ -340,8 +340,8 @@ def test_summary_json_and_markdown_carry_the_intervals(result, boot):
     text = summary_markdown(result, s, [])
     assert "percentile bootstrap over trials, 300 replicates" in text
     assert "isolation held fixed" in text
-    assert "not the isolation's bias" in text
-    assert "not the isolation's bias" not in summary_markdown(result, off, [])
+    assert "not the isolation's error" in text
+    assert "not the isolation's error" not in summary_markdown(result, off, [])
     fig = figure_ellipses(result, s, boot)
     labels = [t.get_text() for legend in fig.legends for t in legend.get_texts()]
     assert "bootstrap replicates (50 of 300)" in labels
@@ -354,6 +354,7 @@ def test_cli_prints_and_writes_the_intervals(
     monkeypatch.setattr(cli, "analyze_session", lambda session, config: result)
     out = tmp_path / "r.json"
     argv = ["analyze", str(twin_session_path), "--json", str(out), "--bootstrap", "200"]
+    argv += ["--bootstrap-isolation", "fixed"]  # the re-isolating one: test_reisolation.py
     assert main([*argv, "--ci-level", "0.9"]) == 0
     text = capsys.readouterr().out
     assert "90 % interval" in text
@@ -372,11 +373,11 @@ def test_cli_rejects_bad_bootstrap_settings(twin_session_path, capsys):
 
 
 def test_too_few_trials_give_no_intervals_and_say_why(result, monkeypatch):
-    from hapticlab.analysis import bootstrap, summary
+    from hapticlab.analysis import bootstrap, reisolation, summary
 
     assert skip_reason(result) is None
     assert "at least 1000 in each task" in skip_reason(result, 1000)
-    for module in (bootstrap, summary):
+    for module in (bootstrap, reisolation, summary):
         monkeypatch.setattr(module, "skip_reason", lambda r: "2 static and 2 dynamic trials")
     assert bootstrap_result(result, n_boot=100) is None
     s = result_summary(result, n_boot=100)

@@ -46,7 +46,7 @@ Units: pi in kg m^2, D in N m s/rad, K in N m/rad.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -288,6 +288,17 @@ class BootstrapIntervals:
         Perturbed trials resampled in each task.
     window_trials : int
         Trials per sliding window.
+    isolation : str
+        ``fixed`` (this module: the isolation held fixed) or ``rerun`` (the
+        isolation re-run in every replicate, :mod:`hapticlab.analysis.reisolation`).
+    n_failed : int
+        Replicates left out because their re-isolation or estimation failed
+        (``rerun`` only; ``n_boot`` counts the others).
+    replicate_warnings : dict
+        ``rerun``: code -> replicates whose isolation raised that warning
+        (a fallback taken in some resamples).
+    n_unperturbed_trials : int
+        ``rerun``: unperturbed dynamic trials resampled (0 for ``fixed``).
     """
 
     pi_ci: np.ndarray
@@ -305,6 +316,10 @@ class BootstrapIntervals:
     n_static_trials: int
     n_dynamic_trials: int
     window_trials: int
+    isolation: str = "fixed"
+    n_failed: int = 0
+    replicate_warnings: dict = field(default_factory=dict)
+    n_unperturbed_trials: int = 0
 
     @property
     def pi_se(self) -> np.ndarray:
@@ -323,14 +338,21 @@ class BootstrapIntervals:
 
     def description(self) -> str:
         """One line saying what the interval is."""
-        return interval_note(self.level, self.n_boot, self.seed)
+        return interval_note(self.level, self.n_boot, self.seed, self.isolation)
 
 
-def interval_note(level: float, n_boot: int, seed: int) -> str:
+ISOLATION_NOTES = {
+    "fixed": "isolation held fixed",
+    "rerun": "isolation re-run in every replicate",
+}
+"""How each :data:`~hapticlab.analysis.choices.BOOTSTRAP_ISOLATIONS` is named under a table."""
+
+
+def interval_note(level: float, n_boot: int, seed: int, isolation: str = "fixed") -> str:
     """One line saying what the bootstrap intervals are (under a table of estimates)."""
     return (
         f"[lower, upper]: {level * 100:g} % percentile bootstrap over trials, "
-        f"{n_boot} replicates (seed {seed}), isolation held fixed"
+        f"{n_boot} replicates (seed {seed}), {ISOLATION_NOTES[isolation]}"
     )
 
 
@@ -375,7 +397,7 @@ def _dynamic_counts(
     raise ValueError("bootstrap replicates keep leaving a window without trials")
 
 
-def _static_solutions(G: np.ndarray, g: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def static_solutions(G: np.ndarray, g: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """zeta of eq 35 for every row of trial weights, (B, 11)."""
     p = N_STATIC_PARAMS
     Gw = (weights @ G.reshape(G.shape[0], p * p)).reshape(-1, p, p)
@@ -465,7 +487,7 @@ def bootstrap_trials(
     static_w = multinomial_counts(rng, n_s, n_boot).astype(float)
     dynamic_w = _dynamic_counts(rng, membership, n_boot).astype(float)
 
-    pi_hat = _static_solutions(G_s, g_s, np.ones((1, n_s)))[0, :3]
+    pi_hat = static_solutions(G_s, g_s, np.ones((1, n_s)))[0, :3]
     D_hat, K_hat = _dynamic_means(dynamic_products, membership, np.ones((1, n_d)), pi_hat[None])
     pi_boot = np.empty((n_boot, 3))
     D_boot = np.empty((n_boot, 2, 2))
@@ -473,7 +495,7 @@ def bootstrap_trials(
     try:
         for a in range(0, n_boot, _CHUNK):  # blocks of replicates, each fully vectorised
             s = slice(a, min(a + _CHUNK, n_boot))
-            pi_boot[s] = _static_solutions(G_s, g_s, static_w[s])[:, :3]
+            pi_boot[s] = static_solutions(G_s, g_s, static_w[s])[:, :3]
             pi_dyn = pi_boot[s] if propagate_pi else np.broadcast_to(pi_hat, pi_boot[s].shape)
             D_boot[s], K_boot[s] = _dynamic_means(
                 dynamic_products, membership, dynamic_w[s], pi_dyn

@@ -214,3 +214,19 @@ DEFAULT_LEVEL = 0.95
 """Confidence level of the percentile intervals."""
 DEFAULT_SEED = 0
 """Seed of the replicate draws (reproducible intervals)."""
+
+BOOTSTRAP_ISOLATIONS = ("rerun", "fixed")
+"""What the bootstrap does with the isolation of the unperturbed movement:
+``rerun`` re-runs it in every replicate (its error is in the intervals;
+:mod:`hapticlab.analysis.reisolation`), ``fixed`` holds it fixed (fast, but
+the intervals leave the isolation's error out; :mod:`hapticlab.analysis.bootstrap`)."""
+DEFAULT_BOOTSTRAP_ISOLATION = "rerun"
+DEFAULT_N_BOOT_RERUN = 200
+"""Replicates of the re-isolating bootstrap unless told otherwise (each one
+isolates again; 200 percentile replicates place the 2.5 % bounds within
+about a fifth of a standard error)."""
+
+
+def default_n_boot(isolation: str = DEFAULT_BOOTSTRAP_ISOLATION) -> int:
+    """Bootstrap replicates unless told otherwise: 200 re-isolating, 1000 with it fixed."""
+    return DEFAULT_N_BOOT_RERUN if isolation == "rerun" else DEFAULT_N_BOOT

@@ -27,14 +27,15 @@ from matplotlib.lines import Line2D
 
 from hapticlab.analysis.bootstrap import (
     DEFAULT_LEVEL,
-    DEFAULT_N_BOOT,
     DEFAULT_SEED,
+    ISOLATION_NOTES,
     BootstrapIntervals,
-    bootstrap_result,
     endpoint_replicates,
 )
+from hapticlab.analysis.choices import DEFAULT_BOOTSTRAP_ISOLATION, default_n_boot
 from hapticlab.analysis.isolation import twin_reference
 from hapticlab.analysis.pipeline import AnalysisResult, samples
+from hapticlab.analysis.reisolation import session_intervals
 from hapticlab.analysis.spectra import JerkSpectra
 from hapticlab.analysis.summary import (
     IntervalSweep,
@@ -304,7 +305,7 @@ def figure_ellipses(
     if bootstrap is not None and n_shown > 0:
         title += (
             "\nthin: ellipses of bootstrap replicates over trials (resampled static and "
-            "dynamic trials, isolation held fixed)"
+            f"dynamic trials, {ISOLATION_NOTES[bootstrap.isolation]})"
         )
     fig.suptitle(title)
     return fig
@@ -467,15 +468,23 @@ _FIGURE_NOTES = {
 }
 
 
-def _how_to_read(figures: list[str], T_est_dynamic_s: float, intervals: bool = False) -> list[str]:
+_INTERVAL_NOTES = {
+    "fixed": "The bootstrap intervals resample trials with the isolation of the unperturbed "
+    "movement held fixed: they show how much the estimate varies with the sample of "
+    "trials, not the isolation's error (for FJI mainly a low stiffness), so the truth "
+    "can lie outside them when the isolation errs.",
+    "rerun": "The bootstrap intervals resample trials (perturbed ones within their "
+    "direction, and the unperturbed ones) and re-run the isolation of the unperturbed "
+    "movement on every resample: they hold how much the estimate, isolation included, "
+    "varies with the sample of trials. A bias that every resample shares (for FJI mainly "
+    "a low stiffness) is not in them: docs/robustness.md measures their coverage.",
+}
+
+
+def _how_to_read(figures: list[str], T_est_dynamic_s: float, intervals: str = "") -> list[str]:
+    """The report's reading notes; ``intervals``: the bootstrap's isolation ('' without)."""
     notes = [_FIGURE_NOTES[name] for name in figures if name in _FIGURE_NOTES]
-    on_intervals = [
-        "The bootstrap intervals resample trials with the isolation of the unperturbed "
-        "movement held fixed: they show how much the estimate varies with the sample of "
-        "trials, not the isolation's bias (for FJI mainly a low stiffness), so the truth "
-        "can lie outside them when the estimator is biased.",
-        "",
-    ]
+    on_intervals = [_INTERVAL_NOTES[intervals], ""] if intervals else []
     return [
         "## How to read this",
         "",
@@ -487,7 +496,7 @@ def _how_to_read(figures: list[str], T_est_dynamic_s: float, intervals: bool = F
         "(SD), its T_est dependence and the fit matter as much as its mean: a large SD "
         "or a K̂ that still drifts at T_est means the stiffness is uncertain.",
         "",
-        *(on_intervals if intervals else []),
+        *on_intervals,
     ]
 
 
@@ -577,7 +586,11 @@ def summary_markdown(result: AnalysisResult, summary: dict, figures: list[str]) 
         "",
         *[f"- [{name}]({name})" for name in figures],
         "",
-        *_how_to_read(figures, s["T_est_dynamic_s"], "pi_ci" in s),
+        *_how_to_read(
+            figures,
+            s["T_est_dynamic_s"],
+            s["bootstrap"].get("isolation", "fixed") if "pi_ci" in s else "",
+        ),
     ]
     return "\n".join(lines)
 
@@ -589,10 +602,11 @@ def write_report(
     result: AnalysisResult,
     out_dir: str | Path,
     *,
-    n_boot: int = DEFAULT_N_BOOT,
+    n_boot: int | None = None,
     ci_level: float = DEFAULT_LEVEL,
     boot_seed: int = DEFAULT_SEED,
     bootstrap: BootstrapIntervals | None = None,
+    boot_isolation: str = DEFAULT_BOOTSTRAP_ISOLATION,
 ) -> Path:
     """Write the figures, ``summary.md`` and ``summary.json`` of one analysis.
 
@@ -602,13 +616,18 @@ def write_report(
     out_dir : str or Path
         Created if needed; existing files of the same names are overwritten.
     n_boot : int
-        Bootstrap replicates for the intervals (default 1000); 0 leaves them out.
+        Bootstrap replicates for the intervals (default: 200 re-isolating, 1000
+        with the isolation fixed, :func:`~hapticlab.analysis.choices.default_n_boot`);
+        0 leaves them out.
     ci_level : float
         Confidence level of the percentile intervals (default 0.95).
     boot_seed : int
         Seed of the replicates.
     bootstrap : BootstrapIntervals, optional
         Intervals already computed for this result; overrides the three above.
+    boot_isolation : {"rerun", "fixed"}
+        The isolation in the replicates
+        (:func:`hapticlab.analysis.reisolation.session_intervals`).
 
     Returns
     -------
@@ -617,8 +636,10 @@ def write_report(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if n_boot is None:
+        n_boot = default_n_boot(boot_isolation)
     if bootstrap is None and n_boot:
-        bootstrap = bootstrap_result(result, n_boot, ci_level, boot_seed)
+        bootstrap = session_intervals(result, n_boot, ci_level, boot_seed, boot_isolation)
     summary = result_summary(result, n_boot=n_boot, bootstrap=bootstrap)
     figures = []
     spectra = result.dynamic.isolation.spectra

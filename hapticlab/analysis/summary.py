@@ -9,11 +9,12 @@ import numpy as np
 from hapticlab.analysis.bootstrap import (
     DEFAULT_LEVEL,
     DEFAULT_SEED,
+    ISOLATION_NOTES,
     BootstrapIntervals,
-    bootstrap_result,
     interval_note,
     skip_reason,
 )
+from hapticlab.analysis.choices import DEFAULT_BOOTSTRAP_ISOLATION
 from hapticlab.analysis.estimation import (
     N_DYNAMIC_PARAMS,
     estimate_dynamic,
@@ -22,6 +23,7 @@ from hapticlab.analysis.estimation import (
 from hapticlab.analysis.isolation import twin_reference
 from hapticlab.analysis.metrics import information_criteria, mean_sd, nae, nrmse
 from hapticlab.analysis.pipeline import AnalysisResult, samples
+from hapticlab.analysis.reisolation import session_intervals
 from hapticlab.model.kinematics import endpoint_impedance, inverse_kinematics
 from hapticlab.model.rigid_body import inertia_matrix
 from hapticlab.session import read_truth_windows
@@ -238,8 +240,10 @@ def bootstrap_summary(boot: BootstrapIntervals) -> dict:
 
     ``pi_ci`` (3 x [lower, upper], kg m^2), ``D_ci`` (2 x 2 x [lower, upper],
     N m s/rad), ``K_ci`` (N m/rad); ``bootstrap``: ``n_boot``, ``level``,
-    ``seed``, ``method`` (one line), the bootstrap standard errors ``pi_se``,
-    ``D_q_se``, ``K_q_se`` and the resampled trial counts.
+    ``seed``, ``isolation`` (``rerun`` or ``fixed``), ``method`` (one line),
+    the bootstrap standard errors ``pi_se``, ``D_q_se``, ``K_q_se``, the
+    resampled trial counts and, for ``rerun``, ``n_failed`` (replicates left
+    out) and ``replicate_warnings`` (code -> replicates whose isolation raised it).
     """
     return {
         "pi_ci": _list(boot.pi_ci),
@@ -249,14 +253,24 @@ def bootstrap_summary(boot: BootstrapIntervals) -> dict:
             "n_boot": boot.n_boot,
             "level": boot.level,
             "seed": boot.seed,
-            "method": "percentile bootstrap over trials (multinomial weights on the per-trial "
-            "normal equations, static and dynamic task; each replicate's own pi in eq 37), "
-            "isolation held fixed",
+            "isolation": boot.isolation,
+            "method": "percentile bootstrap over trials (static task: multinomial weights on "
+            "the per-trial normal equations; dynamic task: "
+            + (
+                "perturbed trials resampled within their direction and unperturbed trials "
+                "resampled, the isolation re-run on every resample; "
+                if boot.isolation == "rerun"
+                else "multinomial weights on the per-trial normal equations; "
+            )
+            + f"each replicate's own pi in eq 37), {ISOLATION_NOTES[boot.isolation]}",
             "pi_se": _list(boot.pi_se),
             "D_q_se": _list(boot.D_se),
             "K_q_se": _list(boot.K_se),
             "n_static_trials": boot.n_static_trials,
             "n_dynamic_trials": boot.n_dynamic_trials,
+            "n_unperturbed_trials": boot.n_unperturbed_trials,
+            "n_failed": boot.n_failed,
+            "replicate_warnings": dict(boot.replicate_warnings),
         },
     }
 
@@ -271,7 +285,7 @@ def bootstrap_note(summary: dict) -> str | None:
         return None
     if "skipped" in b:
         return f"no bootstrap intervals: {b['skipped']}"
-    return interval_note(b["level"], b["n_boot"], b["seed"])
+    return interval_note(b["level"], b["n_boot"], b["seed"], b.get("isolation", "fixed"))
 
 
 def result_summary(
@@ -281,6 +295,7 @@ def result_summary(
     ci_level: float = DEFAULT_LEVEL,
     boot_seed: int = DEFAULT_SEED,
     bootstrap: BootstrapIntervals | None = None,
+    boot_isolation: str = DEFAULT_BOOTSTRAP_ISOLATION,
 ) -> dict:
     """JSON-ready summary of one analysis.
 
@@ -299,7 +314,7 @@ def result_summary(
     ----------
     result : AnalysisResult
     n_boot : int
-        Bootstrap replicates (:func:`hapticlab.analysis.bootstrap.bootstrap_result`);
+        Bootstrap replicates (:func:`hapticlab.analysis.reisolation.session_intervals`);
         0 (the default, as the summary is also a building block of studies)
         leaves the intervals out.
     ci_level : float
@@ -308,12 +323,14 @@ def result_summary(
         Seed of the replicates.
     bootstrap : BootstrapIntervals, optional
         Intervals already computed for this result; overrides the three above.
+    boot_isolation : {"rerun", "fixed"}
+        The isolation in the replicates (:data:`~hapticlab.analysis.choices.BOOTSTRAP_ISOLATIONS`).
 
     With ``n_boot`` > 0 but too few trials for a bootstrap, ``bootstrap`` is
     ``{"n_boot": 0, "skipped": reason}`` and the ``*_ci`` keys are missing.
     """
     if bootstrap is None and n_boot:
-        bootstrap = bootstrap_result(result, n_boot, ci_level, boot_seed)
+        bootstrap = session_intervals(result, n_boot, ci_level, boot_seed, boot_isolation)
     dy = result.dynamic_estimate
     cut = [None if not np.isfinite(c) else float(c) for c in result.cutoff_hz]
     out: dict = {

@@ -361,6 +361,13 @@ class Case:
         Perturbation directions per static posture (each with its twin).
     force_noise : float
         White force-sensor noise, N per axis.
+    force_hold : bool
+        True: the perturbation force is held over each integration step, as
+        the bed did before 2026-12-25. The kinematics then respond to a
+        staircase whose recorded samples (each step's first value) lead it by
+        half a step (50 µs at 1 kHz records), which biased even the exact
+        ``twin`` isolation's D low by 1-2 % (docs/robustness.md, "Coverage").
+        False (default): the force is evaluated at each RK4 stage's time.
     """
 
     name: str
@@ -381,6 +388,7 @@ class Case:
     voluntary_gain: float = 0.4
     static_angles: int = 8
     force_noise: float = 0.05
+    force_hold: bool = False
 
     @property
     def K(self) -> np.ndarray:
@@ -637,12 +645,16 @@ def _integrate_reaches(
     D_adm,
     dt,
     k,
+    hold,
 ):  # pragma: no cover
     """Fixed-step RK4 of every reach. See :func:`simulate_reaches`.
 
     The intrinsic impedance acts on each stage's state against the desired path
-    (and feed-forward) interpolated to the stage's time; noise, the delayed
-    voluntary torque and the perturbation force are held over a step.
+    (and feed-forward) interpolated to the stage's time; so does the
+    perturbation force (the profile is given at the integration steps; the
+    half-step stages take the mean of its neighbours), unless ``hold``, which
+    holds it over the step; noise and the delayed voluntary torque are held
+    over a step (the same in a perturbed reach and its twin).
     """
     n_trials, n_int = q_d.shape[0], q_d.shape[1]
     Q = np.empty((n_trials, n_int, 2))
@@ -661,10 +673,13 @@ def _integrate_reaches(
                 x2 = l1 * math.sin(q1) + l2 * math.sin(q1 + q2)
                 if (x1 - start[0]) * axis[0] + (x2 - start[1]) * axis[1] >= trigger:
                     onset[r] = i
-            u1 = u2 = 0.0
+            p0 = p1 = 0.0  # the profile at the step's start and end
             if onset[r] >= 0 and i - onset[r] < P:
-                u1 = profile[i - onset[r]] * direction[r, 0]
-                u2 = profile[i - onset[r]] * direction[r, 1]
+                p0 = profile[i - onset[r]]
+                p1 = p0 if hold or i - onset[r] + 1 >= P else profile[i - onset[r] + 1]
+            u1, u2 = p0 * direction[r, 0], p0 * direction[r, 1]
+            um1, um2 = 0.5 * (p0 + p1) * direction[r, 0], 0.5 * (p0 + p1) * direction[r, 1]
+            ue1, ue2 = p1 * direction[r, 0], p1 * direction[r, 1]
             U[r, i, 0], U[r, i, 1] = u1, u2
             b1, b2 = noise[r, i, 0], noise[r, i, 1]
             if i >= delay:  # the voluntary PD on the delayed error, held over the step
@@ -683,17 +698,17 @@ def _integrate_reaches(
             s2q1, s2q2, s2w1, s2w2 = q1 + h * w1, q2 + h * w2, w1 + h * a11, w2 + h * a12
             t1, t2 = _intrinsic(s2q1, s2q2, s2w1, s2w2, 0.5, q_d[r], qd_d[r], tau_ff[r], i, K, D)
             a21, a22 = _accel(
-                s2q1, s2q2, s2w1, s2w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
+                s2q1, s2q2, s2w1, s2w2, t1 + b1, t2 + b2, um1, um2, pi, l1, l2, M_a, D_adm
             )
             s3q1, s3q2, s3w1, s3w2 = q1 + h * s2w1, q2 + h * s2w2, w1 + h * a21, w2 + h * a22
             t1, t2 = _intrinsic(s3q1, s3q2, s3w1, s3w2, 0.5, q_d[r], qd_d[r], tau_ff[r], i, K, D)
             a31, a32 = _accel(
-                s3q1, s3q2, s3w1, s3w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
+                s3q1, s3q2, s3w1, s3w2, t1 + b1, t2 + b2, um1, um2, pi, l1, l2, M_a, D_adm
             )
             s4q1, s4q2, s4w1, s4w2 = q1 + dt * s3w1, q2 + dt * s3w2, w1 + dt * a31, w2 + dt * a32
             t1, t2 = _intrinsic(s4q1, s4q2, s4w1, s4w2, 1.0, q_d[r], qd_d[r], tau_ff[r], i, K, D)
             a41, a42 = _accel(
-                s4q1, s4q2, s4w1, s4w2, t1 + b1, t2 + b2, u1, u2, pi, l1, l2, M_a, D_adm
+                s4q1, s4q2, s4w1, s4w2, t1 + b1, t2 + b2, ue1, ue2, pi, l1, l2, M_a, D_adm
             )
             q1 += dt / 6.0 * (s1w1 + 2.0 * s2w1 + 2.0 * s3w1 + s4w1)
             q2 += dt / 6.0 * (s1w2 + 2.0 * s2w2 + 2.0 * s3w2 + s4w2)
@@ -770,6 +785,7 @@ def simulate_reaches(
         D_ADM,
         dt,
         k,
+        case.force_hold,
     )
     if not np.all(np.isfinite(Q)):
         raise RuntimeError(f"case {case.name}: the simulated arm diverged")
