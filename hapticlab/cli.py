@@ -37,6 +37,7 @@ from hapticlab.analysis.choices import (
     ISOLATION_METHODS,
     SOLVERS,
     default_n_boot,
+    method_info,
     methods_help,
 )
 from hapticlab.registry import UnknownChoiceError
@@ -342,9 +343,15 @@ def _add_export_parser(sub) -> None:
     p.set_defaults(func=cmd_export)
 
 
+def _own_replicates() -> str:
+    """ ", 40 for mfji": the methods whose re-isolating bootstrap has its own default."""
+    own = {m: method_info(m).rerun_replicates for m in ISOLATION_METHODS.names()}
+    return "".join(f", {n} for {m}" for m, n in own.items() if n is not None)
+
+
 def _check_bootstrap(args: argparse.Namespace) -> None:
     if args.bootstrap is None:
-        args.bootstrap = default_n_boot(args.bootstrap_isolation)
+        args.bootstrap = default_n_boot(args.bootstrap_isolation, args.method)
     if args.bootstrap < 0 or args.bootstrap == 1:
         raise InputError(f"--bootstrap must be 0 (off) or at least 2, got {args.bootstrap}")
     if not 0.0 < args.ci_level < 1.0:
@@ -782,8 +789,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="replicates of the bootstrap over trials for the confidence intervals "
-        f"(default {DEFAULT_N_BOOT_RERUN} with the isolation re-run, {DEFAULT_N_BOOT} with "
-        "it fixed; 0 = off)",
+        f"(default {DEFAULT_N_BOOT_RERUN} with the isolation re-run{_own_replicates()}, "
+        f"{DEFAULT_N_BOOT} with it fixed; 0 = off)",
     )
     p.add_argument(
         "--bootstrap-isolation",

@@ -24,7 +24,8 @@ def run(*args):
 @pytest.mark.slow
 def test_analyze_prints_table_and_writes_json(twin_session_path, tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(["analyze", str(twin_session_path), "--json", str(out)]) == 0
+    argv = ["analyze", str(twin_session_path), "--json", str(out)]
+    assert main([*argv, "--bootstrap-isolation", "fixed"]) == 0  # rerun: test_reisolation.py
     text = capsys.readouterr().out
     assert "pi1" in text and "K22" in text and "NAE %" in text and "cut-offs" in text
     data = json.loads(out.read_text())
@@ -40,7 +41,10 @@ def test_analyze_several_files_gives_table_3(twin_session_path, tmp_path, capsys
     shutil.copy(twin_session_path, other)
     out = tmp_path / "g.json"
     assert (
-        main(["analyze", str(twin_session_path), str(other), "--method", "gom", "--json", str(out)])
+        main(
+            ["analyze", str(twin_session_path), str(other), "--method", "gom", "--json", str(out)]
+            + ["--bootstrap-isolation", "fixed"]
+        )
         == 0
     )
     text = capsys.readouterr().out

@@ -49,6 +49,7 @@ def recorded(tmp_path_factory) -> Path:
 def _analysed(recorded: Path, out: Path, method: str) -> dict:
     """``hapticlab analyze`` on the recorded file; NAE (%) of pi, D, K against the truth."""
     cmd = [sys.executable, "-m", "hapticlab.cli", "analyze", str(recorded), "--json", str(out)]
+    cmd += ["--bootstrap-isolation", "fixed"]  # the intervals are not what this test checks
     run = subprocess.run([*cmd, "--method", method], cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     summary = json.loads(out.read_text())

@@ -97,6 +97,8 @@ def test_session_intervals_choose_the_isolation_and_check_it(gom):
     with pytest.raises(ValueError, match="n_boot"):
         bootstrap_reisolated(gom, 1)
     assert default_n_boot("rerun") == 200 and default_n_boot("fixed") == 1000
+    assert default_n_boot("rerun", "mfji") == 40 and default_n_boot("rerun", "fji") == 200
+    assert default_n_boot("fixed", "mfji") == 1000
 
 
 def test_resampled_task_and_session_hold_the_drawn_trials(gom, session):

@@ -30,7 +30,7 @@ def session(tmp_path_factory):
 def _report(session, tmp_path_factory, method):
     result = analyze_session(session, AnalysisConfig(method=method, window_trials=10))
     out = tmp_path_factory.mktemp(f"report_{method}") / "nested" / "dir"
-    return result, out, write_report(result, out)
+    return result, out, write_report(result, out, n_boot=20)  # re-isolating, a few
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +86,8 @@ def test_summary_md_has_estimates_truth_and_links(fji_report):
     for name in ("esd.png", *FIGURES):
         assert f"]({name})" in text
     assert "How to read this" in text
+    assert "re-run the isolation of the unperturbed movement on every resample" in text
+    assert _load_json(out / "summary.json")["bootstrap"]["isolation"] == "rerun"
 
 
 def test_report_without_spectra(gom_report):

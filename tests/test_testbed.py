@@ -128,7 +128,7 @@ def test_a_clean_reach_follows_its_path_and_the_arm_on_the_admittance_balances_e
     seg = tb.Segments()
     case = replace(tb.SMALL, stiffness=0.0, noise=0.0, sample_rate_hz=4000.0, T_mov=0.8)
     fs = case.sample_rate_hz
-    k = tb._substeps(fs)
+    k = tb.substeps(fs)
     start, goal = tb.DIRECTIONS["diagonal"]
     t = np.arange(int(2.0 * fs * k)) / (fs * k) - 0.3
     desired = tuple(a[None] for a in tb.reach_path("bell", start, goal, case.T_mov, t))
@@ -244,7 +244,7 @@ def test_a_perturbed_reach_and_its_twin_differ_by_the_joint_impedance_alone():
     seg = tb.Segments()
     case = replace(tb.SMALL, noise=0.0, stiffness=1.5, anisotropy=1.7)
     fs = case.sample_rate_hz
-    k = tb._substeps(fs)
+    k = tb.substeps(fs)
     start, goal = tb.DIRECTIONS["lateral"]
     t = np.arange(int(2.0 * fs * k)) / (fs * k) - 0.3
     desired = tuple(a[None] for a in tb.reach_path("cosine", start, goal, 1.0, t))

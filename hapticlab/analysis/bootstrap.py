@@ -29,17 +29,20 @@ What is resampled
 What is held fixed
     The isolation of the unperturbed movement (FJI cut-offs from the ESDs
     averaged over all trials, the GOM mean, ...) and the signal conditioning:
-    the bootstrap is conditional on them. Re-running the isolation for every
-    replicate would cost about 1 s each (the whole analysis); holding it fixed
-    makes 1000 replicates cost a small fraction of the analysis. The static
-    task's reference (the state at onset) is per trial, so nothing is held
-    fixed there.
+    the bootstrap is conditional on them, which makes 1000 replicates cost a
+    small fraction of the analysis. The static task's reference (the state at
+    onset) is per trial, so nothing is held fixed there.
+    :mod:`hapticlab.analysis.reisolation` re-runs the isolation in every
+    replicate instead (the command line's default), at one isolation per
+    replicate; its static task is this module's.
 
 What the interval means
     Percentile intervals (default 95 %) of the replicates: sampling variation
-    of the estimate over trials. They do not contain the isolation's bias (for
-    instance FJI's stiffness bias on the simulated arms), so they cover the
-    truth at the nominal rate only where the estimator is unbiased.
+    of the estimate over trials with this isolation. They contain neither the
+    isolation's variation with the trials nor its bias (for instance FJI's
+    stiffness bias), so they cover the truth at the nominal rate only where
+    the isolation is exact and the estimator unbiased (docs/robustness.md,
+    "Coverage of the intervals").
 
 Units: pi in kg m^2, D in N m s/rad, K in N m/rad.
 """

@@ -66,6 +66,10 @@ class MethodInfo:
     keep_after_s : float
         Record kept past the dynamic estimation interval, in s (a model's
         response beyond it).
+    rerun_replicates : int or None
+        Replicates of the re-isolating bootstrap unless told otherwise, for a
+        method whose isolation is expensive (mfji: 40, about 2 s of CPU each
+        on a paper-sized session); None: :data:`DEFAULT_N_BOOT_RERUN`.
     """
 
     label: str
@@ -78,6 +82,7 @@ class MethodInfo:
     fixed_cutoffs: bool = False
     refines_with_estimate: bool = False
     keep_after_s: float = 0.0
+    rerun_replicates: int | None = None
 
 
 MODEL_HORIZON_S = 0.2
@@ -122,6 +127,7 @@ ISOLATION_METHODS.builtin(
     fixed_cutoffs=True,
     refines_with_estimate=True,
     keep_after_s=MODEL_HORIZON_S,
+    rerun_replicates=40,
     **_FJI,
 )
 ISOLATION_METHODS.builtin(
@@ -227,6 +233,13 @@ isolates again; 200 percentile replicates place the 2.5 % bounds within
 about a fifth of a standard error)."""
 
 
-def default_n_boot(isolation: str = DEFAULT_BOOTSTRAP_ISOLATION) -> int:
-    """Bootstrap replicates unless told otherwise: 200 re-isolating, 1000 with it fixed."""
-    return DEFAULT_N_BOOT_RERUN if isolation == "rerun" else DEFAULT_N_BOOT
+def default_n_boot(isolation: str = DEFAULT_BOOTSTRAP_ISOLATION, method: str | None = None) -> int:
+    """Bootstrap replicates unless told otherwise.
+
+    1000 with the isolation fixed; re-isolating, the method's
+    ``MethodInfo.rerun_replicates`` or 200 (:data:`DEFAULT_N_BOOT_RERUN`).
+    """
+    if isolation != "rerun":
+        return DEFAULT_N_BOOT
+    own = method_info(method).rerun_replicates if method is not None else None
+    return DEFAULT_N_BOOT_RERUN if own is None else int(own)

@@ -2,19 +2,20 @@
 
 The fixed-isolation bootstrap (:mod:`hapticlab.analysis.bootstrap`) holds the
 isolation of the unperturbed movement fixed, so its intervals leave out the
-isolation's error, which on the independent test bed dominates
-(docs/robustness.md, "Coverage"). Here every replicate is the dynamic task of
+isolation's error, which on the independent test bed is the larger part
+(docs/robustness.md, "Coverage of the intervals"). Here every replicate is the dynamic task of
 a *resampled session* analysed again with the session's isolation method:
 
 1. static task: multinomial counts over the perturbed static trials weight
    their per-trial normal equations (eq 35, the drift removal of the
    pipeline), as in the fixed bootstrap; the replicate's pi is its own;
-2. dynamic task: perturbed trials and, independently, unperturbed trials (the
-   ESDs of eq 24, rFJI's mean jerk, the null trials of aFJI and mFJI) are drawn
-   with replacement; the replicate's conditioned task holds the drawn trials
-   in execution order (a trial drawn twice appears twice, side by side), its
-   session view the same raw records (:func:`resample_task`,
-   :func:`resample_session`);
+2. dynamic task: perturbed trials are drawn with replacement within their
+   perturbation direction (:func:`direction_strata`: the design's balance,
+   which GOM's mean relies on, is kept), unperturbed trials (the ESDs of eq
+   24, rFJI's mean jerk, the null trials of aFJI and mFJI) independently; the
+   replicate's conditioned task holds the drawn trials in execution order (a
+   trial drawn twice appears twice, side by side), its session view the same
+   raw records (:func:`resample_task`, :func:`resample_session`);
 3. the registered isolation method runs on it through the strategy interface
    (its function from :data:`~hapticlab.analysis.choices.ISOLATION_METHODS`,
    checked once by :func:`hapticlab.analysis.isolation.check_context`, with the
@@ -25,10 +26,15 @@ a *resampled session* analysed again with the session's isolation method:
 4. D, K (eq 36-38) over the sliding windows of the resampled trials, solved
    by the closed-form PSD optimum vectorised over windows
    (:func:`hapticlab.analysis.bootstrap.solve_psd_batch`, the same solution
-   as the pipeline's NLLS); the statistic is the mean over windows.
+   as the pipeline's NLLS); the statistic is the mean over windows, and its
+   deviation from the estimate is scaled by :func:`stratum_scale` (the
+   within-direction resampling's smaller spread to the plain bootstrap's).
 
 What stays fixed: the signal conditioning (per trial, so resampling trials
-resamples it) and the trigger level and axis inferred from all trials.
+resamples it) and the trigger level and axis inferred from all trials. What
+the intervals cannot hold: a bias of the isolation that every resample
+shares (FJI's low stiffness: its high-pass removes the slow part of every
+trial's feedback response alike).
 
 A replicate whose isolation or estimation raises ``ValueError`` (a singular
 window, a method that cannot run on the resample) is left out and counted

@@ -616,9 +616,9 @@ def write_report(
     out_dir : str or Path
         Created if needed; existing files of the same names are overwritten.
     n_boot : int
-        Bootstrap replicates for the intervals (default: 200 re-isolating, 1000
-        with the isolation fixed, :func:`~hapticlab.analysis.choices.default_n_boot`);
-        0 leaves them out.
+        Bootstrap replicates for the intervals (default: 200 re-isolating, 40 for
+        mfji, 1000 with the isolation fixed,
+        :func:`~hapticlab.analysis.choices.default_n_boot`); 0 leaves them out.
     ci_level : float
         Confidence level of the percentile intervals (default 0.95).
     boot_seed : int
@@ -637,7 +637,7 @@ def write_report(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if n_boot is None:
-        n_boot = default_n_boot(boot_isolation)
+        n_boot = default_n_boot(boot_isolation, result.config.method)
     if bootstrap is None and n_boot:
         bootstrap = session_intervals(result, n_boot, ci_level, boot_seed, boot_isolation)
     summary = result_summary(result, n_boot=n_boot, bootstrap=bootstrap)

@@ -462,7 +462,7 @@ SMALL = replace(_BASE, name="small", n_perturbed=20, n_null=2, static_angles=4, 
 # ----------------------------------------------------------------------------- simulation
 
 
-def _substeps(fs: float) -> int:
+def substeps(fs: float) -> int:
     return max(1, math.ceil(10_000.0 / fs))
 
 
@@ -744,7 +744,7 @@ def simulate_reaches(
         ``angles`` has one entry per simulated reach.
     """
     fs = case.sample_rate_hz
-    k = _substeps(fs)
+    k = substeps(fs)
     dt = 1.0 / (fs * k)
     l1, l2, pi = seg.l1, seg.l2, seg.pi
     xd_, xdd_ = desired[1], desired[2]
@@ -802,7 +802,7 @@ def simulate_reaches(
 def dynamic_trials(case: Case, seg: Segments, rng: np.random.Generator) -> list[Trial]:
     """Dynamic task: perturbed reaches each followed by its twin, and null reaches, shuffled."""
     fs = case.sample_rate_hz
-    k = _substeps(fs)
+    k = substeps(fs)
     start, goal = DIRECTIONS[case.direction]
     n_pairs, n_null = case.n_perturbed, case.n_null
     angles = np.resize(rng.permutation(perturbation_angles()), n_pairs)
