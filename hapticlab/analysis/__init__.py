@@ -23,6 +23,8 @@ _EXPORTS = {
     "SOLVERS": "choices",
     "bootstrap_result": "bootstrap",
     "BootstrapIntervals": "bootstrap",
+    "session_intervals": "reisolation",
+    "bootstrap_reisolated": "reisolation",
     "write_report": "report",
     "AnalysisWarning": "plausibility",
 }
