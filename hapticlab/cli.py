@@ -553,7 +553,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         if method == "fji":
             from hapticlab.analysis.report import write_report
 
-            write_report(result, out / "report_fji")
+            # a quick look: the fast intervals (the re-isolating ones: `hapticlab analyze`)
+            write_report(result, out / "report_fji", boot_isolation="fixed")
     print(format_demo(rows))
     (out / "demo.json").write_text(json.dumps(json_safe(rows), indent=2) + "\n")
     print(f"\nsession, report (report_fji/) and demo.json in {out}")

@@ -188,6 +188,7 @@ class WindowEstimator:
     window_trials: int
 
     def __call__(self, iso: Isolation) -> DynamicEstimate:
+        """D, K of every sliding window with ``iso`` as unperturbed movement (eq 19-20, 36-38)."""
         vd = variational_dynamics(self.ct.window, iso.unperturbed, self.l1, self.l2)
         per_trial = dynamic_normal_equations(vd, self.pi, self.n_est, self.ct.lead)
         size = min(self.window_trials, per_trial[0].shape[0])

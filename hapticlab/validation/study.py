@@ -91,7 +91,9 @@ def analyse_session(path: Path, with_fit: bool) -> dict:
     out: dict = {"nrmse": {}, "nrmse_tp": {}, "nae": {}, "fit": {}, "null": {}, "coverage": {}}
     for method in METHODS:
         result = analyze_session(session, AnalysisConfig(method=method))
-        summary = result_summary(result, n_boot=BOOTSTRAP_REPLICATES)
+        # the fixed-isolation intervals: re-running every method's isolation in every
+        # replicate of every session would cost the study hours (docs/analysis.md)
+        summary = result_summary(result, n_boot=BOOTSTRAP_REPLICATES, boot_isolation="fixed")
         ct = result.dynamic.conditioned
         sl = slice(ct.lead, ct.lead + samples(result.config.T_est_dynamic, session.sample_rate_hz))
         truth = twin_reference(ct).unperturbed[:, sl]
@@ -145,7 +147,9 @@ def analyse_session(path: Path, with_fit: bool) -> dict:
     # the bootstrap's coverage with the exact unperturbed movement (the twin): what is left
     # is sampling variation and the arm's departure from the impedance model
     twin = analyze_session(session, AnalysisConfig(method="twin"))
-    out["coverage"]["twin"] = _coverage(result_summary(twin, n_boot=BOOTSTRAP_REPLICATES))
+    out["coverage"]["twin"] = _coverage(
+        result_summary(twin, n_boot=BOOTSTRAP_REPLICATES, boot_isolation="fixed")
+    )
     peak = [
         np.linalg.norm(t.x[1:] - t.x[:-1], axis=1).max() * session.sample_rate_hz
         for t in session.dynamic
