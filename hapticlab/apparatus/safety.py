@@ -93,6 +93,10 @@ class SafetySupervisor:
         self._counter_since = 0.0
         self._stage_stamp: list[float | None] = [None, None]
         self._stage_since = [0.0, 0.0]
+        # the limits as floats, for the common cycle's one condition (check)
+        self._speed_limits = (float(limits.speed_limit), float(limits.admittance_speed_limit))
+        self._force_limit = float(limits.force_limit)
+        self._stale_after = float(limits.stale_after_s)
 
     def inside(self, x1: float, x2: float) -> bool:
         """True when the position (m, apparatus frame) lies inside the workspace box."""
@@ -140,6 +144,38 @@ class SafetySupervisor:
         stage_faults : (str or None, str or None)
         """
         lim = self.limits
+        # the common cycle, every check passed, in one condition on Python floats
+        # (the same comparisons as below; any failure takes the detailed path)
+        x1, x2 = float(x[0]), float(x[1])
+        v1, v2 = float(v[0]), float(v[1])
+        f1, f2 = float(f[0]), float(f[1])
+        if (
+            stage_faults[0] is None
+            and stage_faults[1] is None
+            and self._lo1 <= x1 <= self._hi1
+            and self._lo2 <= x2 <= self._hi2
+            and not math.hypot(v1, v2) > self._speed_limits[admittance]
+            and not math.hypot(f1, f2) > self._force_limit
+            and not saturated
+        ):
+            if sensor_counter != self._counter:
+                self._counter = sensor_counter
+                self._counter_since = t
+            elif t - self._counter_since > self._stale_after:
+                return self._stale_sensor(t, cycle, sensor_counter)
+            s1, s2 = stage_stamps
+            stamps, since = self._stage_stamp, self._stage_since
+            if s1 != stamps[0]:
+                stamps[0] = s1
+                since[0] = t
+            elif t - since[0] > self._stale_after:
+                return self._stale_stage(t, cycle, 0)
+            if s2 != stamps[1]:
+                stamps[1] = s2
+                since[1] = t
+            elif t - since[1] > self._stale_after:
+                return self._stale_stage(t, cycle, 1)
+            return None
         for axis, fault in enumerate(stage_faults):
             if fault is not None:
                 return SafetyTrip("stage_fault", f"stage x{axis + 1} fault: {fault}", t, cycle)
@@ -172,23 +208,30 @@ class SafetySupervisor:
             self._counter = sensor_counter
             self._counter_since = t
         elif t - self._counter_since > lim.stale_after_s:
-            return SafetyTrip(
-                "stale_sensor",
-                f"force sensor sample {sensor_counter} unchanged for "
-                f"{1e3 * (t - self._counter_since):.1f} ms (limit {1e3 * lim.stale_after_s} ms)",
-                t,
-                cycle,
-            )
+            return self._stale_sensor(t, cycle, sensor_counter)
         for axis, stamp in enumerate(stage_stamps):
             if stamp != self._stage_stamp[axis]:
                 self._stage_stamp[axis] = stamp
                 self._stage_since[axis] = t
             elif t - self._stage_since[axis] > lim.stale_after_s:
-                return SafetyTrip(
-                    "stale_stage",
-                    f"stage x{axis + 1} feedback unchanged for "
-                    f"{1e3 * (t - self._stage_since[axis]):.1f} ms",
-                    t,
-                    cycle,
-                )
+                return self._stale_stage(t, cycle, axis)
         return None
+
+    def _stale_sensor(self, t: float, cycle: int, sensor_counter: int) -> SafetyTrip:
+        limit = self.limits.stale_after_s
+        return SafetyTrip(
+            "stale_sensor",
+            f"force sensor sample {sensor_counter} unchanged for "
+            f"{1e3 * (t - self._counter_since):.1f} ms (limit {1e3 * limit} ms)",
+            t,
+            cycle,
+        )
+
+    def _stale_stage(self, t: float, cycle: int, axis: int) -> SafetyTrip:
+        return SafetyTrip(
+            "stale_stage",
+            f"stage x{axis + 1} feedback unchanged for "
+            f"{1e3 * (t - self._stage_since[axis]):.1f} ms",
+            t,
+            cycle,
+        )

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Callable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.special import ndtri
 
+from hapticlab.clock import Clock, GridClock
 from hapticlab.config.types import Latency, RateHz, int_choice, real
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
 from hapticlab.devices.registry import BackendContext, grid_context
@@ -62,6 +64,15 @@ def shared_world(context: BackendContext) -> SimulatedWorld:
     if context.world is not None:
         return context.world
     return context.get_shared(_WorldKey, lambda: SimulatedWorld.from_context(grid_context(context)))
+
+
+def time_source(clock: Clock) -> Callable[[], float]:
+    """The function giving ``clock``'s time: its ``now``, or, for a
+    :class:`~hapticlab.clock.GridClock` over a simulated clock (which passes the time
+    through), that clock's own ``now`` (the same value, one call less per reading)."""
+    if isinstance(clock, GridClock) and clock.simulated:
+        return clock.clock.now
+    return clock.now
 
 
 def _rng(world: SimulatedWorld, device: str) -> np.random.Generator:
@@ -140,10 +151,11 @@ class _SimulatedBackend:
         self.device = context.device
         self.world = shared_world(context)
         self.clock = self.world.clock  # the grid clock: see shared_world
+        self._clock_now = time_source(self.clock)
         self.rng = _rng(self.world, self.device)
 
     def _now(self) -> float:
-        t = self.clock.now()
+        t = self._clock_now()
         self.world.advance_to(t)
         return t
 
@@ -236,7 +248,7 @@ class SimulatedStageBackend(_SimulatedBackend):
         self.world.disable_axis(self.axis)
 
     def write_setpoint(self, position_m: float, velocity_m_s: float) -> None:
-        t = self.clock.now()
+        t = self._clock_now()
         world = self.world
         world.advance_to(t)
         world.set_setpoint(
@@ -244,7 +256,7 @@ class SimulatedStageBackend(_SimulatedBackend):
         )
 
     def read(self) -> StageFeedback:
-        t = self.clock.now()
+        t = self._clock_now()
         world = self.world
         latency = self._latency
         if latency:
@@ -478,7 +490,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         return _tuple_new(WrenchSample, (clipped - self._tare, self._tick, saturated, self._t_n))
 
     def read(self) -> WrenchSample:
-        now = self.clock.now()
+        now = self._clock_now()
         self.world.advance_to(now)
         if self._stale and self._last is not None:
             return self._last
@@ -489,7 +501,7 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         the newest tick at or before ``t``. Calls must come in time order and
         within the world's buffer (``world.BUFFER_S``); an emulator streaming
         on its own timer reads the ticks of a period this way."""
-        self.world.advance_to(self.clock.now())
+        self.world.advance_to(self._clock_now())
         if self._stale and self._last is not None:
             return self._last
         return self._sample(t)
@@ -603,8 +615,10 @@ class SimulatedMotionCaptureBackend(_SimulatedBackend):
         o = self.options
         m = len(self._roles)
         t_f = self._frame / o.rate_hz
-        truth = self.world.markers(t_f)
-        body = self.world.bodies(t_f)["handle"]
+        world = self.world
+        record = world.record_at(t_f)  # one look-up for the markers and the body
+        truth = world.markers_of(record)
+        body = world.bodies_of(record)["handle"]
         noise = o.noise * draw[: 3 * m].reshape(m, 3)
         gone = draw[3 * m + 3 :] < self._threshold
         markers: dict[str, np.ndarray] = {}

@@ -58,6 +58,10 @@ BUFFER_S = 0.5
 """Length of the ring buffer of physics samples, s (readings may lag up to this)."""
 
 
+IDENTITY = np.eye(3)
+"""The rotation of the handle's pose (read-only, shared)."""
+IDENTITY.flags.writeable = False
+
 MAX_INTERPOLATION_S = 0.01
 """Longest interpolation between two setpoints (a slower sender is extrapolated after)."""
 
@@ -552,8 +556,13 @@ class SimulatedWorld:
         """Rigid bodies: ``"handle"`` at the handle position, identity rotation."""
         if t is None:
             self.sync()
-        r = self.record_at(self.time if t is None else t)
-        return {"handle": RigidBodyPose(np.array([r[1], r[2], self.marker_height]), np.eye(3))}
+        return self.bodies_of(self.record_at(self.time if t is None else t))
+
+    def bodies_of(self, record: tuple[float, ...]) -> dict[str, RigidBodyPose]:
+        """Rigid bodies of a physics sample (see :meth:`bodies`); the rotation is one
+        read-only identity matrix shared by every pose."""
+        r = record
+        return {"handle": RigidBodyPose(np.array([r[1], r[2], self.marker_height]), IDENTITY)}
 
     def truth(self) -> dict | None:
         """The participant's true parameters (:meth:`ArmParticipant.truth`), None without."""
