@@ -63,12 +63,42 @@ SEG2 = 34
 INPUTS = 45
 """Offset of the linear arm's inputs of the present sample: ``now`` (6), ``mid``
 (6), ``K`` (4), ``D`` (4)."""
-BUFFER_SIZE = 65
 
 RECORD = 9
 """Values of a record ``(t, x1, x2, v1, v2, a1, a2, f1, f2)``."""
 PRESENT = 2 + RECORD
 """Values of a present evaluation: ``(qdd1, qdd2)`` (or ``(a1, a2)``) and the record."""
+PRESENT_AT = 65
+"""Offset of the present evaluation (:data:`PRESENT` values), which the advancing
+kernels write."""
+PLANS = PRESENT_AT + PRESENT
+"""Offset of the substep plans: their lengths ``(n_on, n_off)``, then the plan with a
+servo axis on (``n_on`` values ``(hs, hh, lam...)``), then the plan without."""
+
+
+def buffer_size(n_on: int, n_off: int) -> int:
+    """Length of a world's buffer whose plans have ``n_on`` and ``n_off`` values."""
+    return PLANS + 2 + n_on + n_off
+
+
+def store_plans(buf: np.ndarray, on: np.ndarray, off: np.ndarray) -> None:
+    """Write the substep plans ``on`` and ``off`` (``(hs, hh, lam...)``) into ``buf``."""
+    n_on, n_off = len(on), len(off)
+    buf[PLANS], buf[PLANS + 1] = n_on, n_off
+    buf[PLANS + 2 : PLANS + 2 + n_on] = on
+    buf[PLANS + 2 + n_on : PLANS + 2 + n_on + n_off] = off
+
+
+@register_jitable
+def _plan(buf):
+    """The substep plan of the buffer's servo: ``on`` while a servo axis is on, else
+    ``off`` (views of the buffer)."""
+    n_on, n_off = int(buf[PLANS]), int(buf[PLANS + 1])
+    a = PLANS + 2
+    if buf[SERVO1] != 0.0 or buf[SERVO2] != 0.0:
+        return buf[a : a + n_on]
+    return buf[a + n_on : a + n_on + n_off]
+
 
 # ---------------------------------------------------------------------- participant layout
 P_MODE = 0
@@ -379,15 +409,17 @@ def _store_present(present, a1, a2, rec):
 
 
 @njit(cache=True)
-def linear_arm_advance(buf, k, n, dt, on, off, P, noise, mv, hist, ring, present):
+def linear_arm_advance(buf, k, n, dt, P, noise, mv, hist, ring):
     """Step the linear arm from physics sample ``k`` by ``n`` samples, then evaluate the
-    present sample ``k + n`` into ``present`` (:data:`PRESENT` values).
+    present sample ``k + n`` into the buffer (:data:`PRESENT_AT`).
 
     Each sample forms the arm's inputs (:func:`linear_inputs`), is taken as
-    :func:`linear_arm_step` with the substep plan ``on`` while a servo axis is
-    on, else ``off`` (plans: ``(hs, hh, lam...)``), and is stored in
+    :func:`linear_arm_step` with the buffer's substep plan (:data:`PLANS`: one
+    while a servo axis is on, another without), and is stored in
     ``ring[sample % len(ring)]``. The servo and setpoints are those of the
-    buffer throughout (they change only between calls).
+    buffer throughout (they change only between calls). Five arrays: each array
+    argument costs its unboxing at every call from Python, so the world's own
+    arrays (plans, present) live in its buffer.
     """
     arm = buf[ARM : ARM + 11]
     servo1 = buf[SERVO1 : SERVO1 + 4]
@@ -396,7 +428,8 @@ def linear_arm_advance(buf, k, n, dt, on, off, P, noise, mv, hist, ring, present
     seg2 = buf[SEG2 : SEG2 + 11]
     inp = buf[INPUTS : INPUTS + 20]
     now, mid, K, D = inp[0:6], inp[6:12], inp[12:16], inp[16:20]
-    plan = on if (servo1[0] != 0.0 or servo2[0] != 0.0) else off
+    present = buf[PRESENT_AT : PRESENT_AT + PRESENT]
+    plan = _plan(buf)
     hs, hh, lams = plan[0], plan[1], plan[2:]
     L = ring.shape[0]
     state = (buf[0], buf[1], buf[2], buf[3])
@@ -419,15 +452,16 @@ def linear_arm_advance(buf, k, n, dt, on, off, P, noise, mv, hist, ring, present
 
 
 @njit(cache=True)
-def free_handle_advance(buf, k, n, dt, on, off, ring, present):
+def free_handle_advance(buf, k, n, dt, ring):
     """Step the handle without an arm from sample ``k`` by ``n`` samples (as
-    :func:`linear_arm_advance`), then evaluate the present sample into ``present``."""
+    :func:`linear_arm_advance`), then evaluate the present sample into the buffer."""
     arm = buf[ARM : ARM + 11]
     servo1 = buf[SERVO1 : SERVO1 + 4]
     servo2 = buf[SERVO2 : SERVO2 + 4]
     seg1 = buf[SEG1 : SEG1 + 11]
     seg2 = buf[SEG2 : SEG2 + 11]
-    plan = on if (servo1[0] != 0.0 or servo2[0] != 0.0) else off
+    present = buf[PRESENT_AT : PRESENT_AT + PRESENT]
+    plan = _plan(buf)
     hs, hh, steps = plan[0], plan[1], (len(plan) - 2) // 2 + 1
     L = ring.shape[0]
     state = (buf[0], buf[1], buf[2], buf[3])

@@ -218,12 +218,14 @@ class SimulatedWorld:
         """Midpoint steps per physics sample while a servo axis is on."""
         self._plan_on = self._plan_substeps(self.substeps, self.dt)
         self._plan_off = self._plan_substeps(1, self.dt)
-        # the plans as the kernel takes them: (hs, hh, lam...)
-        self._plan_on_a = np.array([*self._plan_on[:2], *self._plan_on[2]])
-        self._plan_off_a = np.array([*self._plan_off[:2], *self._plan_off[2]])
-        self._buf = np.zeros(kernel.BUFFER_SIZE)
-        """State, constants, servo and setpoints (layout: :mod:`hapticlab.model.kernel`)."""
-        self._present_buf = np.zeros(kernel.PRESENT)
+        # the plans as the kernel takes them, (hs, hh, lam...), in the buffer
+        on = np.array([*self._plan_on[:2], *self._plan_on[2]])
+        off = np.array([*self._plan_off[:2], *self._plan_off[2]])
+        self._buf = np.zeros(kernel.buffer_size(len(on), len(off)))
+        """State, constants, servo, setpoints, the present evaluation and the substep
+        plans (layout: :mod:`hapticlab.model.kernel`)."""
+        kernel.store_plans(self._buf, on, off)
+        self._present_buf = self._buf[kernel.PRESENT_AT : kernel.PRESENT_AT + kernel.PRESENT]
         self._Ma = (float(m_tot[0]), float(m_tot[1]))
         self._Mh = (float(M_h[0]), float(M_h[1]))
         self._kp = (float(self.Kp[0]), float(self.Kp[1]))
@@ -280,17 +282,15 @@ class SimulatedWorld:
         emulator's answer to a bus request with a deadline. The calls work on
         copies: nothing of the world changes.
         """
-        buf, ring, present = self._buf.copy(), self._ring[:2].copy(), self._present_buf.copy()
-        on, off = self._plan_on_a, self._plan_off_a
+        buf, ring = self._buf.copy(), self._ring[:2].copy()
+        present = buf[kernel.PRESENT_AT : kernel.PRESENT_AT + kernel.PRESENT]
         kernel.set_segment(buf, 0, 0.0, -1.0, 0.0, 0.0, self.dt, MAX_INTERPOLATION_S)
         p = self.participant
         if p is None:
-            kernel.free_handle_advance(buf, 0, 0, self.dt, on, off, ring, present)
+            kernel.free_handle_advance(buf, 0, 0, self.dt, ring)
         elif p.compiled:
             P, noise, mv, hist = p.kernel_arrays(0, 0)
-            kernel.linear_arm_advance(
-                buf, 0, 0, self.dt, on, off, P.copy(), noise, mv, hist.copy(), ring, present
-            )
+            kernel.linear_arm_advance(buf, 0, 0, self.dt, P.copy(), noise, mv, hist.copy(), ring)
         else:
             kernel.arm_evaluate(buf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             kernel.arm_present(buf, 0.0, 0.0, 0.0, present)
@@ -374,13 +374,12 @@ class SimulatedWorld:
         """Step to sample ``target`` (>= the present) and evaluate it, in one kernel call
         (the linear arm or the free handle)."""
         k, p, out = self._k, self.participant, self._present_buf
-        on, off = self._plan_on_a, self._plan_off_a
         if p is None:
-            kernel.free_handle_advance(self._buf, k, target - k, self.dt, on, off, self._ring, out)
+            kernel.free_handle_advance(self._buf, k, target - k, self.dt, self._ring)
         else:
             P, noise, mv, hist = p.kernel_arrays(k, target)
             kernel.linear_arm_advance(
-                self._buf, k, target - k, self.dt, on, off, P, noise, mv, hist, self._ring, out
+                self._buf, k, target - k, self.dt, P, noise, mv, hist, self._ring
             )
         self._k = target
         v = out.tolist()
