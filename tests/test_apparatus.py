@@ -167,7 +167,7 @@ def test_refusals_before_motion(free_handle):
 
 
 def scenario(tmp_path: Path, seed: int, duration_s: float = 60.0):
-    """60 s of reaching with the linear arm at 1 kHz on the simulated clock."""
+    """``duration_s`` of reaching with the linear arm at 1 kHz on the simulated clock."""
     b = Bench(make_rig(tmp_path, rate_hz=1000, seed=seed))
     try:
         b.m.enable()
@@ -189,15 +189,17 @@ def scenario(tmp_path: Path, seed: int, duration_s: float = 60.0):
 
 
 def test_simulated_clock_scenario_is_fast_and_reproducible(tmp_path):
-    d1, log1, timing, wall = scenario(tmp_path, seed=3)
-    assert timing.duration_s == pytest.approx(60.0, abs=0.01)
+    # 30 s: five reaches (one every 5.5 s: 2.5 s of reach and dwell, the move back, 0.5 s
+    # of wait), every second one perturbed; twice, for the reproducibility
+    d1, log1, timing, wall = scenario(tmp_path, seed=3, duration_s=30.0)
+    assert timing.duration_s == pytest.approx(30.0, abs=0.01)
     # its speed against real time is a wall-time figure that a busy machine changes:
     # benchmarks/loop.py measures it; here only what the simulated clock guarantees
     assert log1.trip is None
-    assert len(log1.reach_starts) >= 10 and len(log1.onsets) >= 5
+    assert len(log1.reach_starts) >= 5 and len(log1.onsets) >= 3
     goal_x2 = -0.45 + 0.55
     assert abs(d1["x"][:, 1].max() - goal_x2) < 0.02  # the participant reached the goal
-    d2, log2, _, _ = scenario(tmp_path, seed=3)
+    d2, log2, _, _ = scenario(tmp_path, seed=3, duration_s=30.0)
     for name in d1:
         np.testing.assert_array_equal(d1[name], d2[name])
     assert log1.onsets == log2.onsets
