@@ -6,7 +6,10 @@ with every prompt answered by its default, as ``hapticlab run ... --yes``
 does, and prints the wall time, the experiment's simulated duration (the
 session clock at the end), the speed-up over real time, the cost per control
 cycle, per simulated second and per trial, and the size of the session file;
-``--repeats`` runs it again and reports the medians.
+``--repeats`` runs it again and reports the medians. On a shared machine the
+CPU times (the process's, all threads, and the loop's thread alone) are the
+figures that load changes least; on a quiet two-core machine the wall time
+follows the loop's thread (the writer threads run on the other core).
 
 ``--quick`` runs the 8-trial protocol of ``tests/conftest.py`` instead (2
 static trials, 2 blocks of 3 reaches, about 40 s of experiment): enough to
@@ -26,10 +29,20 @@ handle, the arm holds its posture) and off (the arm reaches with the free
 handle), and the cost of the first run, in a fresh process,
 with numba's cache empty (it compiles the kernel) and filled (it loads it).
 
+``--cycles N`` runs ``N`` control cycles of the manipulandum on the simulated rig,
+the stages holding and then ``N`` more in admittance mode (the arm holding its
+posture; the recorder writing into a sink that drops the chunks), and prints
+nothing: a workload for an instruction count, which a shared machine's load does
+not change, e.g. ``valgrind --tool=cachegrind --cache-sim=no`` of ``--cycles 500``
+and ``--cycles 2500``: the difference of the two "I refs" over 4000 is the
+instructions of one cycle (run each twice: the first run under valgrind compiles
+the kernel for valgrind's CPU).
+
 Usage:  python benchmarks/session.py [--repeats 1] [--protocol protocols/experiment.yaml]
         python benchmarks/session.py --quick [--repeats 3]
         python benchmarks/session.py --world [--repeats 3]
         python benchmarks/session.py --live --quick [--repeats 2]
+        valgrind --tool=cachegrind --cache-sim=no python benchmarks/session.py --cycles 500
 """
 
 from __future__ import annotations
@@ -59,12 +72,13 @@ QUICK_PROTOCOL = ROOT / "protocols" / "small.yaml"
 
 
 class Run(NamedTuple):
-    """One benchmark run: wall time (s), CPU time of the process (s, all threads),
-    simulated time (s), control cycles, completed trials, file size (MB) and the
-    session's status."""
+    """One benchmark run: wall time (s), CPU time of the process (s, all threads) and of
+    the loop's thread (s), simulated time (s), control cycles, completed trials, file
+    size (MB) and the session's status."""
 
     wall: float
     cpu: float
+    loop_cpu: float
     simulated: float
     cycles: int
     trials: int
@@ -76,7 +90,7 @@ class Run(NamedTuple):
 
 def one_run(protocol: Path, rig: Path, seed: int | None, live: bool = False) -> Run:
     with tempfile.TemporaryDirectory() as tmp:
-        wall, cpu = time.perf_counter(), time.process_time()
+        wall, cpu, loop_cpu = time.perf_counter(), time.process_time(), time.thread_time()
         result = run_session(
             protocol,
             rig,
@@ -88,6 +102,7 @@ def one_run(protocol: Path, rig: Path, seed: int | None, live: bool = False) -> 
             live=io.StringIO() if live else False,
         )
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        loop_cpu = time.thread_time() - loop_cpu
         with h5py.File(result.path) as f:
             t = f["raw/segment_00/samples/t"]
             simulated = float(t[-1] - t[0])
@@ -100,6 +115,7 @@ def one_run(protocol: Path, rig: Path, seed: int | None, live: bool = False) -> 
         return Run(
             wall,
             cpu,
+            loop_cpu,
             simulated,
             cycles,
             summary.completed,
@@ -195,6 +211,41 @@ def world_main(repeats: int) -> None:
         )
 
 
+class _DroppingSink:
+    """A recorder sink that drops every chunk (the cycle's cost without the file's)."""
+
+    def open(self, channels) -> None:
+        pass
+
+    def write_chunk(self, arrays, n: int) -> None:
+        pass
+
+    def close(self, attrs) -> None:
+        pass
+
+
+def cycles_main(rig_path: Path, n: int) -> None:
+    """``n`` cycles holding, then ``n`` in admittance mode (see the module docstring)."""
+    from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, manipulandum_from_rig
+    from hapticlab.control.loop import ControlLoop
+    from hapticlab.rig import Rig
+    from hapticlab.session.recorder import SampleRecorder
+
+    rig = Rig.load(rig_path)
+    for device in rig.devices.values():
+        device.bring_up()
+    recorder = SampleRecorder(_DroppingSink(), RECORD_CHANNELS)
+    m = manipulandum_from_rig(rig, recorder)
+    m.tare()
+    m.enable()
+    rig.world.participant.hold(rig.world.present().position)
+    loop = ControlLoop(rig.clock, rig.spec.rate_hz)
+    loop.run(m.step, max_cycles=n)
+    m.start_admittance()
+    loop.run(m.step, max_cycles=n)
+    recorder.close()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=1)
@@ -204,7 +255,11 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1, help="seed of the trial list (as the e2e test)")
     p.add_argument("--world", action="store_true", help="the simulated world alone")
     p.add_argument("--live", action="store_true", help="loop timing without and with the view")
+    p.add_argument("--cycles", type=int, help="N cycles holding, N in admittance; no output")
     a = p.parse_args()
+    if a.cycles is not None:
+        cycles_main(a.rig, a.cycles)
+        return
     if a.world:
         world_main(a.repeats)
         return
@@ -217,7 +272,8 @@ def main() -> None:
         print(
             f"{r.status}: wall {r.wall:7.1f} s, simulated {r.simulated:7.1f} s "
             f"({r.simulated / 60:.1f} min), speed-up {r.simulated / r.wall:5.2f}x "
-            f"(CPU {r.cpu:.1f} s: {r.simulated / r.cpu:5.2f}x), "
+            f"(CPU {r.cpu:.1f} s: {r.simulated / r.cpu:5.2f}x; the loop's thread "
+            f"{r.loop_cpu:.1f} s, {1e6 * r.loop_cpu / r.cycles:.1f} us/cycle), "
             f"{1e6 * r.wall / r.cycles:5.1f} us/cycle, {r.wall / r.simulated:.3f} s per "
             f"simulated s, {r.wall / max(r.trials, 1):.2f} s per trial ({r.trials} trials), "
             f"{r.cycles} cycles, file {r.size_mb:.0f} MB"
@@ -227,9 +283,11 @@ def main() -> None:
     per_trial = statistics.median(r.wall / max(r.trials, 1) for r in runs)
     sim = statistics.median(r.simulated for r in runs)
     cpu = statistics.median(r.cpu for r in runs)
+    loop_cpu = statistics.median(r.loop_cpu for r in runs)
     print(
         f"median of {len(runs)}: wall {wall:.1f} s for {sim / 60:.1f} min of experiment: "
-        f"{sim / wall:.2f}x real time (CPU {cpu:.1f} s: {sim / cpu:.2f}x); "
+        f"{sim / wall:.2f}x real time (CPU {cpu:.1f} s: {sim / cpu:.2f}x; the loop's "
+        f"thread {loop_cpu:.1f} s: {sim / loop_cpu:.2f}x); "
         f"{per_s:.3f} s wall per simulated s, "
         f"{per_trial:.2f} s per trial"
     )
