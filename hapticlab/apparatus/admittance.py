@@ -20,6 +20,7 @@ not depend on the loop rate.
 from __future__ import annotations
 
 import numpy as np
+from scipy import signal
 from scipy.linalg import expm
 
 
@@ -144,3 +145,103 @@ def step_response(M: float, D: float, force: float, t: np.ndarray) -> tuple[np.n
     tau = M / D
     decay = 1.0 - np.exp(-np.asarray(t) / tau)
     return force / D * (t - tau * decay), force / D * decay
+
+
+def bessel_prefilter(cutoff_hz: float, period: float) -> tuple[np.ndarray, ...]:
+    """A second-order Bessel low-pass of the force, discretised for the loop.
+
+    Bessel (normalised to its group delay ``1 / (2 pi cutoff_hz)``): its phase is
+    linear far beyond the band of the experiment, so its lag is a delay that a lead
+    cancels. Discretised with the bilinear transform at ``period`` (unit gain at DC).
+
+    Returns
+    -------
+    A, B, C, D : arrays (2, 2), (2,), (2,), float
+        ``z_k+1 = A z_k + B f_k``, ``f_lp,k = C z_k + D f_k`` per axis.
+    delay_s : float
+        Its group delay at DC, s (measured on the discrete filter).
+    """
+    b, a = signal.bessel(2, 2.0 * np.pi * cutoff_hz, analog=True, norm="delay")
+    A, B, C, D, _ = signal.cont2discrete(signal.tf2ss(b, a), period, method="bilinear")
+    num, den = signal.ss2tf(A, B, C, D)
+    _, gd = signal.group_delay((num[0], den), w=[2.0 * np.pi * 0.1 * period])
+    return A, B[:, 0], C[0], float(D[0, 0]), float(gd[0]) * period
+
+
+class BandSplitLead:
+    """The lead of eq 26 split into bands, so that a delayed force keeps the loop stable.
+
+    The drives reach a setpoint a setpoint delay plus an interpolation period after
+    it is sent; :meth:`AdmittanceModel.lead_ramp` commands the state that far ahead
+    with the force held over the lead. For the measured force that extrapolation has a
+    gain at the loop's high frequencies several times that of the admittance itself
+    (the velocity a force adds within one period, times the lead), and the sensor sees
+    the inertia of the handle and the arm through the stiff servo there: with a force
+    sample 0.25-0.5 ms old (a filter, an async board) the loop oscillates at 250-300 Hz
+    (``docs/control-loop.md``). Here the measured force's part of the command is
+
+        s_1 + (e^{A Lam} - I) s_2 + G_Lam f_2,           Lam = lead + tau_1,
+
+    where ``s_1`` and ``s_2`` are eq 26 driven by the force through the Bessel
+    low-passes :func:`bessel_prefilter` ``(cutoff_hz[0])`` and ``(cutoff_hz[1])``
+    (``tau_1`` the first one's delay) and ``f_2`` the second one's output: below both
+    cut-offs this is eq 26 led by the lead (the first filter's delay is a delay, the
+    increment ``(e^{A Lam} - I) s_2 ~ Lam xd`` cancels it and the lead); above them the
+    command has less gain than the admittance alone. The perturbation force and the
+    initial state keep the plain lead (:meth:`AdmittanceModel.lead_ramp`): they are
+    known, not fed back. The rendered admittance is eq 26 to within 4.6 % in
+    magnitude at 0.2-5 Hz (``hapticlab.apparatus.margins``).
+
+    Parameters
+    ----------
+    model : AdmittanceModel
+        Eq 26 and its lead (``model.lead_s``).
+    cutoff_hz : (float, float)
+        Cut-offs of the command's fast band (its delay is led away) and of the
+        band that forms the lead's increment, Hz.
+    """
+
+    def __init__(self, model: AdmittanceModel, cutoff_hz: tuple[float, float]) -> None:
+        T = model.period
+        self.cutoff_hz = (float(cutoff_hz[0]), float(cutoff_hz[1]))
+        self.filters = tuple(bessel_prefilter(fc, T) for fc in self.cutoff_hz)
+        self.lead_s = model.lead_s + self.filters[0][4]
+        """The horizon ``Lam`` of the increment, s."""
+        self.A_d, self.B_d = model.A_d, model.B_d
+        E, G = model.discretise(self.lead_s)
+        self.A_inc = np.ascontiguousarray(E - np.eye(4))
+        self.G_lam = G
+        A_L, _ = model.discretise(model.lead_s)
+        self.A_L = A_L
+        self.raw = np.zeros(4)
+        """Eq 26 driven by the measured force alone, unfiltered ([x1, x2, xd1, xd2])."""
+        self.bands = np.zeros((2, 4))
+        """``s_1`` and ``s_2``."""
+        self.z = np.zeros((2, 2, 2))
+        """Filter states: [filter, axis, state]."""
+
+    def reset(self, force: np.ndarray) -> None:
+        """Start from rest with the filters settled at ``force`` (N, per axis)."""
+        self.raw[:] = 0.0
+        self.bands[:] = 0.0
+        for i, (A, B, _, _, _) in enumerate(self.filters):
+            # steady state z = (I - A)^-1 B f
+            zs = np.linalg.solve(np.eye(2) - A, B)
+            self.z[i] = np.outer(force, zs)
+
+    def step(self, force: np.ndarray) -> np.ndarray:
+        """Advance with the measured force ``force`` (N) and return its part of the
+        command minus the plain lead of its unfiltered response (to be added to
+        :meth:`AdmittanceModel.lead_ramp` of the whole state)."""
+        out = np.empty((2, 2))
+        for i, (A, B, C, D, _) in enumerate(self.filters):
+            z = self.z[i]
+            out[i] = z.dot(C) + D * force
+            self.z[i] = z.dot(A.T) + np.outer(force, B)
+        f1, f2 = out
+        A_d, B_d = self.A_d, self.B_d
+        self.raw = A_d.dot(self.raw) + B_d.dot(force)
+        s1 = A_d.dot(self.bands[0]) + B_d.dot(f1)
+        s2 = A_d.dot(self.bands[1]) + B_d.dot(f2)
+        self.bands[0], self.bands[1] = s1, s2
+        return s1 + self.A_inc.dot(s2) + self.G_lam.dot(f2) - self.A_L.dot(self.raw)

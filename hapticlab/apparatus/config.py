@@ -18,6 +18,8 @@ AdmittanceDamping = real(ge=0.0, le=1000.0)
 """Admittance damping per axis, N s/m."""
 HandleMass = real(ge=0.0, le=20.0)
 """Handle inertia above the sensor per axis, kg."""
+BandCutoff = real(ge=1.0, le=2000.0)
+"""A cut-off of the admittance's band-split lead, Hz."""
 Limits = tuple[Coordinate, Coordinate]
 """``(min, max)`` along one axis, m."""
 
@@ -46,6 +48,11 @@ class ApparatusSection(_Section):
     shoulder_fallback : (float, float)
         Shoulder position in the apparatus frame (m) used when it cannot be
         measured.
+    lead_bands_hz : (float, float) or None
+        Cut-offs (Hz, the first above the second) of the band-split lead
+        (:class:`~hapticlab.apparatus.admittance.BandSplitLead`), which keeps the
+        admittance loop stable with a delayed force sample and a drive's setpoint
+        delay; None: the plain lead (``docs/control-loop.md``, "Delays").
     """
 
     stages: tuple[str, str] = ("stage_x1", "stage_x2")
@@ -56,9 +63,12 @@ class ApparatusSection(_Section):
     M_handle: tuple[HandleMass, HandleMass] = (0.25, 0.25)
     workspace: tuple[Limits, Limits] = ((-0.2, 0.2), (-0.2, 0.2))
     shoulder_fallback: Position = (0.0, -0.45)
+    lead_bands_hz: tuple[BandCutoff, BandCutoff] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> ApparatusSection:
+        if self.lead_bands_hz is not None and not self.lead_bands_hz[0] > self.lead_bands_hz[1]:
+            raise ValueError("lead_bands_hz: the first cut-off must be above the second")
         if min(self.M_adm) <= 0 or min(self.D_adm) < 0 or min(self.M_handle) < 0:
             raise ValueError("M_adm must be > 0, D_adm and M_handle >= 0")
         for lo, hi in self.workspace:

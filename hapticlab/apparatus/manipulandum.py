@@ -26,7 +26,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hapticlab.apparatus.admittance import AdmittanceModel
+from hapticlab.apparatus.admittance import AdmittanceModel, BandSplitLead
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
@@ -132,6 +132,13 @@ class Manipulandum:
         self.admittance = AdmittanceModel(
             M_adm, D_adm, self.period, 0.5 * self.period + self.setpoint_delay_s
         )
+        bands = section.lead_bands_hz
+        if bands is not None and bands[0] >= 0.4 * self.rate_hz:
+            raise ValueError(
+                f"lead_bands_hz {bands[0]:g} Hz must be below 0.4 x the loop rate {self.rate_hz:g} Hz"
+            )
+        self.lead_bands = None if bands is None else BandSplitLead(self.admittance, bands)
+        """The band-split lead of the measured force (None: the plain lead)."""
         self.supervisor = SafetySupervisor(safety, section.workspace)
         self.mode = Mode.DISABLED
         self.trip: SafetyTrip | None = None
@@ -271,6 +278,8 @@ class Manipulandum:
         """Render eq 26 from the next cycle, starting at the measured position and velocity."""
         self._require_enabled("start admittance")
         self.admittance.reset(self.x, self.v)
+        if self.lead_bands is not None:
+            self.lead_bands.reset(self.f)
         self.mode = Mode.ADMITTANCE
 
     def stop_admittance(self) -> None:
@@ -283,8 +292,14 @@ class Manipulandum:
         """
         if self.mode is not Mode.ADMITTANCE:
             return
-        x0 = self.admittance.state[:2].copy()
-        v0 = self.admittance.state[2:].copy()
+        if self.lead_bands is None:
+            x0 = self.admittance.state[:2].copy()
+            v0 = self.admittance.state[2:].copy()
+        else:
+            # the drives follow the band-split command, which differs from the state
+            # by the lead: brake from the last setpoint
+            x0 = self.x_cmd.copy()
+            v0 = self.v_cmd.copy()
         speed = float(np.hypot(v0[0], v0[1]))
         T = max(0.1, 2.0 * speed / BRAKE_DECELERATION)
         n = max(1, int(math.ceil(T * self.rate_hz)))
@@ -496,11 +511,20 @@ class Manipulandum:
         if mode is Mode.ADMITTANCE:
             force = self.f + self.u_pert
             self.admittance.step(force, self._dt)
+            bands = self.lead_bands
+            if bands is not None:
+                # the measured force's part of the lead through its bands; the
+                # perturbation and the state keep the plain lead (BandSplitLead)
+                led = self.u_pert
+            else:
+                led = force
             if self.setpoint_delay_s > 0.0:
                 # over the drives' delay the perturbation's own course is known
-                s = self.admittance.lead_ramp(force, self._perturbation_rate())
+                s = self.admittance.lead_ramp(led, self._perturbation_rate())
             else:
-                s = self.admittance.lead(force)
+                s = self.admittance.lead(led)
+            if bands is not None:
+                s = s + bands.step(self.f)
             self.x_cmd[:] = s[:2]
             self.v_cmd[:] = s[2:]
             x1, x2 = float(s[0]), float(s[1])
@@ -574,6 +598,8 @@ class Manipulandum:
         if self.mode is Mode.ADMITTANCE:
             lead = self.admittance.lead_s
             self.admittance.reset(self.x_cmd + self.v_cmd * (stall - lead), self.v_cmd.copy())
+            if self.lead_bands is not None:
+                self.lead_bands.reset(self.f)
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:
