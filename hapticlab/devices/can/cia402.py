@@ -150,6 +150,10 @@ class Cia402StageBackend:
             Limit of :meth:`home`, s.
         following_error_window_m : float or None
             Following error window 0x6065, m (None: monitoring off).
+        setpoint_delay_periods : int
+            SYNCs from an RPDO to the drive applying its target (1: a synchronous
+            RPDO acts at the next SYNC; a drive that buffers its interpolation
+            input takes more). The admittance leads by this many periods (D36).
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -173,6 +177,7 @@ class Cia402StageBackend:
         homing_method: integer(ge=-128, le=127) = 35
         homing_timeout_s: Timeout = 10.0
         following_error_window_m: real(gt=0.0, le=1.0) | None = 0.005
+        setpoint_delay_periods: integer(ge=1, le=8) = 1
 
         @field_validator("rpdo")
         @classmethod
@@ -216,9 +221,10 @@ class Cia402StageBackend:
         self._offset_mapped = any(co.VELOCITY_OFFSET in p.indices for p in self._rx)
         self._controlword_mapped = any(co.CONTROLWORD in p.indices for p in self._rx)
         self.bus = master_bus(context, options.bus)
-        self.setpoint_delay_s = 1.0 / float(context.rate_hz)
+        self.setpoint_delay_s = int(options.setpoint_delay_periods) / float(context.rate_hz)
         """A synchronous RPDO (transmission type 1) is applied at the next SYNC: one
-        control period after :meth:`write_setpoint` (the admittance leads by it)."""
+        control period after :meth:`write_setpoint`, or ``setpoint_delay_periods``
+        (the admittance leads by it)."""
         self._claim_node_id()
         self._declare_traffic()
         self.node = None

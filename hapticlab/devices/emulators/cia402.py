@@ -133,6 +133,10 @@ class Cia402DriveEmulator:
             communication, ms (0: none until the master writes 0x1017).
         latency_s : float
             Age of the wrapped simulated stage's reading, s.
+        setpoint_delay_periods : int
+            SYNCs from a synchronous RPDO to the drive applying its target: 1
+            (CiA 402, the next SYNC) or more (a drive buffering its interpolation
+            input); the master's ``setpoint_delay_periods`` must say the same.
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -152,6 +156,7 @@ class Cia402DriveEmulator:
         device_name: str = "hapticlab emulated CiA 402 drive"
         heartbeat_ms: integer(ge=0, le=0xFFFF) = 0
         latency_s: Latency = 0.0
+        setpoint_delay_periods: integer(ge=1, le=8) = 1
 
     def __init__(self, options: Options, context, bus: str | None) -> None:
         import canopen
@@ -191,6 +196,7 @@ class Cia402DriveEmulator:
         self._rpdos: dict[int, _Pdo] = {}
         self._tpdos: list[_Pdo] = []
         self._pending: dict[int, int] = {}
+        self._queued: list[dict[int, int]] = []  # RPDO targets on their way (delay > 1)
         self._sdo_muted = False
         self._drop = 0
         self._syncs = 0
@@ -326,6 +332,7 @@ class Cia402DriveEmulator:
             del store[index]
         store[co.PRODUCER_HEARTBEAT] = {0: struct.pack("<H", self.options.heartbeat_ms)}
         self._pending = {}
+        self._queued = []
         self._remap()
 
     def _reset_application(self) -> None:
@@ -504,7 +511,15 @@ class Cia402DriveEmulator:
             if self._closed or not self._operational():
                 return
             self._syncs += 1
-            if self._pending:
+            if self.options.setpoint_delay_periods > 1:
+                # each SYNC's pending values wait setpoint_delay_periods - 1 more SYNCs
+                self._queued.append(self._pending)
+                self._pending = {}
+                if len(self._queued) >= self.options.setpoint_delay_periods:
+                    values = self._queued.pop(0)
+                    if values:
+                        self._apply(values)
+            elif self._pending:
                 values, self._pending = self._pending, {}
                 self._apply(values)
             with self.world.lock:

@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.special import ndtri
 
-from hapticlab.config.types import Latency, RateHz, int_choice, real
+from hapticlab.config.types import Latency, RateHz, int_choice, integer, real
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
 from hapticlab.devices.registry import BackendContext, grid_context
 from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
@@ -192,6 +192,9 @@ class SimulatedStageBackend(_SimulatedBackend):
             motion; the value is reported in the identity.
         power_on_offset : float
             Error of the reported position before homing, m.
+        setpoint_delay_periods : int
+            Control periods from :meth:`write_setpoint` to the drive applying the
+            setpoint (0: at once; a CiA 402 drive: 1). The admittance leads by it.
         """
 
         axis: int_choice(0, 1)
@@ -200,11 +203,16 @@ class SimulatedStageBackend(_SimulatedBackend):
         latency_s: Latency = 0.0
         home_position: real(ge=-2.0, le=2.0) = 0.0
         power_on_offset: real(ge=-2.0, le=2.0) = 0.0
+        setpoint_delay_periods: integer(ge=0, le=8) = 0
 
     def __init__(self, options: Options, context: BackendContext) -> None:
         super().__init__(context)
         self.options = options
         self.axis = int(options.axis)
+        self.setpoint_delay_s = int(options.setpoint_delay_periods) / float(context.rate_hz)
+        """Time from :meth:`write_setpoint` until the setpoint acts, s (the admittance
+        leads by it, :class:`~hapticlab.devices.backends.SetpointDelay`)."""
+        self._queue: list[tuple[float, float, float]] = []  # (due, position, velocity)
         self.offset = float(options.power_on_offset)
         self.homed = False
         self._latency = float(options.latency_s)
@@ -229,23 +237,42 @@ class SimulatedStageBackend(_SimulatedBackend):
 
     def enable(self) -> None:
         self._now()
+        self._queue.clear()
         self.world.enable_axis(self.axis)
 
     def disable(self) -> None:
         self._now()
+        self._queue.clear()
         self.world.disable_axis(self.axis)
 
     def write_setpoint(self, position_m: float, velocity_m_s: float) -> None:
         t = self.clock.now()
         world = self.world
         world.advance_to(t)
+        if self.setpoint_delay_s:
+            self._apply_due(t)
+            self._queue.append((t + self.setpoint_delay_s, float(position_m), velocity_m_s))
+            return
         world.set_setpoint(
             self.axis, float(position_m) - self.offset, velocity_m_s, t, self._interpolation
         )
 
+    def _apply_due(self, t: float) -> None:
+        """Give the world the delayed setpoints due by ``t`` (each at its due time, or
+        now if that has passed), as a drive applies a buffered target on its SYNC."""
+        queue = self._queue
+        while queue and queue[0][0] <= t + 1e-9:
+            due, position, velocity = queue.pop(0)
+            self.world.set_setpoint(
+                self.axis, position - self.offset, velocity, min(due, t), self._interpolation
+            )
+
     def read(self) -> StageFeedback:
         t = self.clock.now()
         world = self.world
+        if self._queue:
+            world.advance_to(t)
+            self._apply_due(t)
         latency = self._latency
         if latency:
             world.advance_to(t)
