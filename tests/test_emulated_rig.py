@@ -312,3 +312,32 @@ def test_a_perturbed_reach_over_the_buses_follows_the_simulated_rig():
     response = np.abs(a["x"][window] - a["x"][onset_a]).max()
     assert response > 2e-3  # the perturbation moved the handle by millimetres
     assert np.abs(a["x"][window] - b["x"][window]).max() < 15e-6
+
+
+def test_a_delayed_force_sample_does_not_trip_the_band_split_lead():
+    """Issue 18: the board's samples 0.25 ms old (a filter, an async timer) made the plain
+    lead oscillate at 250-300 Hz and trip within 10 ms of admittance on (D49); with the
+    band-split lead of devices/emulated.yaml a 40 N perturbation of the held arm runs
+    through without a trip."""
+    from hapticlab.perturbation import direction, force_profile
+
+    text = emulated_text().replace(
+        "sensor: {rate_hz: 2000, average: false}",
+        "sensor: {rate_hz: 2000, average: false, latency_s: 0.00025}",
+    )
+    assert "latency_s: 0.00025" in text and "lead_bands_hz" in text
+    with Rig.from_text(text, "emulated.yaml") as rig:
+        rig.bring_up()
+        m = manipulandum_from_rig(rig)
+        m.tare()
+        m.enable()
+        loop = ControlLoop(rig.clock, rig.spec.rate_hz)
+        loop.run(m.step, duration_s=0.05)
+        m.start_admittance()
+        rig.world.participant.hold(m.x.copy())
+        loop.run(m.step, duration_s=0.1)
+        u, _ = force_profile(0.070, int(rig.spec.rate_hz), 5.0, 20.0)
+        m.arm_perturbation(40.0 * u[:, None] * direction(np.pi / 3))
+        loop.run(m.step, duration_s=0.3)
+        assert m.trip is None
+        assert np.abs(m.f).max() < 40.0

@@ -180,17 +180,18 @@ class BandSplitLead:
     sample 0.25-0.5 ms old (a filter, an async board) the loop oscillates at 250-300 Hz
     (``docs/control-loop.md``). Here the measured force's part of the command is
 
-        s_1 + (e^{A Lam} - I) s_2 + G_Lam f_2,           Lam = lead + tau_1,
+        s_1 + (e^{A Lam} - I) s_2 + G_Lam f_2,      Lam = lead + tau_1 + force delay,
 
     where ``s_1`` and ``s_2`` are eq 26 driven by the force through the Bessel
     low-passes :func:`bessel_prefilter` ``(cutoff_hz[0])`` and ``(cutoff_hz[1])``
     (``tau_1`` the first one's delay) and ``f_2`` the second one's output: below both
-    cut-offs this is eq 26 led by the lead (the first filter's delay is a delay, the
-    increment ``(e^{A Lam} - I) s_2 ~ Lam xd`` cancels it and the lead); above them the
-    command has less gain than the admittance alone. The perturbation force and the
-    initial state keep the plain lead (:meth:`AdmittanceModel.lead_ramp`): they are
-    known, not fed back. The rendered admittance is eq 26 to within 4.6 % in
-    magnitude at 0.2-5 Hz (``hapticlab.apparatus.margins``).
+    cut-offs this is eq 26 led by the lead (the first filter's delay and the force
+    sample's are delays, the increment ``(e^{A Lam} - I) s_2 ~ Lam xd`` cancels them
+    and the lead); above them the command has less gain than the admittance alone.
+    The perturbation force and the initial state keep the plain lead
+    (:meth:`AdmittanceModel.lead_ramp`): they are known, not fed back. The price is
+    the rendering near 5 Hz: the increment lags by the second filter's delay, so the
+    rendered damping falls short there (``docs/control-loop.md``, "Delays").
 
     Parameters
     ----------
@@ -199,13 +200,18 @@ class BandSplitLead:
     cutoff_hz : (float, float)
         Cut-offs of the command's fast band (its delay is led away) and of the
         band that forms the lead's increment, Hz.
+    force_delay_s : float
+        The force sample's own delay (the sensor's ``group_delay_s``), also led away.
     """
 
-    def __init__(self, model: AdmittanceModel, cutoff_hz: tuple[float, float]) -> None:
+    def __init__(
+        self, model: AdmittanceModel, cutoff_hz: tuple[float, float], force_delay_s: float = 0.0
+    ) -> None:
         T = model.period
         self.cutoff_hz = (float(cutoff_hz[0]), float(cutoff_hz[1]))
         self.filters = tuple(bessel_prefilter(fc, T) for fc in self.cutoff_hz)
-        self.lead_s = model.lead_s + self.filters[0][4]
+        self.force_delay_s = float(force_delay_s)
+        self.lead_s = model.lead_s + self.filters[0][4] + self.force_delay_s
         """The horizon ``Lam`` of the increment, s."""
         self.A_d, self.B_d = model.A_d, model.B_d
         E, G = model.discretise(self.lead_s)

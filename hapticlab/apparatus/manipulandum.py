@@ -135,9 +135,15 @@ class Manipulandum:
         bands = section.lead_bands_hz
         if bands is not None and bands[0] >= 0.4 * self.rate_hz:
             raise ValueError(
-                f"lead_bands_hz {bands[0]:g} Hz must be below 0.4 x the loop rate {self.rate_hz:g} Hz"
+                f"lead_bands_hz {bands[0]:g} Hz must be below 0.4 x the loop rate "
+                f"{self.rate_hz:g} Hz"
             )
-        self.lead_bands = None if bands is None else BandSplitLead(self.admittance, bands)
+        # the loop's force sample is the sensor's own (delayed) sample unless the
+        # sensor records its period mean beside the newest sample (D49)
+        loop_force_delay = 0.0 if force_sensor.records_period_mean else force_sensor.group_delay_s
+        self.lead_bands = (
+            None if bands is None else BandSplitLead(self.admittance, bands, loop_force_delay)
+        )
         """The band-split lead of the measured force (None: the plain lead)."""
         self.supervisor = SafetySupervisor(safety, section.workspace)
         self.mode = Mode.DISABLED

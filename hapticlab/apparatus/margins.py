@@ -232,7 +232,9 @@ def loop_model(plant, arm, controller, period, setpoint_delay_periods, samples) 
             y += w * (c_f @ expm(Ap * ((back + 1) * T - d)) @ Wb)
     Cx = np.zeros((1, nZ))
     Cx[0, i_X] = 1.0
-    return LoopModel(new[:, :nZ], new[:, nZ : nZ + 1], y[None, :nZ], new[:, nZ + 1 :], y[None, nZ + 1 :], Cx, T)
+    return LoopModel(
+        new[:, :nZ], new[:, nZ : nZ + 1], y[None, :nZ], new[:, nZ + 1 :], y[None, nZ + 1 :], Cx, T
+    )
 
 
 @dataclass(frozen=True)
@@ -304,3 +306,18 @@ def admittance_response(M: float, D: float, f_hz) -> np.ndarray:
     """``1 / (M s^2 + D s)`` at ``s = j 2 pi f`` (eq 25-26: what the hand should feel)."""
     s = 2j * np.pi * np.asarray(f_hz)
     return 1.0 / (M * s * s + D * s)
+
+
+def sine_amplitudes(y: np.ndarray, rate_hz: float, f_hz) -> np.ndarray:
+    """Complex amplitudes of the sines ``f_hz`` in ``y`` (samples along axis 0 at
+    ``rate_hz``), fitted by least squares together with a line (the drift of a free
+    handle, whose admittance integrates): ``y ~ a + b t + sum Re(c_i e^{j w_i t})``.
+    Returns ``c`` (len(f_hz), ...)."""
+    y = np.asarray(y, dtype=float)
+    t = np.arange(y.shape[0]) / rate_hz
+    w = 2.0 * np.pi * np.asarray(f_hz)
+    basis = np.column_stack([np.ones_like(t), t, np.cos(np.outer(t, w)), -np.sin(np.outer(t, w))])
+    coef, *_ = np.linalg.lstsq(basis, y.reshape(y.shape[0], -1), rcond=None)
+    n = w.size
+    c = coef[2 : 2 + n] + 1j * coef[2 + n : 2 + 2 * n]
+    return c.reshape((n, *y.shape[1:]))
