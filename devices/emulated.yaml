@@ -21,7 +21,6 @@ apparatus:
   M_handle: [0.25, 0.25]
   workspace: [[-0.2, 0.2], [-0.2, 0.2]]
   shoulder_fallback: [0.0, -0.45]
-  lead_bands_hz: [250.0, 12.0]    # the band-split lead: stable with a delayed force (docs/control-loop.md)
 
 safety:
   speed_limit: 0.25

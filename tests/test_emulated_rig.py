@@ -317,13 +317,18 @@ def test_a_perturbed_reach_over_the_buses_follows_the_simulated_rig():
 def test_a_delayed_force_sample_does_not_trip_the_band_split_lead():
     """Issue 18: the board's samples 0.25 ms old (a filter, an async timer) made the plain
     lead oscillate at 250-300 Hz and trip within 10 ms of admittance on (D49); with the
-    band-split lead of devices/emulated.yaml a 40 N perturbation of the held arm runs
-    through without a trip."""
+    band-split lead (``lead_bands_hz: [250, 12]``) a 40 N perturbation of the held arm
+    runs through without a trip."""
     from hapticlab.perturbation import direction, force_profile
 
     text = emulated_text().replace(
         "sensor: {rate_hz: 2000, average: false}",
         "sensor: {rate_hz: 2000, average: false, latency_s: 0.00025}",
+    )
+    text = text.replace(
+        "  shoulder_fallback: [0.0, -0.45]\n",
+        "  shoulder_fallback: [0.0, -0.45]\n  lead_bands_hz: [250.0, 12.0]\n",
+        1,
     )
     assert "latency_s: 0.00025" in text and "lead_bands_hz" in text
     with Rig.from_text(text, "emulated.yaml") as rig:
