@@ -201,6 +201,44 @@ def figure(path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def experiment(spec: dict, protocol: str, methods=("fji", "mfji")) -> str:
+    """``hapticlab run`` of ``protocol`` on the rig, then ``hapticlab analyze`` of its
+    file: D's error against the simulated truth (%, D11 / D12 / D21 / D22) per method.
+    The files of ``hapticlab run`` hold the true pi only, so D's truth is the simulated
+    participant's joint damping (``world.participant.truth()["D_q"]``: the linear arm's
+    constant; for the neuromechanical arm only its value at rest, so use the linear arm)."""
+    import json
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rig_file = Path(tmp) / "rig.yaml"
+        rig_file.write_text(yaml.safe_dump(spec))
+        session = Path(tmp) / "s.h5"
+        cli = [sys.executable, "-m", "hapticlab.cli"]
+        run = cli + ["run", str(ROOT / "protocols" / protocol), "--rig", str(rig_file)]
+        run += ["--participant", "SIM", "--file", str(session), "--yes", "--seed", "1"]
+        t0 = time.time()
+        p = subprocess.run(run, capture_output=True, text=True, cwd=ROOT)
+        wall = time.time() - t0
+        if p.returncode != 0:
+            return f"run failed ({wall:.0f} s): {p.stdout.strip().splitlines()[-1][:80]}"
+        with Rig.from_text(yaml.safe_dump(spec), "rig.yaml") as rig:
+            truth = rig.world.participant.truth()
+        out = [f"run {wall:.0f} s wall"]
+        for method in methods:
+            js = Path(tmp) / f"{method}.json"
+            cmd = cli + ["analyze", str(session), "--method", method, "--json", str(js)]
+            cmd += ["--bootstrap", "0"]
+            subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=True)
+            result = json.loads(js.read_text())
+            if isinstance(result, list):
+                result = result[0]
+            D = np.asarray(result["D_q"], dtype=float)
+            D_true = np.asarray(truth["D_q"], dtype=float)
+            err = 100 * (D.ravel() / D_true.ravel() - 1)
+            out.append(f"{method} D err {' / '.join(f'{e:+.1f}' for e in err)} %")
+        return ", ".join(out)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--margins", action="store_true")
@@ -212,6 +250,11 @@ def main() -> None:
     p.add_argument("--arms", nargs="+", default=["linear", "neuromechanical"])
     p.add_argument("--plain", action="store_true", help="also the plain lead (no bands)")
     p.add_argument("--figure", type=Path, help="write the margins figure (PNG) here")
+    p.add_argument(
+        "--experiment",
+        metavar="PROTOCOL",
+        help="also run PROTOCOL (e.g. experiment.yaml) on each rig and analyse its D",
+    )
     args = p.parse_args()
     if args.figure:
         figure(args.figure)
@@ -240,6 +283,12 @@ def main() -> None:
                                 f" | rendered M err {r['M_err_%']:.1f} %,"
                                 f" D err {r['D_err_%']:.1f} %,"
                                 f" |Y| err {r['mag_err_%']:.1f} % ({time.time() - t0:.0f} s)"
+                            )
+                    if args.experiment:
+                        for arm in args.arms:
+                            spec = rig_spec(rig, delay_ms * 1e-3, setpoint, arm, bands)
+                            row += (
+                                f" | {args.experiment} {arm}: {experiment(spec, args.experiment)}"
                             )
                     if args.small:
                         for arm in args.arms:
