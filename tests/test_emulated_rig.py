@@ -314,23 +314,30 @@ def test_a_perturbed_reach_over_the_buses_follows_the_simulated_rig():
     assert np.abs(a["x"][window] - b["x"][window]).max() < 15e-6
 
 
-def test_a_delayed_force_sample_does_not_trip_the_band_split_lead():
+@pytest.mark.parametrize(
+    "sensor, period",
+    [
+        ("{rate_hz: 2000, average: false, latency_s: 0.00025}", "0.0005"),  # 0.25 ms old
+        ("{rate_hz: 1000, average: true}", "0.001"),  # the period's mean (D47)
+    ],
+    ids=["quarter-period-old", "period-mean"],
+)
+def test_a_delayed_force_sample_does_not_trip_the_band_split_lead(sensor, period):
     """Issue 18: the board's samples 0.25 ms old (a filter, an async timer) made the plain
-    lead oscillate at 250-300 Hz and trip within 10 ms of admittance on (D49); with the
+    lead oscillate at 250-300 Hz and trip within 20 ms of admittance on (D49), as did the
+    board's mean of the control period (0.375 ms behind); with the
     band-split lead (``lead_bands_hz: [250, 12]``) a 40 N perturbation of the held arm
     runs through without a trip."""
     from hapticlab.perturbation import direction, force_profile
 
-    text = emulated_text().replace(
-        "sensor: {rate_hz: 2000, average: false}",
-        "sensor: {rate_hz: 2000, average: false, latency_s: 0.00025}",
-    )
+    text = emulated_text().replace("sensor: {rate_hz: 2000, average: false}", f"sensor: {sensor}")
+    text = text.replace("async_period_s: 0.0005", f"async_period_s: {period}")
     text = text.replace(
         "  shoulder_fallback: [0.0, -0.45]\n",
         "  shoulder_fallback: [0.0, -0.45]\n  lead_bands_hz: [250.0, 12.0]\n",
         1,
     )
-    assert "latency_s: 0.00025" in text and "lead_bands_hz" in text
+    assert sensor in text and f"async_period_s: {period}" in text and "lead_bands_hz" in text
     with Rig.from_text(text, "emulated.yaml") as rig:
         rig.bring_up()
         m = manipulandum_from_rig(rig)
