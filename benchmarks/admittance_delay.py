@@ -76,13 +76,16 @@ def rig_spec(rig: str, delay_s: float, setpoint: int, participant: str, bands) -
 def model_row(rig: str, delay_s: float, setpoint: int, bands) -> dict:
     """Margins over the cohort and the rendered admittance's error, from the model."""
     T = 1e-3
-    n = setpoint if rig == "emulated" else setpoint
+    n = setpoint
     adm = AdmittanceModel(np.diag([5.0, 5.0]), np.diag([20.0, 20.0]), T, 0.5 * T + n * T)
-    ctrl = mg.axis_controller(adm, None if bands is None else BandSplitLead(adm, bands))
     if rig == "simulated":  # the mean of the period's 4 physics samples
         samples = mg.force_samples(delay_s, 4, 2.5e-4)
-    else:  # the newest 2 kHz point sample
+        # the manipulandum leads by the sensor's group_delay_s (latency + the mean's)
+        led = sum(w * age for w, age in samples)
+    else:  # the newest 2 kHz point sample; the board records its period mean (D49)
         samples = mg.force_samples(delay_s)
+        led = 0.0
+    ctrl = mg.axis_controller(adm, None if bands is None else BandSplitLead(adm, bands, led))
     plant = mg.AxisPlant.servo()
     ms = [mg.loop_margins(mg.loop_model(plant, arm, ctrl, T, n, samples)) for arm in mg.COHORT]
     free = mg.loop_model(plant, mg.ArmEndpoint(0.0, 0.0, 0.0), ctrl, T, n, samples)
