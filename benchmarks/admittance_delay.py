@@ -17,7 +17,8 @@ band-split lead (``apparatus.lead_bands_hz``):
 
 Usage:  python benchmarks/admittance_delay.py --margins --rendered --small
         [--rigs simulated emulated] [--delays-ms 0 0.25 0.5 1] [--setpoint 1 2]
-        [--arms linear neuromechanical] [--plain] [--figure docs/images/admittance-margins.png]
+        [--arms linear neuromechanical] [--plain | --plain-only]
+        [--figure docs/images/admittance-margins.png] [--experiment experiment.yaml]
 """
 
 from __future__ import annotations
@@ -252,6 +253,7 @@ def main() -> None:
     p.add_argument("--setpoint", type=int, nargs="+", default=[1, 2])
     p.add_argument("--arms", nargs="+", default=["linear", "neuromechanical"])
     p.add_argument("--plain", action="store_true", help="also the plain lead (no bands)")
+    p.add_argument("--plain-only", action="store_true", help="only the plain lead")
     p.add_argument("--figure", type=Path, help="write the margins figure (PNG) here")
     p.add_argument(
         "--experiment",
@@ -262,6 +264,8 @@ def main() -> None:
     if args.figure:
         figure(args.figure)
     designs = [("bands", BANDS)] + ([("plain", None)] if args.plain else [])
+    if args.plain_only:
+        designs = [("plain", None)]
     for rig in args.rigs:
         for setpoint in args.setpoint:
             for delay_ms in args.delays_ms:
