@@ -188,6 +188,13 @@ def test_force_sensor_averages_the_physics_samples_of_its_period():
     assert mean.group_delay_s == pytest.approx(1.5 * DT)
     assert point.group_delay_s == 0.0 and full.group_delay_s == 0.0
     assert late.group_delay_s == pytest.approx(1.5 * DT + 0.002)
+    # a latency is resolved to whole sample periods: a read at a tick returns the tick
+    # 1 ms old for 0.5 ms, and the delay says so (issue 18)
+    half = make_sensor(ctx, "half", rate_hz=1000.0, latency_s=0.0005, **quiet)
+    half.bring_up()
+    ctx.clock.sleep_until(0.012)
+    assert half.read().counter == 11
+    assert half.group_delay_s == pytest.approx(1.5 * DT + 0.001)
     assert mean.backend.configure()["group_delay_s"] == "0.000375"
     with pytest.raises(ValueError, match="must divide the physics rate"):
         make_sensor(ctx, "odd", rate_hz=3000.0)

@@ -335,7 +335,9 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         noise_force, noise_moment : float
             Standard deviation of the white noise, N and N m.
         latency_s : float
-            Age of the newest sample, s.
+            Age of the newest sample, s: a read returns the newest tick at or
+            before ``now - latency_s`` (so on the control grid the age is the
+            latency rounded up to whole sample periods; ``group_delay_s`` says it).
         average : bool
             Each sample is the mean of the physics samples of its period
             (``rate_hz`` must then divide the physics rate); False: the
@@ -426,8 +428,11 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
     @property
     def group_delay_s(self) -> float:
         """Delay of a sample's content behind the cycle that reads it, s: the mean's
-        ``(n - 1) / 2`` physics periods plus ``latency_s``."""
-        return 0.5 * (self._n_mean - 1) * self._dt_world + self._latency
+        ``(n - 1) / 2`` physics periods plus the age of the newest tick at or before
+        ``now - latency_s`` for a read on a tick, ``ceil(latency_s rate_hz) / rate_hz``
+        (a latency is resolved to the sample period: 0.5 ms at 1 kHz is 1 ms)."""
+        ticks = math.ceil(self._latency * self._rate - 1e-9)
+        return 0.5 * (self._n_mean - 1) * self._dt_world + ticks / self._rate
 
     def configure(self) -> dict[str, str]:
         self._now()
