@@ -108,6 +108,25 @@ def test_stage_position_latency():
     assert stage.read().position == world.sample_at(0.29).position[0]
 
 
+def test_stage_setpoint_delay_in_periods():
+    """``setpoint_delay_periods: 2``: a setpoint acts two control periods after it is
+    written (the drive's segment starts then, as a buffering CSP drive's would), and the
+    stage declares the delay the admittance leads by."""
+    ctx = make_context(participant="none")
+    stage = make_stage(ctx, 0, setpoint_delay_periods=2, encoder_resolution=0.0)
+    assert stage.setpoint_delay_s == pytest.approx(2 / 4000.0)
+    stage.bring_up()
+    stage.enable()
+    world = shared_world(ctx)
+    stage.command_position(0.001, 0.0)
+    for _ in range(2):
+        assert world.segment(0)[8] == 0.0  # the setpoint has not acted yet
+        ctx.clock.sleep(1 / 4000.0)
+        stage.read()
+    assert world.segment(0)[8] == pytest.approx(0.001)
+    assert world.segment(0)[0] == pytest.approx(2 / 4000.0)
+
+
 def test_power_on_offset_until_homed():
     ctx = make_context(participant="none")
     stage = make_stage(ctx, 0, power_on_offset=0.0123, encoder_resolution=0.0)
