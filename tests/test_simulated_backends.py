@@ -108,6 +108,25 @@ def test_stage_position_latency():
     assert stage.read().position == world.sample_at(0.29).position[0]
 
 
+def test_stage_setpoint_delay_in_periods():
+    """``setpoint_delay_periods: 2``: a setpoint acts two control periods after it is
+    written (the drive's segment starts then, as a buffering CSP drive's would), and the
+    stage declares the delay the admittance leads by."""
+    ctx = make_context(participant="none")
+    stage = make_stage(ctx, 0, setpoint_delay_periods=2, encoder_resolution=0.0)
+    assert stage.setpoint_delay_s == pytest.approx(2 / 4000.0)
+    stage.bring_up()
+    stage.enable()
+    world = shared_world(ctx)
+    stage.command_position(0.001, 0.0)
+    for _ in range(2):
+        assert world.segment(0)[8] == 0.0  # the setpoint has not acted yet
+        ctx.clock.sleep(1 / 4000.0)
+        stage.read()
+    assert world.segment(0)[8] == pytest.approx(0.001)
+    assert world.segment(0)[0] == pytest.approx(2 / 4000.0)
+
+
 def test_power_on_offset_until_homed():
     ctx = make_context(participant="none")
     stage = make_stage(ctx, 0, power_on_offset=0.0123, encoder_resolution=0.0)
@@ -188,6 +207,13 @@ def test_force_sensor_averages_the_physics_samples_of_its_period():
     assert mean.group_delay_s == pytest.approx(1.5 * DT)
     assert point.group_delay_s == 0.0 and full.group_delay_s == 0.0
     assert late.group_delay_s == pytest.approx(1.5 * DT + 0.002)
+    # a latency is resolved to whole sample periods: a read at a tick returns the tick
+    # 1 ms old for 0.5 ms, and the delay says so (issue 18)
+    half = make_sensor(ctx, "half", rate_hz=1000.0, latency_s=0.0005, **quiet)
+    half.bring_up()
+    ctx.clock.sleep_until(0.012)
+    assert half.read().counter == 11
+    assert half.group_delay_s == pytest.approx(1.5 * DT + 0.001)
     assert mean.backend.configure()["group_delay_s"] == "0.000375"
     with pytest.raises(ValueError, match="must divide the physics rate"):
         make_sensor(ctx, "odd", rate_hz=3000.0)

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.special import ndtri
 
 from hapticlab.clock import Clock, GridClock
-from hapticlab.config.types import Latency, RateHz, int_choice, real
+from hapticlab.config.types import Latency, RateHz, int_choice, integer, real
 from hapticlab.devices.readings import MocapFrame, RigidBodyPose, StageFeedback, WrenchSample
 from hapticlab.devices.registry import BackendContext, grid_context
 from hapticlab.devices.simulated.world import SimulatedWorld, SimulationSection
@@ -204,6 +204,9 @@ class SimulatedStageBackend(_SimulatedBackend):
             motion; the value is reported in the identity.
         power_on_offset : float
             Error of the reported position before homing, m.
+        setpoint_delay_periods : int
+            Control periods from :meth:`write_setpoint` to the drive applying the
+            setpoint (0: at once; a CiA 402 drive: 1). The admittance leads by it.
         """
 
         axis: int_choice(0, 1)
@@ -212,11 +215,16 @@ class SimulatedStageBackend(_SimulatedBackend):
         latency_s: Latency = 0.0
         home_position: real(ge=-2.0, le=2.0) = 0.0
         power_on_offset: real(ge=-2.0, le=2.0) = 0.0
+        setpoint_delay_periods: integer(ge=0, le=8) = 0
 
     def __init__(self, options: Options, context: BackendContext) -> None:
         super().__init__(context)
         self.options = options
         self.axis = int(options.axis)
+        self.setpoint_delay_s = int(options.setpoint_delay_periods) / float(context.rate_hz)
+        """Time from :meth:`write_setpoint` until the setpoint acts, s (the admittance
+        leads by it, :class:`~hapticlab.devices.backends.SetpointDelay`)."""
+        self._queue: list[tuple[float, float, float]] = []  # (due, position, velocity)
         self.offset = float(options.power_on_offset)
         self.homed = False
         self._latency = float(options.latency_s)
@@ -241,23 +249,42 @@ class SimulatedStageBackend(_SimulatedBackend):
 
     def enable(self) -> None:
         self._now()
+        self._queue.clear()
         self.world.enable_axis(self.axis)
 
     def disable(self) -> None:
         self._now()
+        self._queue.clear()
         self.world.disable_axis(self.axis)
 
     def write_setpoint(self, position_m: float, velocity_m_s: float) -> None:
         t = self._clock_now()
         world = self.world
         world.advance_to(t)
+        if self.setpoint_delay_s:
+            self._apply_due(t)
+            self._queue.append((t + self.setpoint_delay_s, float(position_m), velocity_m_s))
+            return
         world.set_setpoint(
             self.axis, float(position_m) - self.offset, velocity_m_s, t, self._interpolation
         )
 
+    def _apply_due(self, t: float) -> None:
+        """Give the world the delayed setpoints due by ``t`` (each at its due time, or
+        now if that has passed), as a drive applies a buffered target on its SYNC."""
+        queue = self._queue
+        while queue and queue[0][0] <= t + 1e-9:
+            due, position, velocity = queue.pop(0)
+            self.world.set_setpoint(
+                self.axis, position - self.offset, velocity, min(due, t), self._interpolation
+            )
+
     def read(self) -> StageFeedback:
         t = self._clock_now()
         world = self.world
+        if self._queue:
+            world.advance_to(t)
+            self._apply_due(t)
         latency = self._latency
         if latency:
             world.advance_to(t)
@@ -320,7 +347,9 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         noise_force, noise_moment : float
             Standard deviation of the white noise, N and N m.
         latency_s : float
-            Age of the newest sample, s.
+            Age of the newest sample, s: a read returns the newest tick at or
+            before ``now - latency_s`` (so on the control grid the age is the
+            latency rounded up to whole sample periods; ``group_delay_s`` says it).
         average : bool
             Each sample is the mean of the physics samples of its period
             (``rate_hz`` must then divide the physics rate); False: the
@@ -411,8 +440,11 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
     @property
     def group_delay_s(self) -> float:
         """Delay of a sample's content behind the cycle that reads it, s: the mean's
-        ``(n - 1) / 2`` physics periods plus ``latency_s``."""
-        return 0.5 * (self._n_mean - 1) * self._dt_world + self._latency
+        ``(n - 1) / 2`` physics periods plus the age of the newest tick at or before
+        ``now - latency_s`` for a read on a tick, ``ceil(latency_s rate_hz) / rate_hz``
+        (a latency is resolved to the sample period: 0.5 ms at 1 kHz is 1 ms)."""
+        ticks = math.ceil(self._latency * self._rate - 1e-9)
+        return 0.5 * (self._n_mean - 1) * self._dt_world + ticks / self._rate
 
     def configure(self) -> dict[str, str]:
         self._now()
