@@ -324,6 +324,22 @@ class BootstrapIntervals:
     replicate_warnings: dict = field(default_factory=dict)
     n_unperturbed_trials: int = 0
 
+    @classmethod
+    def from_replicates(
+        cls, pi_boot: np.ndarray, D_boot: np.ndarray, K_boot: np.ndarray, level: float, **rest
+    ) -> BootstrapIntervals:
+        """The intervals of the replicates at ``level`` (percentile); ``rest``: the other fields."""
+        return cls(
+            pi_ci=percentile_interval(pi_boot, level),
+            D_ci=percentile_interval(D_boot, level),
+            K_ci=percentile_interval(K_boot, level),
+            pi_boot=pi_boot,
+            D_boot=D_boot,
+            K_boot=K_boot,
+            level=float(level),
+            **rest,
+        )
+
     @property
     def pi_se(self) -> np.ndarray:
         """Bootstrap standard error of pi (SD of the replicates), kg m^2."""
@@ -508,18 +524,15 @@ def bootstrap_trials(
             f"a bootstrap replicate has singular normal equations ({exc}): too few or too "
             "similar trials for a bootstrap"
         ) from exc
-    return BootstrapIntervals(
-        pi_ci=percentile_interval(pi_boot, level),
-        D_ci=percentile_interval(D_boot, level),
-        K_ci=percentile_interval(K_boot, level),
-        pi_boot=pi_boot,
-        D_boot=D_boot,
-        K_boot=K_boot,
+    return BootstrapIntervals.from_replicates(
+        pi_boot,
+        D_boot,
+        K_boot,
+        level,
         pi_hat=pi_hat,
         D_hat=D_hat[0],
         K_hat=K_hat[0],
         n_boot=int(n_boot),
-        level=float(level),
         seed=int(seed),
         n_static_trials=int(n_s),
         n_dynamic_trials=int(n_d),

@@ -62,7 +62,6 @@ from hapticlab.analysis.bootstrap import (
     BootstrapIntervals,
     bootstrap_result,
     multinomial_counts,
-    percentile_interval,
     result_trial_terms,
     skip_reason,
     solve_psd_batch,
@@ -411,18 +410,15 @@ def bootstrap_reisolated(
     K_boot = result.K_q + scale * (np.stack([done[b][1] for b in ok]) - result.K_q)
     pi_boot = pi_boot_all[ok]
     codes = Counter(c for b in ok for c in set(done[b][2]))
-    return BootstrapIntervals(
-        pi_ci=percentile_interval(pi_boot, level),
-        D_ci=percentile_interval(D_boot, level),
-        K_ci=percentile_interval(K_boot, level),
-        pi_boot=pi_boot,
-        D_boot=D_boot,
-        K_boot=K_boot,
+    return BootstrapIntervals.from_replicates(
+        pi_boot,
+        D_boot,
+        K_boot,
+        level,
         pi_hat=result.pi.copy(),
         D_hat=result.D_q,
         K_hat=result.K_q,
         n_boot=len(ok),
-        level=float(level),
         seed=int(seed),
         n_static_trials=int(G_s.shape[0]),
         n_dynamic_trials=int(ct.n_perturbed),
