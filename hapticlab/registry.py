@@ -18,6 +18,7 @@ This module imports nothing beyond the standard library.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -55,6 +56,23 @@ def check_option(what: str, value: object, allowed: Iterable[str], where: str = 
     if not isinstance(value, str) or value not in allowed:
         raise UnknownChoiceError(_describe(what, value, allowed, where))
     return value
+
+
+@functools.cache
+def plugin_entry_points(group: str) -> tuple[EntryPoint, ...]:
+    """The installed entry points of ``group``, read once per process.
+
+    Reading the installed distributions' metadata takes tens of milliseconds, and
+    registries are read in hot places (every bootstrap replicate looks its method
+    up), so the scan is cached; :func:`refresh_plugins` reads them again (after
+    installing a plug-in into a running process).
+    """
+    return tuple(entry_points(group=group))
+
+
+def refresh_plugins() -> None:
+    """Forget the cached entry points, so that the next look-up reads them again."""
+    plugin_entry_points.cache_clear()
 
 
 @dataclass(frozen=True)
@@ -115,7 +133,7 @@ class Registry:
     def _plugins(self) -> dict[str, Entry]:
         if self.group is None:
             return {}
-        return {ep.name: Entry(ep.name, ep) for ep in entry_points(group=self.group)}
+        return {ep.name: Entry(ep.name, ep) for ep in plugin_entry_points(self.group)}
 
     def _all(self) -> dict[str, Entry]:
         out = self._plugins()

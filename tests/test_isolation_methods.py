@@ -168,7 +168,9 @@ def test_a_method_of_the_entry_point_group_is_registered(monkeypatch, session, d
     group = ISOLATION_METHODS.group
     ep = EntryPoint("lab_ep", "hapticlab.analysis.isolation:isolate_gom", group)
     monkeypatch.setattr(
-        hapticlab.registry, "entry_points", lambda group: [ep] if group == ep.group else []
+        hapticlab.registry,
+        "plugin_entry_points",
+        lambda group: (ep,) if group == ep.group else (),
     )
     assert ISOLATION_METHODS.names() == (*BUILTIN, "lab_ep")
     assert method_info("lab_ep").origin == "lab" and not method_info("lab_ep").highpass

@@ -1,7 +1,10 @@
 """The one registry mechanism (hapticlab.registry)."""
 
+from importlib.metadata import EntryPoint
+
 import pytest
 
+import hapticlab.registry as registry
 from hapticlab.registry import Registry, UnknownChoiceError, check_option
 
 
@@ -48,3 +51,25 @@ def test_check_option_names_the_value_and_place():
         check_option("solver", "x", ("lm", "trf"), where="a.yaml:3")
     with pytest.raises(UnknownChoiceError):
         check_option("solver", 3, ("lm",))
+
+
+def test_installed_plugins_are_read_once_until_refreshed(monkeypatch):
+    calls = []
+    plugins = [EntryPoint("lab", "math:sqrt", "hapticlab.test_group")]
+
+    def fake_entry_points(group):
+        calls.append(group)
+        return list(plugins)
+
+    monkeypatch.setattr(registry, "entry_points", fake_entry_points)
+    registry.refresh_plugins()
+    try:
+        reg = Registry("thing", group="hapticlab.test_group")
+        assert reg.names() == ("lab",) and "lab" in reg and reg.names() == ("lab",)
+        assert calls == ["hapticlab.test_group"]
+        plugins.append(EntryPoint("new", "math:cos", "hapticlab.test_group"))
+        assert reg.names() == ("lab",)  # cached
+        registry.refresh_plugins()
+        assert reg.names() == ("lab", "new") and len(calls) == 2
+    finally:
+        registry.refresh_plugins()
