@@ -59,7 +59,7 @@ emulators:                        # started before the devices, closed with the 
       sensor: {rate_hz: 2000, average: false}
   qtm:
     kind: qtm_rt
-    options: {port: 0}            # an ephemeral port on 127.0.0.1; the backend asks the emulator
+    options: {port: 0}            # an ephemeral port on 127.0.0.1, put into mocap's options by the rig
 
 devices:
   stage_x1:
@@ -94,4 +94,7 @@ devices:
   mocap:
     kind: motion_capture
     backend: qtm_rt
-    options: {emulator: qtm, rate_hz: 100}   # on a simulated clock it polls (GetCurrentFrame)
+    emulator: qtm                 # the rig connects it to the qtm emulator's host and port
+    options:
+      rate_hz: 100
+      mode: poll                  # GetCurrentFrame per read: the frame of the simulated time

@@ -101,6 +101,12 @@ class DeviceEntry(BaseModel):
     travel : (float, float) or None
         Software travel limits of a stage, m (only for stages; None: the
         stage default, ±0.2 m).
+    emulator : str or None
+        An entry of the ``emulators:`` section that serves this device over a
+        network: the rig puts the address the emulator bound (its
+        ``endpoint()``, e.g. ``host`` and ``port``) into the device's options
+        before it builds the backend, so an emulator may listen on port 0 and
+        the backend knows only a host and a port.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -109,6 +115,7 @@ class DeviceEntry(BaseModel):
     backend: str = Field(min_length=1)
     options: dict[str, Any] = Field(default_factory=dict)
     travel: tuple[TravelLimit, TravelLimit] | None = None
+    emulator: str | None = Field(None, min_length=1)
 
 
 class RigFile(BaseModel):
@@ -263,8 +270,16 @@ def _check_apparatus(spec: RigFile, source: YamlSource) -> None:
             raise source.error(path, problem, allowed, at)
 
 
-def _check_entry(name: str, entry: DeviceEntry, source: YamlSource) -> None:
+def _check_entry(
+    name: str, entry: DeviceEntry, source: YamlSource, emulators: dict[str, tuple]
+) -> None:
     path = ("devices", name)
+    if entry.emulator is not None and entry.emulator not in emulators:
+        raise source.error(
+            (*path, "emulator"),
+            f"no emulator {entry.emulator!r} in the emulators: section",
+            sorted(emulators),
+        )
     if entry.travel is not None:
         if entry.kind != "stage":
             raise source.error(
@@ -336,7 +351,7 @@ def parse_rig(
         sections["buses"] = buses
     emulators = _emulators_section(spec, source, buses)
     for name, entry in spec.devices.items():
-        _check_entry(name, entry, source)
+        _check_entry(name, entry, source, emulators)
     _check_apparatus(spec, source)
     backends = {
         name: _backend(name, entry, source, spec, sections) for name, entry in spec.devices.items()
@@ -479,7 +494,21 @@ class Rig:
         """Build a rig from YAML text (e.g. the copy stored in a session file)."""
         return cls(parse_yaml(text, file), clock)
 
+    def _endpoint_options(self, name: str, entry: DeviceEntry, options: Any) -> Any:
+        """``options`` with the address of the device's ``emulator`` (its ``endpoint()``)."""
+        if entry.emulator is None:
+            return options
+        endpoint = getattr(self.emulators[entry.emulator], "endpoint", None)
+        if not callable(endpoint):
+            raise self.source.error(
+                ("devices", name, "emulator"),
+                f"emulator {entry.emulator!r} serves no network address (no endpoint())",
+            )
+        raw = {**entry.options, **endpoint()}
+        return validate(type(options), raw, self.source, ("devices", name, "options"))
+
     def _build(self, name: str, entry: DeviceEntry, cls: type, options: Any) -> Device:
+        options = self._endpoint_options(name, entry, options)
         try:
             backend = cls(options, self.context.for_device(name))
         except (ValueError, TypeError, ValidationError) as exc:

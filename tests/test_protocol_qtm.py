@@ -158,9 +158,9 @@ def qtm():
 def test_connect_and_a_polled_frame_in_metres(qtm):
     markers = [(300.0, -150.5, 20.0), (550.25, 0.0, 20.0), (math.nan, math.nan, math.nan)]
     current = [(command("getcurrentframe 3d"), [frame_3d(1_000_000, 77, markers)])]
-    backend, _ = qtm(CONNECT + current)
+    backend, _ = qtm(CONNECT + current, mode="poll")
     identity = backend.configure()
-    assert backend.polled  # a simulated clock polls
+    assert backend.polled  # mode: poll, a GetCurrentFrame per read
     assert identity["cameras"] == "2" and identity["frequency_hz"] == "100"
     assert identity["qtm_version"] == "2024.2 (build 1234)"
     assert backend.qtm_labels == ["S", "E", "H"]

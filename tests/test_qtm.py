@@ -18,6 +18,7 @@ from qtm_rt.packet import QRTPacket
 
 from hapticlab.apparatus.arm_geometry import measure_arm
 from hapticlab.clock import RealTimeClock, SimulatedClock
+from hapticlab.config import ConfigError
 from hapticlab.devices.emulators.qtm import QtmRtEmulator, SentFrame
 from hapticlab.devices.lifecycle import DeviceFault, LifecycleState
 from hapticlab.devices.motion_capture import MotionCapture
@@ -267,7 +268,7 @@ devices:
   stage_x1: {kind: stage, backend: simulated, options: {axis: 0}}
   stage_x2: {kind: stage, backend: simulated, options: {axis: 1}}
   force: {kind: force_sensor, backend: simulated, options: {rate_hz: 1000}}
-  mocap: {kind: motion_capture, backend: qtm_rt, options: {emulator: qtm}}
+  mocap: {kind: motion_capture, backend: qtm_rt, emulator: qtm, options: {mode: poll}}
 """
 
 
@@ -417,19 +418,26 @@ def test_frame_timestamp_is_the_session_clock_at_reception(qtm, mocap, context):
     assert before < frame.timestamp <= context.clock.now()
 
 
-def test_emulator_reference_must_exist(context):
-    backend = QtmRtMotionCaptureBackend(
-        QtmRtMotionCaptureBackend.Options(emulator="nope"), context.for_device("mocap")
-    )
-    with pytest.raises(ValueError, match="no emulator 'nope'"):
-        backend.configure()
+def test_emulator_reference_must_exist():
+    """A device's ``emulator:`` names an entry of the emulators: section, checked when
+    the file is read (the backend itself knows only a host and a port)."""
+    text = RIG_SIMULATED.replace("emulator: qtm,", "emulator: nope,")
+    with pytest.raises(ConfigError, match=r"devices\.mocap\.emulator: no emulator 'nope'"):
+        Rig.from_text(text)
     assert client_threads() == []
+
+
+def test_the_rig_puts_the_emulators_port_into_the_options():
+    with Rig.from_text(RIG_SIMULATED) as rig:
+        backend = rig.motion_capture.backend
+        assert backend.options.port == rig.emulators["qtm"].port != 0
+        assert backend.options.host == "127.0.0.1"
 
 
 def test_poll_mode_on_a_simulated_clock(qtm, mocap, context):
     context.clock = SimulatedClock()
     server = qtm()
-    device = mocap(server.port)
+    device = mocap(server.port, mode="poll")
     assert device.backend.polled
     device.bring_up()
     assert device.read().frame == 0

@@ -242,6 +242,12 @@ class QtmRtEmulator:
         )
         self.port = int(self._server.sockets[0].getsockname()[1])
 
+    def endpoint(self) -> dict[str, Any]:
+        """The address a client connects to, as ``qtm_rt`` backend options (``host``,
+        ``port``): the rig puts it into the options of a device whose entry names this
+        emulator (``emulator: NAME``), after :meth:`start` bound the port."""
+        return {"host": self.options.host, "port": self.port}
+
     def close(self) -> None:
         """Close every connection and the server, stop the thread. Idempotent."""
         loop, thread = self._loop, self._thread

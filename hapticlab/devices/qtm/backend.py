@@ -16,8 +16,8 @@ Lifecycle:
 - ``activate``: ``StreamFrames Frequency:N 3D [6D]`` (``AllFrames`` when
   ``rate_hz`` is None); the receive callback keeps the newest frame.
 - ``read``: the newest frame, in m, apparatus frame; in INACTIVE, and in poll
-  mode (the default on a simulated clock, ``mode``), one ``GetCurrentFrame``
-  round trip instead.
+  mode (``mode: poll``, a rig-file option), one ``GetCurrentFrame`` round trip
+  instead.
 - ``deactivate``: ``StreamFrames Stop``; ``cleanup``: disconnect, stop the
   thread.
 
@@ -206,17 +206,13 @@ class QtmRtMotionCaptureBackend:
         stale_after_s : float
             :meth:`read` raises when no frame arrived for this long (wall
             clock), s.
-        mode : {"auto", "stream", "poll"}
-            ``stream``: :meth:`activate` starts ``StreamFrames`` and
+        mode : {"stream", "poll"}
+            ``stream`` (default): :meth:`activate` starts ``StreamFrames`` and
             :meth:`read` returns the newest streamed frame; ``poll``: every
-            :meth:`read` is one ``GetCurrentFrame`` round trip; ``auto``
-            (default): ``stream`` on a real-time clock, ``poll`` on a simulated
-            one (an emulated QTM then shows the camera frame of the session's
-            simulated time, which a stream paced in wall time cannot).
-        emulator : str or None
-            Name of an entry of the rig's ``emulators:`` section: connect to
-            the port that emulator bound (so it may listen on port 0) instead
-            of ``port``.
+            :meth:`read` is one ``GetCurrentFrame`` round trip (a QTM that
+            answers with the camera frame of the moment asked, such as the
+            emulated one of ``devices/emulated.yaml``, whose session time is
+            simulated).
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -233,8 +229,7 @@ class QtmRtMotionCaptureBackend:
         connect_timeout_s: Timeout = 2.0
         command_timeout_s: Timeout = 2.0
         stale_after_s: real(gt=0.0, le=60.0) = 0.5
-        mode: Literal["auto", "stream", "poll"] = "auto"
-        emulator: str | None = Field(None, min_length=1)
+        mode: Literal["stream", "poll"] = "stream"
 
         @field_validator("version")
         @classmethod
@@ -264,8 +259,7 @@ class QtmRtMotionCaptureBackend:
         self._rotation = options.transform.matrix
         self._offset = options.transform.offset
         self._components = ["3d"] + (["6d"] if options.bodies else [])
-        simulated = bool(getattr(self.clock, "simulated", False))
-        self.polled = options.mode == "poll" or (options.mode == "auto" and simulated)
+        self.polled = options.mode == "poll"
         """Frames are polled (``GetCurrentFrame`` per read), not streamed."""
         self._port = int(options.port)
         self._runner: _LoopThread | None = None
@@ -286,14 +280,6 @@ class QtmRtMotionCaptureBackend:
     @property
     def _where(self) -> str:
         return f"QTM at {self.options.host}:{self._port}"
-
-    def _emulator_port(self) -> int:
-        """The port bound by the emulator named in ``options.emulator``."""
-        name = self.options.emulator
-        emulator = self.context.emulators.get(name)
-        if emulator is None:
-            raise ValueError(f"Qualisys: no emulator {name!r} in the rig's emulators section")
-        return int(emulator.port)
 
     def _run(self, coro: Coroutine[Any, Any, Any], timeout: float | None = None) -> Any:
         if self._runner is None:
@@ -344,8 +330,6 @@ class QtmRtMotionCaptureBackend:
             message lists QTM's).
         """
         self._close()
-        if self.options.emulator is not None:
-            self._port = self._emulator_port()
         self._runner = self.loop_runner(f"qtm-rt-{self.device}")
         try:
             return self._configure()
