@@ -79,6 +79,11 @@ class RealTimeClock:
 class SimulatedClock:
     """Simulated time: starts at ``start`` and moves only when slept on.
 
+    Whatever must happen as simulated time passes, and not only when asked (an
+    emulated board streaming on its own timer), registers a listener
+    (:meth:`add_listener`): it is called with the new time after every advance,
+    on the thread that advanced the clock, before that ``sleep`` returns.
+
     Parameters
     ----------
     start : float
@@ -89,17 +94,30 @@ class SimulatedClock:
 
     def __init__(self, start: float = 0.0) -> None:
         self._t = float(start)
+        self._listeners: tuple = ()
 
     def now(self) -> float:
         return self._t
 
+    def add_listener(self, callback) -> None:
+        """Call ``callback(t)`` after every advance of the clock to ``t``, s."""
+        self._listeners = (*self._listeners, callback)
+
+    def remove_listener(self, callback) -> None:
+        """Stop calling ``callback`` (a callback not registered is ignored)."""
+        self._listeners = tuple(c for c in self._listeners if c != callback)
+
     def sleep_until(self, t: float) -> None:
         if t > self._t:
             self._t = float(t)
+            for callback in self._listeners:
+                callback(self._t)
 
     def sleep(self, duration: float) -> None:
         if duration > 0:
             self._t += float(duration)
+            for callback in self._listeners:
+                callback(self._t)
 
 
 class GridClock:

@@ -257,12 +257,14 @@ ASYNC_MEAN = {
 
 
 def test_async_on_a_simulated_clock_keeps_the_newest_and_the_period_mean():
-    """On a simulated clock each read marks the instant with a SYNC and the emulator
-    sends the 2 kHz pairs due by then: every read's newest pair is the board's sample
-    at the read (the simulated sensor's, to half a count), its period mean the mean of
-    the two samples of the period (of one at the first read, when the stream
-    starts), and the counter advances by 2 per period. A pause without reads
-    restarts the stream at the next read, without a counter gap."""
+    """On a simulated clock the emulated board streams on simulated time: each advance
+    of the clock sends the 2 kHz pairs due by then, received before the sleep returns,
+    and the backend sends nothing (no SYNC, as on a real-time clock). Every read's
+    newest pair is the board's sample at the read (the simulated sensor's, to half a
+    count), its period mean the mean of the two samples of the period (of one at the
+    first read, when the stream starts), and the counter advances by 2 per period. A
+    jump of the clock restarts the board's timer at the new time, without a counter
+    gap and without the jump's backlog."""
     ch = channel()
     sensor = {"rate_hz": 2000, "average": False, "noise_force": 0.2, "noise_moment": 0.02}
     jr3 = open_rig(
@@ -294,18 +296,11 @@ def test_async_on_a_simulated_clock_keeps_the_newest_and_the_period_mean():
             mean = 0.5 * (early.wrench + late.wrench) if k else a.wrench
             assert np.all(np.abs(force.period_mean() - mean) <= half)
         assert np.abs(force.period_mean() - a.wrench).max() > 1e-3  # two different samples
-        assert len(sniffer.frames([0x080])) >= 200  # the reads' SYNCs
-        jr3.clock.sleep(2.0)
-        # The world advances lazily: left to the emulator, the first SYNC after the pause
-        # would compute the pause's 2 s of physics on the bus thread, inside the read's
-        # wall-time wait (sync_wait_s), which a busy machine overruns. Done here, the
-        # read asserts only what the simulated clock guarantees: the stream restarts.
-        world = shared_world(jr3.context)
-        with world.lock:
-            world.advance_to(jr3.clock.now() + 1.0 / RATE)
-        b = cycle(jr3)  # the pause restarts the stream: one pair, no counter gap
-        assert b.counter == a.counter + 1
-        assert np.array_equal(force.period_mean(), b.wrench)
+        assert not sniffer.frames([0x080])  # the backend marks no read
+        jr3.clock.sleep(2.0)  # the jump restarts the timer: one pair at its end
+        assert force.read().counter == a.counter + 1
+        b = cycle(jr3)
+        assert b.counter == a.counter + 3  # no counter gap, no backlog
         assert cycle(jr3).counter == b.counter + 2
         assert force.backend.bus.load().frames_per_second == pytest.approx(4000.0)
 

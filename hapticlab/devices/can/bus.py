@@ -13,10 +13,11 @@ frames too, through :meth:`CanBus.subscribe`), the SYNC producer of the
 control cycle and the bus-load budget (:func:`bus_load`, with worst-case bit stuffing,
 because the budget guards a deadline).
 
-The emulators of :mod:`hapticlab.devices.emulators` open their own end of a
-``virtual`` bus (:func:`emulator_network`): python-can's virtual interface
-connects bus instances of one process on the same channel, in order and
-without loss, and an instance does not receive its own frames.
+The master's end is a python-can bus like any other: ``virtual`` (python-can's
+in-process interface, which connects bus instances of one process on the same
+channel, in order and without loss), ``socketcan`` or any other interface. What
+is at the other end is not this module's business: a test's scripted bus, an
+emulated device, or the lab's hardware (``docs/emulators.md``).
 """
 
 from __future__ import annotations
@@ -36,9 +37,6 @@ if TYPE_CHECKING:
 BUS_KEY = "can_bus"
 """``BackendContext.shared`` key prefix of a master-side bus: ``("can_bus", name)``."""
 
-EMULATOR_KEY = "can_emulator_network"
-"""``BackendContext.shared`` key prefix of an emulator-side network."""
-
 WARN_LOAD = 0.70
 """Bus load above which the rig warns (fraction of the bitrate)."""
 
@@ -56,7 +54,7 @@ class CanBusSection(BaseModel):
     Attributes
     ----------
     interface : str
-        python-can interface: ``virtual`` (in-process, tests and emulation),
+        python-can interface: ``virtual`` (in-process: tests, emulated devices),
         ``socketcan``, ``pcan``, ``kvaser``, ``ixxat``, ...
     channel : str
         The interface's channel (``can0``, ``PCAN_USBBUS1``, or any name for
@@ -378,37 +376,6 @@ def check_rig_buses(context) -> list[str]:
     return found
 
 
-# ---------------------------------------------------------------------- emulator side
-class _EmulatorNetwork:
-    """An emulator-side canopen network on a virtual bus, closed with the rig."""
-
-    def __init__(self, section: CanBusSection) -> None:
-        import canopen
-
-        if section.interface != "virtual":
-            raise ValueError(
-                f"emulators run on a 'virtual' bus only (in-process), not {section.interface!r}"
-            )
-        self.network = canopen.Network()
-        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
-        self.network.connect(**section.bus_kwargs())
-
-    def close(self) -> None:
-        try:
-            self.network.disconnect()
-        except Exception:  # noqa: BLE001, S110 - closing must not raise
-            pass
-
-
-def emulator_network(context, name: str):
-    """The emulators' end of the virtual bus ``name``: a canopen Network shared by the
-    emulators on that bus (its own python-can bus instance, so the master's frames
-    reach it and its frames reach the master)."""
-    section = bus_section(context, name)
-    holder = context.get_shared((EMULATOR_KEY, name), lambda: _EmulatorNetwork(section))
-    return holder.network
-
-
 __all__ = [
     "BusLoad",
     "BusOverloadError",
@@ -420,7 +387,6 @@ __all__ = [
     "bus_section",
     "check_load",
     "check_rig_buses",
-    "emulator_network",
     "frame_bits",
     "master_bus",
     "rig_bus_loads",

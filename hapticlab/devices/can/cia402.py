@@ -134,12 +134,16 @@ class Cia402StageBackend:
         sdo_timeout_s : float
             SDO response timeout, s.
         sync_wait_s : float
-            How long :meth:`read` waits (wall time) for the TPDOs answering
-            the cycle's SYNC. On a real-time clock the wait is
+            Longest wait (wall time) for the TPDOs answering a SYNC, s: of
+            the enable walk's steps, and the cap of :meth:`read`'s wait,
             ``min(sync_wait_s, realtime_wait_fraction / rate_hz)``.
         realtime_wait_fraction : float
-            Fraction of the control period that :meth:`read` may wait on a
-            real-time clock.
+            Fraction of the control period that :meth:`read` may wait for
+            its TPDOs: a missing answer must not stall the control loop (the
+            supervisor's staleness check then trips). The name is the
+            control loop's real-time deadline; the backend never asks which
+            clock runs (an emulated rig on a simulated clock delivers the
+            answers before the SYNC's send returns, ``docs/emulators.md``).
         boot_timeout_s : float
             Wait for the boot-up message after NMT reset communication, s.
         state_timeout_s : float
@@ -568,9 +572,8 @@ class Cia402StageBackend:
             return self._cond.wait_for(lambda: min(tags) >= n, wait_s)
 
     def _read_wait(self) -> float:
+        """Wall time :meth:`read` waits for its TPDOs: a fraction of the control period."""
         o = self.options
-        if getattr(self.clock, "simulated", False):
-            return o.sync_wait_s
         return min(o.sync_wait_s, o.realtime_wait_fraction / float(self.context.rate_hz))
 
     def _transmit(self, only: int | None = None) -> None:

@@ -25,14 +25,6 @@ from hapticlab.devices.registry import BackendContext
 
 _tuple_new = tuple.__new__
 
-SIMULATED_ASYNC_RESTART_S = 0.05
-"""Simulated clock, async mode: a read this long (s) after the previous one restarts
-the emulated board's timer at the read, on both ends (the backend and
-:class:`~hapticlab.devices.emulators.jr3.Jr3Emulator`), instead of sending the
-whole backlog of a pause in the control loop (its pairs would only be counted).
-The counter continues without a gap; the period mean after a restart is of the
-pairs since."""
-
 _Scale = real(gt=0.0, le=1e5)
 """A full-scale value, N or N m."""
 
@@ -57,13 +49,10 @@ class Jr3ForceSensorBackend:
     this control cycle, waited for up to ``sync_wait_s``; in async mode the
     newest pair received. With ``period_mean`` (async mode) the backend also
     keeps the mean of the newest ``n`` pairs, one control period's
-    (:meth:`period_mean`, what a session records). On a simulated clock
-    an async board cannot stream on its own time: the backend marks each
-    read with a SYNC on the sensor's bus, the emulator sends the pairs due by
-    then (its timer starting at the first SYNC after start, the first read,
-    and again after a pause of :data:`SIMULATED_ASYNC_RESTART_S`), and the
-    read waits (``sync_wait_s``) until the pair due at that instant has
-    arrived. The wrench is ``count * full_scale / 16384`` in N
+    (:meth:`period_mean`, what a session records). The backend talks to the
+    board and nothing else: it never asks which clock runs (an emulated
+    board on a simulated clock streams as simulated time advances,
+    ``docs/devices-jr3.md``). The wrench is ``count * full_scale / 16384`` in N
     and N m, rotated by ``mounting_angle_deg`` about z into the apparatus
     frame; the counter is the firmware's uint16 frame counter unwrapped to a
     monotonic integer; ``saturated`` is set when a channel is at or beyond
@@ -112,9 +101,9 @@ class Jr3ForceSensorBackend:
             Wall time to wait for each acknowledge, s.
         sync_wait_s : float
             Wall time :meth:`read` waits (sync mode) for the pair answering
-            this cycle's SYNC, s. On a real-time clock the wait is at most half
-            the control period (``min(sync_wait_s, 0.5 / rate_hz)``), as for the
-            CiA 402 stages: a missing pair must not stall the loop.
+            this cycle's SYNC, s, at most half the control period
+            (``min(sync_wait_s, 0.5 / rate_hz)``), as for the CiA 402 stages:
+            a missing pair must not stall the loop.
         mounting_angle_deg : float
             Rotation of the sensor frame about z relative to the apparatus
             frame, degrees: the reported wrench is ``R_z(angle) w_sensor``.
@@ -195,21 +184,13 @@ class Jr3ForceSensorBackend:
         self.node_id = int(options.node_id)
         self._cutoff_hz = jf.decode_cutoff(jf.encode_cutoff(options.filter_cutoff_hz))
         self.bus = master_bus(context, options.bus)
-        self._wait_s = float(options.sync_wait_s)
-        if not getattr(self.clock, "simulated", False):
-            self._wait_s = min(self._wait_s, 0.5 / float(context.rate_hz))
+        self._wait_s = min(float(options.sync_wait_s), 0.5 / float(context.rate_hz))
         if options.mode == "sync":
             self.bus.use_sync(self.device)
             rate = float(context.rate_hz)
         else:
             rate = 1.0 / float(options.async_period_s)
         self._async_rate = rate
-        self._simulated_async = options.mode == "async" and bool(
-            getattr(self.clock, "simulated", False)
-        )
-        self._async_t0 = math.nan  # simulated clock: start of the stream's timer, s
-        self._async_read = math.nan  # and the time of the last read, s
-        self._async_base = 0  # the counter of the stream's first pair
         self.records_period_mean = bool(options.period_mean)
         """True with the ``period_mean`` option (see :meth:`period_mean`)."""
         self._n_period = self._periods_per_cycle(options, float(context.rate_hz))
@@ -425,7 +406,6 @@ class Jr3ForceSensorBackend:
             frame = jf.start_async(self.node_id, o.filter_cutoff_hz, o.async_period_s)
         self._request(frame, f"start {o.mode}")
         self.bus.forget(self.device)  # SYNCs sent before the start were not answered
-        self._async_read = math.nan  # simulated clock: the first read starts the stream
         self._running = True
 
     def deactivate(self) -> None:
@@ -475,25 +455,8 @@ class Jr3ForceSensorBackend:
     # ------------------------------------------------------------------ reading
     def read(self) -> WrenchSample:
         """The newest complete pair (see the class docstring)."""
-        if not self._running or (self.options.mode == "async" and not self._simulated_async):
+        if not self._running or self.options.mode == "async":
             with self._cond:
-                return self._take()
-        if self._simulated_async:
-            # the pairs due by now, the last one sent at the latest async tick
-            now = self.clock.now()
-            if not now - self._async_read < SIMULATED_ASYNC_RESTART_S:  # also NaN
-                # the first read, or the first after a pause: the stream (re)starts now
-                with self._cond:
-                    self._async_base = self._unwrapped + 1
-                    self._n_ring = 0  # the mean is of the pairs since
-                self._async_t0 = now
-            self._async_read = now
-            self.bus.cycle_sync(self.device)
-            last = self._async_base + math.floor((now - self._async_t0) * self._async_rate + 1e-6)
-            with self._cond:
-                self._cond.wait_for(
-                    lambda: self._unwrapped >= last or self._fault is not None, self._wait_s
-                )
                 return self._take()
         n = self.bus.cycle_sync(self.device)
         with self._cond:

@@ -65,8 +65,8 @@ class NetFtForceSensorBackend:
 
     :meth:`read` sends request long (``format: long``: four replies of 32-bit
     counts) or request short (``format: short``: two replies of 16-bit counts)
-    and waits for every reply, at most ``response_timeout_s`` (on a real-time
-    clock at most half the control period). The wrench is the counts divided
+    and waits for every reply, at most ``min(response_timeout_s, 0.5 / rate_hz)``
+    (a missing answer must not stall the control loop). The wrench is the counts divided
     by the counts per SI unit (the calibration's counts per force / torque
     unit, the box's units, and in short format the 16-bit scale factors),
     rotated by ``mounting_angle_deg`` about z; the timestamp is the clock time
@@ -126,8 +126,8 @@ class NetFtForceSensorBackend:
             Consecutive requests without a complete answer that are tolerated
             (the previous sample is returned); one more is a fault.
         response_timeout_s : float
-            Wall time to wait for an answer, s (on a real-time clock
-            :meth:`read` waits at most ``min(response_timeout_s, 0.5 / rate_hz)``).
+            Wall time to wait for an answer, s (:meth:`read` waits at most
+            ``min(response_timeout_s, 0.5 / rate_hz)``).
         mounting_angle_deg : float
             Rotation of the sensor frame about z relative to the apparatus
             frame, degrees: the reported wrench is ``R_z(angle) w_sensor``
@@ -206,9 +206,8 @@ class NetFtForceSensorBackend:
         self._modulus = 1 << (32 if self.long else 16)
         self._angle = float(options.mounting_angle_deg)
         self.bus = master_bus(context, options.bus)
-        self._wait_s = float(options.response_timeout_s)
-        if not getattr(self.clock, "simulated", False):
-            self._wait_s = min(self._wait_s, 0.5 / float(context.rate_hz))
+        # a read waits half a control period at most: a missing answer must not stall the loop
+        self._wait_s = min(float(options.response_timeout_s), 0.5 / float(context.rate_hz))
         rate = float(context.rate_hz)
         self.bus.declare(self.device, "request", 1, rate)
         for can_id in self._reply_ids:

@@ -38,7 +38,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict
 
 from hapticlab.config.types import Latency, NodeId, int_choice, integer, real
 from hapticlab.devices.can import cia402_objects as co
-from hapticlab.devices.can.bus import emulator_network
+from hapticlab.devices.emulators.virtual_bus import emulator_network
 from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import SimulatedStageBackend
 

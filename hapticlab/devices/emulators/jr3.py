@@ -15,16 +15,18 @@ Behaviour
   master waits for the pair while the clock stands still.
 - async mode: on a real-time clock a thread sends a pair every period of
   wall time (reading the simulated sensor at the clock's present time). On a
-  simulated clock time stands still between the master's reads, so the
-  board's timer is emulated: every SYNC the master sends on the bus
-  (:class:`~hapticlab.devices.can.jr3.Jr3ForceSensorBackend` marks each read
-  with one) releases the pairs due at ``t0 + j period`` up to that instant,
-  each read from the simulated sensor at its own time (``t0``: the first
-  SYNC after start async, or after a pause of
-  :data:`~hapticlab.devices.can.jr3.SIMULATED_ASYNC_RESTART_S` between
-  SYNCs, which the backend applies alike; the counter runs on). The
-  master receives the same frames, in the same order, as from a board
-  streaming on its timer; deterministic.
+  simulated clock the board's timer runs on simulated time: a listener of the
+  clock (:meth:`~hapticlab.clock.SimulatedClock.add_listener`) sends, at every
+  advance of the clock, the pairs due at ``t0 + j period`` up to the new
+  time, each read from the simulated sensor at its own time, and waits until
+  the master has received them (``VirtualLink.settle`` of
+  :mod:`~hapticlab.devices.emulators.virtual_bus`),
+  so a read after the advance finds the pair of that instant (``t0``: the
+  first advance after start async, or an advance of more than
+  :data:`ASYNC_RESTART_S` at once, which would otherwise send the backlog of
+  a pause; the counter runs on). The master receives the same frames, in the
+  same order, as from a board streaming on its timer, and sends nothing for
+  them; deterministic.
 - start zeroes the offsets (``Jr3Controller::startSensorThread`` calls
   ``calibrate()``; option ``zero_on_start``); zero offsets is the wrapped
   sensor's :meth:`tare`; the full-scale queries answer the wrapped sensor's
@@ -50,13 +52,18 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hapticlab.config.types import NodeId
 from hapticlab.devices.can import jr3_frames as jf
-from hapticlab.devices.can.bus import emulator_network
-from hapticlab.devices.can.jr3 import SIMULATED_ASYNC_RESTART_S
+from hapticlab.devices.emulators.virtual_bus import emulator_link, emulator_network
 from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import SimulatedForceSensorBackend, shared_world
 
 SATURATION_BAND = 0.9
 """A saturated sample's channels at or above this fraction of full scale are sent at full scale."""
+
+ASYNC_RESTART_S = 0.05
+"""Simulated clock, async mode: an advance of the clock longer than this (s) restarts
+the board's timer at the new time instead of sending the whole backlog of the
+jump (a pause of the control loop; its pairs would only be counted). The counter
+continues without a gap."""
 
 
 class Jr3Emulator:
@@ -145,7 +152,11 @@ class Jr3Emulator:
         self._async_thread: threading.Thread | None = None
         self._async_t0: float | None = None  # simulated clock: start of the stream, s
         self._async_next = 0  # and the index of its next pair
-        self._async_sync = 0.0  # and the time of the last SYNC, s
+        self._async_seen = 0.0  # and the clock's previous time, s
+        self._async_lock = threading.Lock()  # the clock's thread and the bus thread
+        self._clock = context.clock
+        self._simulated = bool(getattr(context.clock, "simulated", False))
+        self._link = None
         self._handlers = {
             jf.Op.START_SYNC: self._start_sync,
             jf.Op.START_ASYNC: self._start_async,
@@ -162,8 +173,11 @@ class Jr3Emulator:
     def start(self) -> None:
         """Open the bus end, subscribe to SYNC and the commands, send bootup."""
         self.network = emulator_network(self.context, self.bus_name)
+        self._link = emulator_link(self.context, self.bus_name)
         with self.world.lock:
             self.sensor.configure()
+        if self._simulated:
+            self._clock.add_listener(self._on_advance)
         self.network.subscribe(jf.SYNC_ID, self._on_sync)
         for op in jf.COMMANDS:
             self.network.subscribe(jf.cob_id(op, self.node_id), self._on_command)
@@ -174,6 +188,8 @@ class Jr3Emulator:
         """Stop streaming and unsubscribe (the bus end closes with the rig)."""
         self._stop_async()
         self.mode = "stopped"
+        if self._simulated:
+            self._clock.remove_listener(self._on_advance)
         if self.network is not None:
             for can_id in [jf.SYNC_ID] + [jf.cob_id(op, self.node_id) for op in jf.COMMANDS]:
                 try:
@@ -260,12 +276,14 @@ class Jr3Emulator:
         if self.options.ready and self.period_s > 0:
             if self.options.zero_on_start:
                 self._tare()
-            self.mode = "async"
-            if self.world.clock is not None and self.world.clock.simulated:
-                self._async_t0 = None  # the timer runs on SYNCs, from the first one
-                self._async_next = 0
+            if self._simulated:
+                with self._async_lock:
+                    self._async_t0 = None  # the timer runs on the clock, from its next advance
+                    self._async_next = 0
+                    self.mode = "async"
                 self._ack()
                 return
+            self.mode = "async"
             self._async_stop.clear()
             self._async_thread = threading.Thread(
                 target=self._async_run, name=f"jr3-emulator-{self.node_id}", daemon=True
@@ -311,24 +329,33 @@ class Jr3Emulator:
     def _on_sync(self, can_id: int, data, timestamp: float) -> None:
         if self.mode == "sync":
             self._send_pair()
-        elif self.mode == "async" and self._async_thread is None:
-            self._send_due_pairs()
 
-    def _send_due_pairs(self) -> None:
+    def _on_advance(self, now: float) -> None:
+        """Simulated clock (its listener): in async mode, the pairs due by ``now``,
+        received by the master before the clock's sleep returns."""
+        if self.mode != "async":
+            self._async_seen = now
+            return
+        self._send_due_pairs(now)
+        self._link.settle()
+
+    def _send_due_pairs(self, now: float) -> None:
         """Simulated clock, async mode: the pairs of the ticks ``t0 + j period`` up to
-        now (a tick within 1e-6 period of now counts as due)."""
-        now = self.world.clock.now()
-        if self._async_t0 is None or not now - self._async_sync < SIMULATED_ASYNC_RESTART_S:
-            self._async_t0 = now  # the first SYNC, or the first after a pause
-            self._async_next = 0
-        self._async_sync = now
-        period = self.period_s
-        while True:
-            t = self._async_t0 + self._async_next * period
-            if t > now + 1e-6 * period:
+        ``now`` (a tick within 1e-6 period of now counts as due)."""
+        with self._async_lock:
+            if self.mode != "async":
                 return
-            self._async_next += 1
-            self._send_pair(t)
+            if self._async_t0 is None or not now - self._async_seen <= ASYNC_RESTART_S:
+                self._async_t0 = now  # the first advance after start, or a jump
+                self._async_next = 0
+            self._async_seen = now
+            period = self.period_s
+            while True:
+                t = self._async_t0 + self._async_next * period
+                if t > now + 1e-6 * period:
+                    return
+                self._async_next += 1
+                self._send_pair(t)
 
     def _send_pair(self, at: float | None = None) -> None:
         """Read the simulated sensor (now, or at the past clock time ``at``) and send

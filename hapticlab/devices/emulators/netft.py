@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hapticlab.config.types import integer, real
 from hapticlab.devices.can import netft_frames as nf
-from hapticlab.devices.can.bus import emulator_network
+from hapticlab.devices.emulators.virtual_bus import emulator_network
 from hapticlab.devices.registry import grid_context
 from hapticlab.devices.simulated.backends import SimulatedForceSensorBackend, shared_world
 
