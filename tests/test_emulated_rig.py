@@ -29,32 +29,24 @@ ROOT = Path(__file__).resolve().parents[1]
 EMULATED = ROOT / "devices" / "emulated.yaml"
 
 
-def emulated_text(sync_wait_s: float | None = None) -> str:
-    """devices/emulated.yaml on bus channels of its own (tests stay isolated); with
-    ``sync_wait_s`` the backends wait that long (wall time) for a missing answer to
-    SYNC instead of 0.2 s."""
+def emulated_text() -> str:
+    """devices/emulated.yaml on bus channels of its own (tests stay isolated)."""
     tag = uuid.uuid4().hex[:8]
     text = EMULATED.read_text()
     for channel in ("hapticlab-motion", "hapticlab-ft"):
         text = text.replace(f"channel: {channel}", f"channel: {channel}-{tag}")
-    if sync_wait_s is not None:
-        wait = f"sync_wait_s: {sync_wait_s}"
-        text = text.replace("      node_id: 1\n", f"      node_id: 1\n      {wait}\n")
-        text = text.replace("      mode: async ", f"      {wait}\n      mode: async ")
-        assert text.count(wait) == 2
     return text
 
 
-SILENCE_WAIT_S = 0.005
-"""Wall-time wait for an answer to SYNC in the tests whose fault is a silent device: 10
-stale cycles trip in 50 ms instead of 2 s. Elsewhere the default 0.2 s: on the simulated
-clock a longer wait costs nothing while answers come, and a busy machine delays them past
-5 ms (measured for the JR3 board: up to 25 ms with two CPU hogs on two cores), which the
-physics would see as stale samples."""
+@pytest.fixture
+def held():
+    """The emulated rig up, the manipulandum enabled and holding (a few cycles run).
 
-
-def _held(sync_wait_s: float | None):
-    rig = Rig.from_text(emulated_text(sync_wait_s=sync_wait_s), "emulated.yaml")
+    On its simulated clock the transport is lock-step (``docs/emulators.md``, Time):
+    the answers that come are at the backend before its wait starts, whatever the
+    machine's load, and a silent device costs the backend's own wait, half a period
+    of wall time (so ten stale cycles trip within milliseconds)."""
+    rig = Rig.from_text(emulated_text(), "emulated.yaml")
     try:
         rig.bring_up()
         m = manipulandum_from_rig(rig)
@@ -67,18 +59,6 @@ def _held(sync_wait_s: float | None):
         yield rig, m, loop
     finally:
         rig.shutdown()
-
-
-@pytest.fixture
-def held():
-    """The emulated rig up, the manipulandum enabled and holding (a few cycles run)."""
-    yield from _held(None)
-
-
-@pytest.fixture
-def held_impatient():
-    """As ``held``, the backends waiting only ``SILENCE_WAIT_S`` for an answer."""
-    yield from _held(SILENCE_WAIT_S)
 
 
 def run_until_trip(m, loop, wall_s: float = 5.0) -> None:
@@ -139,8 +119,8 @@ def test_heartbeat_loss_trips(held):
     assert "heartbeat lost" in m.trip.message and "stage_x1" in m.trip.message
 
 
-def test_missing_tpdos_trip_as_a_stale_stage(held_impatient):
-    rig, m, loop = held_impatient
+def test_missing_tpdos_trip_as_a_stale_stage(held):
+    rig, m, loop = held
     rig.emulators["drive_x1"].drop_tpdo(10_000)
     run_until_trip(m, loop)
     assert m.trip.code == "stale_stage"
@@ -154,8 +134,8 @@ def test_force_sensor_counter_gap_trips(held):
     assert "JR3 counter gap" in m.trip.message and "3 frames lost" in m.trip.message
 
 
-def test_force_sensor_gone_silent_trips_as_stale(held_impatient):
-    rig, m, loop = held_impatient
+def test_force_sensor_gone_silent_trips_as_stale(held):
+    rig, m, loop = held
     rig.emulators["jr3"].stop()
     run_until_trip(m, loop)
     assert m.trip.code == "stale_sensor"

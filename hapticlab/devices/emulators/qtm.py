@@ -389,6 +389,7 @@ class QtmRtEmulator:
                 cameras=self.options.cameras if general else None,
                 labels=self.labels if every or "3d" in args else None,
                 bodies=self.body_names if every or "6d" in args else None,
+                camera_model="Emulated camera",
             )
         )
 

@@ -195,6 +195,7 @@ def parameters_xml(
     cameras: int | None = None,
     labels: Sequence[str] | None = None,
     bodies: Sequence[str] | None = None,
+    camera_model: str = "Qualisys camera",
 ) -> str:
     """The ``GetParameters`` XML QTM would send, with the sections given.
 
@@ -210,6 +211,8 @@ def parameters_xml(
         The 3D section: marker labels, in the order of the 3D component.
     bodies : sequence of str, optional
         The 6D section: rigid body names, in the order of the 6D component.
+    camera_model : str
+        The ``Model`` of every camera of the General section.
     """
     root = ET.Element(f"QTM_Parameters_Ver_{version}")
     if frequency_hz is not None or cameras is not None:
@@ -219,7 +222,7 @@ def parameters_xml(
         for i in range(int(cameras or 0)):
             cam = ET.SubElement(general, "Camera")
             ET.SubElement(cam, "ID").text = str(i + 1)
-            ET.SubElement(cam, "Model").text = "Emulated camera"
+            ET.SubElement(cam, "Model").text = camera_model
             ET.SubElement(cam, "Mode").text = "Marker"
     if labels is not None:
         the_3d = ET.SubElement(root, "The_3D")
