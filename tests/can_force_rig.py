@@ -23,9 +23,11 @@ RATE = 1000.0
 """Control rate of the test rigs, Hz."""
 
 MISS_WAIT_S = 0.1
-"""Wall-time wait for an answer in the tests that also make answers go missing: short, so a
-missed answer costs little, and four times the longest answer time measured with two CPU
-hogs on two cores (25 ms), so that an answer that comes is never counted as missed."""
+"""Wall-time wait for an answer in the tests that also make answers go missing (the
+``sync_wait_s`` option; the backends cap their read's wait at half a control period,
+0.5 ms here). On these rigs' simulated clock the lock-step transport delivers an answer
+that comes before the backend's wait starts, so an answer that comes is never counted as
+missed, whatever the load (``docs/emulators.md``, Time)."""
 
 
 def channel(prefix: str) -> str:
