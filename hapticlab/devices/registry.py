@@ -162,8 +162,9 @@ class BackendContext:
     world : object or None
         The rig's simulated world (:data:`WORLDS`), None on a real rig.
     emulators : dict
-        The rig's started emulators by name (a backend that talks to one finds
-        its address there).
+        The rig's started emulators by name (for the emulators and tests; a
+        real backend is given an emulator's address in its options by the
+        rig, a device's ``emulator:``, and never looks here).
     """
 
     clock: Clock
