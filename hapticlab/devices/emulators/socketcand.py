@@ -228,6 +228,9 @@ class _Client:
             self.stats.sent += 1
             return True
         if command == "< rawmode >":
+            # socketcand opens its raw socket now: frames from before are not the client's
+            while self.bus.recv(0.0) is not None:
+                pass
             self.state = "RAW"
             self._send(OK)
             self._raw.set()
