@@ -20,6 +20,11 @@ callbacks on the bus thread:
   (CSP), the stage is read and every synchronous TPDO is sent.
 - Faults: a fault of the world's axis, an injected drive fault or a following
   error beyond 0x6065 enter FAULT and send an EMCY.
+- The master's silence (``sync_timeout_periods``, off by default): a drive in
+  OPERATION ENABLED that has had a SYNC and then none for that many control
+  periods of wall time performs a quick stop (QUICK STOP ACTIVE: the stage holds
+  where it is, velocity zero; statusword bit 5 clear), so a master process that
+  dies leaves the stages stopped, not extrapolating their last setpoint.
 
 Behind it is a :class:`~hapticlab.devices.simulated.backends.SimulatedStageBackend`
 built on the emulators' :class:`~hapticlab.devices.emulators.GridClock`, so
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import struct
 import threading
+import time
 from typing import Annotated
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict
@@ -157,6 +163,7 @@ class Cia402DriveEmulator:
         heartbeat_ms: integer(ge=0, le=0xFFFF) = 0
         latency_s: Latency = 0.0
         setpoint_delay_periods: integer(ge=1, le=8) = 1
+        sync_timeout_periods: integer(ge=0, le=1_000_000) = 0
 
     def __init__(self, options: Options, context, bus: str | None) -> None:
         import canopen
@@ -202,6 +209,12 @@ class Cia402DriveEmulator:
         self._syncs = 0
         self._started = False
         self._closed = False
+        self._sync_timeout_s = options.sync_timeout_periods / float(context.rate_hz)
+        self._last_sync_wall: float | None = None  # armed: a SYNC came in OPERATION ENABLED
+        self._watchdog: threading.Thread | None = None
+        self._stop_watchdog = threading.Event()
+        self.quick_stops = 0
+        """Quick stops performed because the master went silent (``sync_timeout_periods``)."""
         self._reset_application()
 
     # ------------------------------------------------------------------ lifecycle
@@ -215,6 +228,11 @@ class Cia402DriveEmulator:
         self.network.subscribe(SYNC_ID, self._on_sync)
         self._started = True
         self._boot(reset_application=False)
+        if self._sync_timeout_s > 0.0:
+            self._watchdog = threading.Thread(
+                target=self._watch_master, name=f"{self.name}-sync-watchdog", daemon=True
+            )
+            self._watchdog.start()
 
     def close(self) -> None:
         """Leave the bus (idempotent, never raises)."""
@@ -222,6 +240,9 @@ class Cia402DriveEmulator:
             self._closed = True
             return
         self._closed = True
+        self._stop_watchdog.set()
+        if self._watchdog is not None and self._watchdog is not threading.current_thread():
+            self._watchdog.join(1.0)
         try:
             self.node.nmt.stop_heartbeat()
         except Exception:  # noqa: BLE001, S110 - closing must not raise
@@ -511,6 +532,8 @@ class Cia402DriveEmulator:
             if self._closed or not self._operational():
                 return
             self._syncs += 1
+            if self._state == "OPERATION ENABLED":
+                self._last_sync_wall = time.monotonic()
             if self.options.setpoint_delay_periods > 1:
                 # each SYNC's pending values wait setpoint_delay_periods - 1 more SYNCs
                 self._queued.append(self._pending)
@@ -554,6 +577,37 @@ class Cia402DriveEmulator:
         if co.CONTROLWORD in values:
             with self.world.lock:
                 self._command(values[co.CONTROLWORD])
+
+    # ------------------------------------------------------------------ the master's silence
+    def _watch_master(self) -> None:
+        """The watchdog thread: quick stop once no SYNC came for ``sync_timeout_periods``."""
+        timeout = self._sync_timeout_s
+        poll = min(timeout / 4.0, 0.01)
+        while not self._stop_watchdog.wait(poll):
+            last = self._last_sync_wall
+            if last is not None and time.monotonic() - last > timeout:
+                self.master_silent()
+
+    def master_silent(self) -> bool:
+        """Quick stop if the master's SYNCs stopped; True when the drive stopped now.
+
+        Called by the watchdog; in OPERATION ENABLED only (CiA 402 transition 11):
+        QUICK STOP ACTIVE, the stage holding its present position at zero
+        velocity, targets received before dropped.
+        """
+        with self._lock:
+            last = self._last_sync_wall
+            if last is None or time.monotonic() - last <= self._sync_timeout_s:
+                return False
+            self._last_sync_wall = None
+            if self._state != "OPERATION ENABLED":
+                return False
+            self._pending = {}
+            self._queued = []
+            with self.world.lock:
+                self._enter("QUICK STOP ACTIVE")  # enable() again: hold here, v = 0
+            self.quick_stops += 1
+            return True
 
     # ------------------------------------------------------------------ the drive
     def _cycle(self) -> None:
