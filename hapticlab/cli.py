@@ -921,6 +921,26 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--reads", type=int, default=50, metavar="N", help="readings per device (50)")
     q.set_defaults(func=cmd_devices_check)
 
+    p = sub.add_parser("emulators", help="the emulators in their own process (docs/emulators.md)")
+    emulators = p.add_subparsers(dest="emulators_command", required=True)
+    q = emulators.add_parser(
+        "serve",
+        help="run a rig's emulator process: socketcand and QTM RT on 127.0.0.1",
+        description="Build the simulated world and the emulators of the rig's `kind: process` "
+        "emulator and serve them (socketcand on 127.0.0.1, QTM RT on its port) until Ctrl-C "
+        "or SIGTERM. Prints one line `hapticlab-emulators ready {ports}` when serving.",
+    )
+    q.add_argument("--rig", metavar="RIG.yaml", help="the master's rig file (with a kind: process)")
+    q.add_argument("--name", metavar="NAME", help="the process emulator's name (if several)")
+    q.add_argument(
+        "--port",
+        type=int,
+        metavar="P",
+        help="socketcand port instead of the file's (0: a free one)",
+    )
+    q.add_argument("--spec", metavar="-", help=argparse.SUPPRESS)  # a rig's child: JSON on stdin
+    q.set_defaults(func=cmd_emulators_serve)
+
     p = sub.add_parser(
         "run",
         help="run a protocol on a rig and record the session",
@@ -985,6 +1005,92 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", metavar="FILE", help="write to FILE instead of printing")
     q.set_defaults(func=cmd_protocol_diagram)
     return parser
+
+
+def _emulator_process_from_rig(path: str, name: str | None):
+    """(rate, sections, buses, options) of the ``kind: process`` emulator of a rig file."""
+    from hapticlab.config import ConfigError, load_yaml
+    from hapticlab.devices.emulators.process import EmulatorProcess
+    from hapticlab.rig import parse_rig
+
+    try:
+        spec, sections, _, emulators = parse_rig(load_yaml(path))
+    except (ConfigError, FileNotFoundError) as exc:
+        raise InputError(str(exc)) from exc
+    found = {n: opts for n, (cls, opts, _) in emulators.items() if cls is EmulatorProcess}
+    if name is not None:
+        if name not in found:
+            raise InputError(
+                f"{path}: no emulator {name!r} of kind process; there are {list(found)}"
+            )
+        found = {name: found[name]}
+    if len(found) != 1:
+        raise InputError(f"{path}: {len(found)} emulators of kind process; name one with --name")
+    (options,) = found.values()
+    return float(spec.rate_hz), sections, dict(sections.get("buses") or {}), options
+
+
+def _emulator_process_from_spec(line: str):
+    """(rate, sections, buses, options) from the JSON line a master rig sends its child."""
+    from hapticlab.apparatus.config import ApparatusSection, SafetySection
+    from hapticlab.devices.can.bus import CanBusSection
+    from hapticlab.devices.emulators.process import EmulatorProcess
+
+    spec = json.loads(line)
+    sections = {}
+    if spec.get("apparatus") is not None:
+        sections["apparatus"] = ApparatusSection.model_validate(spec["apparatus"])
+    if spec.get("safety") is not None:
+        sections["safety"] = SafetySection.model_validate(spec["safety"])
+    buses = {n: CanBusSection.model_validate(b) for n, b in spec["buses"].items()}
+    options = EmulatorProcess.Options.model_validate(spec["options"])
+    return float(spec["rate_hz"]), sections, buses, options
+
+
+def cmd_emulators_serve(args: argparse.Namespace) -> int:
+    """Serve a rig's emulators in this process until stdin ends (a rig's child) or a signal."""
+    import signal
+    import threading
+
+    from hapticlab.control.realtime import request_realtime
+    from hapticlab.devices.emulators.process import READY, EmulatorHost
+
+    if args.spec is not None:
+        rate, sections, buses, options = _emulator_process_from_spec(sys.stdin.readline())
+    elif args.rig is not None:
+        rate, sections, buses, options = _emulator_process_from_rig(args.rig, args.name)
+    else:
+        raise InputError("give the rig file: --rig RIG.yaml")
+    status = request_realtime(options.priority) if options.realtime else None
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    host = EmulatorHost(rate, sections, buses, options, socketcand_port=args.port)
+    try:
+        print(f"{READY} {json.dumps(host.ports)}", flush=True)
+        if status is not None:
+            print(f"emulators: {status.policy}: {status.message}", file=sys.stderr, flush=True)
+        if args.spec is not None:  # a rig's child: its stdin ends when the master goes
+            reader = threading.Thread(
+                target=lambda: (host.serve_pipe(sys.stdin, sys.stdout), stop.set()), daemon=True
+            )
+            reader.start()
+        else:
+            print(
+                f"serving {', '.join(host.emulators)}: socketcand on 127.0.0.1:"
+                f"{host.ports['socketcand']}; Ctrl-C stops",
+                file=sys.stderr,
+                flush=True,
+            )
+        while not stop.wait(0.5):
+            pass
+    finally:
+        host.close()
+    return 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:

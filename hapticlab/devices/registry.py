@@ -93,6 +93,7 @@ EMULATOR_KINDS.builtin("cia402_drive", "hapticlab.devices.emulators.cia402:Cia40
 EMULATOR_KINDS.builtin("jr3", "hapticlab.devices.emulators.jr3:Jr3Emulator")
 EMULATOR_KINDS.builtin("netft", "hapticlab.devices.emulators.netft:NetFtEmulator")
 EMULATOR_KINDS.builtin("qtm_rt", "hapticlab.devices.emulators.qtm:QtmRtEmulator")
+EMULATOR_KINDS.builtin("process", "hapticlab.devices.emulators.process:EmulatorProcess")
 
 WORLDS = Registry("simulated world", group="hapticlab.worlds")
 """Simulated worlds, named by the ``world:`` key of the rig's ``simulation:`` section.

@@ -16,7 +16,15 @@ because the budget guards a deadline).
 The emulators of :mod:`hapticlab.devices.emulators` open their own end of a
 ``virtual`` bus (:func:`emulator_network`): python-can's virtual interface
 connects bus instances of one process on the same channel, in order and
-without loss, and an instance does not receive its own frames.
+without loss, and an instance does not receive its own frames. Emulators in
+their own process (``devices/emulated-rt.yaml``) are reached with python-can's
+``socketcand`` interface on 127.0.0.1, like any socketcand server::
+
+    motion: {interface: socketcand, channel: motion,
+             options: {host: 127.0.0.1, port: 29536}}
+
+(``tcp_tune`` on by default there: TCP_NODELAY, else Nagle's algorithm and the
+peer's delayed ACK hold a frame up to 40 ms).
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hapticlab.config.types import integer
 
@@ -57,7 +65,9 @@ class CanBusSection(BaseModel):
     ----------
     interface : str
         python-can interface: ``virtual`` (in-process, tests and emulation),
-        ``socketcan``, ``pcan``, ``kvaser``, ``ixxat``, ...
+        ``socketcand`` (a socketcand server: ``options`` give ``host`` and
+        ``port``; the emulators' process), ``socketcan``, ``pcan``, ``kvaser``,
+        ``ixxat``, ...
     channel : str
         The interface's channel (``can0``, ``PCAN_USBBUS1``, or any name for
         ``virtual``).
@@ -74,13 +84,36 @@ class CanBusSection(BaseModel):
     bitrate: integer(ge=10_000, le=1_000_000) = 1_000_000
     options: dict[str, Any] = Field(default_factory=dict)
 
+    @model_validator(mode="after")
+    def _socketcand_address(self):
+        if self.interface == "socketcand":
+            missing = [k for k in ("host", "port") if k not in self.options]
+            if missing:
+                raise ValueError(
+                    f"a socketcand bus needs options {' and '.join(missing)} "
+                    "(e.g. options: {host: 127.0.0.1, port: 29536})"
+                )
+        return self
+
     def bus_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``can.Bus`` / ``canopen.Network.connect``."""
         kw: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
-        if self.interface != "virtual":
+        if self.interface not in ("virtual", "socketcand"):  # socketcand: the server's bus
             kw["bitrate"] = self.bitrate
+        if self.interface == "socketcand":
+            kw["tcp_tune"] = True  # TCP_NODELAY: no Nagle delay on each frame
         kw.update(self.options)
         return kw
+
+    @property
+    def transport(self) -> str:
+        """How frames travel, in one line (``hapticlab devices check``)."""
+        if self.interface == "virtual":
+            return f"python-can virtual channel {self.channel!r} (in-process)"
+        if self.interface == "socketcand":
+            host, port = self.options.get("host"), self.options.get("port")
+            return f"socketcand {self.channel!r} at {host}:{port} (TCP)"
+        return f"python-can {self.interface} channel {self.channel!r}"
 
 
 # ---------------------------------------------------------------------- frame budget

@@ -1,0 +1,523 @@
+"""The emulators in their own process, reached over socketcand and QTM RT on 127.0.0.1.
+
+In ``devices/emulated.yaml`` the emulators run inside the master's process,
+on python-can ``virtual`` buses. Here they run in a process of their own, so
+the master (the control loop) shares no interpreter, no GIL and no thread with
+them: the real backends reach the drives and the force sensor through
+python-can's ``socketcand`` interface (TCP, :mod:`.socketcand`) exactly as
+they reach a lab's socketcand or SocketCAN host, and the motion capture
+through the QTM RT protocol on TCP, as before (``docs/emulators.md``, "Out of
+process (socketcand)").
+
+Two sides:
+
+- :class:`EmulatorProcess` is the emulator kind ``process`` of the master's
+  rig file (``devices/emulated-rt.yaml``)::
+
+      emulators:
+        hardware:
+          kind: process
+          options:
+            socketcand_port: 29536
+            simulation: {seed: 0, physics_rate_hz: 4000, participant: linear}
+            emulators:
+              drive_x1: {kind: cia402_drive, bus: motion, options: {node_id: 1, axis: 0}}
+              ...
+
+  It starts the emulator process as a child (``launch: child``: ``python -m
+  hapticlab emulators serve --spec -``, the rig's sections as one JSON line on
+  its stdin) and stops it with the rig; or it waits for one started by hand
+  (``launch: external``: ``hapticlab emulators serve --rig FILE``). The
+  child's stdin stays open: when the master dies, the child reads its end and
+  shuts down. The same pipe carries the simulated participant's cues
+  (:class:`ParticipantLink`), answered on the child's stdout.
+- :class:`EmulatorHost` is the emulator process: a real-time clock of its own
+  (the emulators' :class:`~hapticlab.clock.GridClock` reads it on the 4 kHz
+  physics grid; a drive samples and applies its targets at the SYNC it
+  receives), the simulated world, the emulators on ``virtual`` buses of that
+  process, and a :class:`~.socketcand.SocketcandServer` serving them under
+  the channel names of the rig's socketcand buses. The QTM emulator serves on
+  its own port, as in-process.
+
+The master's rig names the same ports (``buses:`` ``options: {host: 127.0.0.1,
+port: P}``, the QTM backend's ``port``): fixed ports, so the rig file says
+where the master connects; ``hapticlab emulators serve --port 0`` picks a free
+socketcand port and prints it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import queue
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hapticlab.clock import RealTimeClock
+from hapticlab.config.types import integer, real
+from hapticlab.devices.can.bus import CanBusSection
+from hapticlab.devices.emulators.socketcand import HOST, SocketcandServer
+from hapticlab.devices.registry import (
+    DEFAULT_WORLD,
+    EMULATOR_KINDS,
+    WORLDS,
+    BackendContext,
+    grid_context,
+)
+from hapticlab.registry import UnknownChoiceError
+
+READY = "hapticlab-emulators ready"
+"""First word(s) of the line the emulator process prints when it serves, then its ports (JSON)."""
+
+REPLY = "hapticlab-emulators reply"
+"""First words of an answer line to a participant call, then the answer (JSON)."""
+
+PARTICIPANT_CALLS = ("reach", "hold", "follow", "truth")
+"""What the master may ask of the simulated participant (``SimulatedParticipantDisplay``,
+the session's truth)."""
+
+
+class EmulatorEntry(BaseModel):
+    """One emulator of the process (the rig's ``emulators:`` entry, one level down)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: str = Field(min_length=1)
+    bus: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+def _emulator_class(kind: str) -> type:
+    if kind == "process":
+        raise ValueError("an emulator process cannot hold another one (kind: process)")
+    try:
+        return EMULATOR_KINDS.load(kind)
+    except UnknownChoiceError:
+        raise ValueError(
+            f"unknown emulator kind {kind!r}; known: {', '.join(sorted(EMULATOR_KINDS))}"
+        ) from None
+
+
+def _world_options(simulation: dict[str, Any]) -> tuple[type, BaseModel]:
+    name = simulation.get("world", DEFAULT_WORLD)
+    try:
+        cls = WORLDS.load(name)
+    except UnknownChoiceError:
+        raise ValueError(
+            f"unknown simulated world {name!r}; known: {', '.join(WORLDS.names())}"
+        ) from None
+    raw = {k: v for k, v in simulation.items() if k != "world"}
+    return cls, cls.Options.model_validate(raw)
+
+
+class EmulatorProcess:
+    """The emulators of a rig in a process of their own (emulator kind ``process``).
+
+    Parameters
+    ----------
+    options : EmulatorProcess.Options
+    context : BackendContext
+        The master rig's context: its ``buses`` and ``apparatus`` sections and
+        rate go to the emulator process.
+    bus : None
+        The process sits on no bus of its own.
+
+    Attributes
+    ----------
+    ports : dict
+        After :meth:`start` with ``launch: child``: ``{"socketcand": P, "tcp":
+        {emulator: port}}`` as the process printed them.
+    pid : int or None
+        The child's process id (``launch: child``).
+    participant : ParticipantLink or None
+        The simulated participant behind the emulators (``launch: child``).
+    """
+
+    uses_world = False
+    """The world is in the other process; the master's rig builds none."""
+
+    class Options(BaseModel):
+        """Options of ``emulators: {NAME: {kind: process}}``.
+
+        Attributes
+        ----------
+        launch : {"child", "external"}
+            ``child``: the rig starts the emulator process and stops it when
+            it closes. ``external``: it is started by hand (``hapticlab
+            emulators serve --rig FILE``); the rig waits for its ports.
+        socketcand_port : int
+            TCP port of the socketcand server on 127.0.0.1 (socketcand's
+            29536 by default); the rig's socketcand buses connect to it.
+        simulation : dict
+            The world behind the emulators (the ``simulation:`` section of a
+            rig file).
+        emulators : dict
+            The emulators by name, each ``{kind, bus, options}`` as in a rig
+            file's ``emulators:``; ``bus`` names a socketcand bus of the rig.
+        realtime : bool
+            Ask for ``SCHED_FIFO`` for the emulator process.
+        priority : int
+            Its ``SCHED_FIFO`` priority: below the control loop's 80, so the
+            emulators never starve the loop, above every ordinary process (a
+            CPU hog).
+        startup_timeout_s : float
+            How long to wait for the process to serve (the world's kernel
+            compiles on the first run after an install, about 8 s).
+        """
+
+        model_config = ConfigDict(extra="forbid", frozen=True)
+
+        launch: Literal["child", "external"] = "child"
+        socketcand_port: integer(ge=1, le=65535) = 29536
+        simulation: dict[str, Any] = Field(default_factory=dict)
+        emulators: dict[str, EmulatorEntry] = Field(default_factory=dict)
+        realtime: bool = True
+        priority: integer(ge=1, le=99) = 70
+        startup_timeout_s: real(gt=0.0, le=600.0) = 120.0
+
+        @model_validator(mode="after")
+        def _check_emulators(self):
+            _world_options(self.simulation)
+            for name, entry in self.emulators.items():
+                cls = _emulator_class(entry.kind)
+                try:
+                    cls.Options.model_validate(entry.options)
+                except ValidationError as exc:
+                    raise ValueError(f"emulator {name!r}: {exc}") from None
+            return self
+
+    def __init__(self, options: Options, context: BackendContext, bus: str | None = None) -> None:
+        if bus is not None:
+            raise ValueError("an emulator process sits on no bus (remove bus:)")
+        self.options = options
+        self.name = context.device
+        self.rate_hz = float(context.rate_hz)
+        sections = context.sections or {}
+        self.buses: dict[str, CanBusSection] = dict(sections.get("buses") or {})
+        self.apparatus = sections.get("apparatus")
+        self.safety = sections.get("safety")
+        for name, entry in options.emulators.items():
+            if entry.bus is None:
+                continue
+            section = self.buses.get(entry.bus)
+            if section is None:
+                raise ValueError(f"emulator {name!r}: no bus {entry.bus!r} in the buses section")
+            if section.interface != "socketcand":
+                raise ValueError(
+                    f"emulator {name!r}: bus {entry.bus!r} is {section.interface!r}; the "
+                    "emulator process serves socketcand buses only"
+                )
+        self.ports: dict[str, Any] = {}
+        self.pid: int | None = None
+        self.participant: ParticipantLink | None = None
+        self._child: subprocess.Popen | None = None
+        self._log = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ spec
+    def spec(self) -> dict[str, Any]:
+        """What the emulator process is given (one JSON line on its stdin)."""
+        return {
+            "name": self.name,
+            "rate_hz": self.rate_hz,
+            "apparatus": None if self.apparatus is None else self.apparatus.model_dump(mode="json"),
+            "safety": None if self.safety is None else self.safety.model_dump(mode="json"),
+            "buses": {n: s.model_dump(mode="json") for n, s in self.buses.items()},
+            "options": self.options.model_dump(mode="json"),
+        }
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Start the child and wait until it serves (or wait for an external one)."""
+        if self.options.launch == "external":
+            wait_for_socketcand(HOST, self.options.socketcand_port, self.options.startup_timeout_s)
+            self.ports = {"socketcand": self.options.socketcand_port}
+            return
+        self._log = tempfile.NamedTemporaryFile(  # noqa: SIM115 - open for the child's life
+            "w+", prefix="hapticlab-emulators-", suffix=".log", delete=False
+        )
+        self._child = subprocess.Popen(  # noqa: S603 - our own interpreter and module
+            [sys.executable, "-m", "hapticlab.cli", "emulators", "serve", "--spec", "-"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            text=True,
+            bufsize=1,
+        )
+        self.pid = self._child.pid
+        self._lines = _LineReader(self._child.stdout)
+        self._child.stdin.write(json.dumps(self.spec()) + "\n")
+        self._child.stdin.flush()
+        line = self._lines.next(self.options.startup_timeout_s)
+        if line is None or not line.startswith(READY):
+            self.close()
+            raise RuntimeError(
+                f"the emulator process did not start ({self.log_text().strip()[-2000:]!r})"
+            )
+        self.ports = json.loads(line[len(READY) :])
+        self.participant = ParticipantLink(self._child.stdin, self._lines)
+
+    @property
+    def log_path(self) -> str | None:
+        """The child's stderr (kept after it ends), None for an external process."""
+        return None if self._log is None else self._log.name
+
+    def log_text(self) -> str:
+        if self._log is None:
+            return ""
+        with open(self._log.name) as f:
+            return f.read()
+
+    @property
+    def running(self) -> bool:
+        """The child is alive (True for an external process: not ours to watch)."""
+        return self._child is None or self._child.poll() is None
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop the child: close its stdin (it shuts down), then terminate, then kill."""
+        if self._closed:
+            return
+        self._closed = True
+        child = self._child
+        if child is None:
+            return
+        with contextlib.suppress(OSError, ValueError):
+            child.stdin.close()
+        try:
+            child.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            child.terminate()
+            try:
+                child.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait(timeout_s)
+        with contextlib.suppress(OSError, ValueError):
+            child.stdout.close()
+        if self._log is not None:
+            self._log.close()
+
+    def __repr__(self) -> str:
+        return f"EmulatorProcess({self.name!r}, pid {self.pid}, ports {self.ports})"
+
+
+class _LineReader:
+    """The child's stdout lines, read on a thread (None once it ended)."""
+
+    def __init__(self, stream) -> None:
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._thread = threading.Thread(
+            target=self._run, args=(stream,), name="emulator-process-stdout", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, stream) -> None:
+        try:
+            for line in stream:
+                self._lines.put(line.rstrip("\n"))
+        except (OSError, ValueError):
+            pass
+        self._lines.put(None)
+
+    def next(self, timeout_s: float) -> str | None:
+        """The next line; None when the child ended or nothing came in ``timeout_s``."""
+        try:
+            line = self._lines.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        if line is None:
+            self._lines.put(None)  # stays ended for the next caller
+        return line
+
+
+def wait_for_socketcand(host: str, port: int, timeout_s: float) -> None:
+    """Wait until a socketcand server greets on ``host:port``.
+
+    Raises
+    ------
+    TimeoutError
+        Nothing greeted within ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=1.0) as sock:
+                if sock.recv(16).startswith(b"< hi >"):
+                    return
+        except OSError:
+            pass
+        if time.monotonic() >= deadline:
+            raise TimeoutError(f"no socketcand server at {host}:{port} after {timeout_s:g} s")
+        time.sleep(0.1)
+
+
+class ParticipantLink:
+    """The simulated participant in the emulator process, called from the master.
+
+    The methods of :class:`~hapticlab.devices.simulated.participant` that the
+    session uses (``reach``, ``hold``, ``follow``, ``truth``), each one JSON
+    line on the child's stdin answered by one on its stdout; a call waits for
+    its answer (a pipe's round trip, tens of microseconds).
+    """
+
+    def __init__(self, stdin, lines: _LineReader, timeout_s: float = 5.0) -> None:
+        self._stdin = stdin
+        self._lines = lines
+        self._lock = threading.Lock()
+        self.timeout_s = timeout_s
+
+    def _call(self, name: str, *args) -> Any:
+        with self._lock:
+            try:
+                self._stdin.write(json.dumps({"call": name, "args": list(args)}) + "\n")
+                self._stdin.flush()
+            except (OSError, ValueError) as exc:
+                raise RuntimeError(f"the emulator process is gone ({exc})") from exc
+            line = self._lines.next(self.timeout_s)
+        if line is None or not line.startswith(REPLY):
+            raise RuntimeError(f"the emulator process did not answer {name}()")
+        answer = json.loads(line[len(REPLY) :])
+        if "error" in answer:
+            raise RuntimeError(f"the emulator process: {name}(): {answer['error']}")
+        return answer.get("result")
+
+    def reach(self, goal, duration: float) -> None:
+        self._call("reach", [float(v) for v in goal], float(duration))
+
+    def hold(self, posture) -> None:
+        self._call("hold", [float(v) for v in posture])
+
+    def follow(self) -> None:
+        self._call("follow")
+
+    def truth(self) -> dict:
+        return {
+            k: np.asarray(v) if isinstance(v, list) else v for k, v in self._call("truth").items()
+        }
+
+
+# ---------------------------------------------------------------------- the process
+class EmulatorHost:
+    """The emulator process: clock, world, emulators and the servers.
+
+    Parameters
+    ----------
+    rate_hz : float
+        The master rig's control rate (the emulators' control period).
+    sections : dict
+        The master rig's validated ``apparatus`` and ``safety`` sections.
+    buses : dict of str to CanBusSection
+        The master rig's buses; each socketcand bus is served under its
+        ``channel``.
+    options : EmulatorProcess.Options
+    socketcand_port : int, optional
+        Overrides ``options.socketcand_port`` (0: a free port).
+    """
+
+    def __init__(
+        self,
+        rate_hz: float,
+        sections: dict[str, Any],
+        buses: dict[str, CanBusSection],
+        options: EmulatorProcess.Options,
+        socketcand_port: int | None = None,
+    ) -> None:
+        self.options = options
+        self.clock = RealTimeClock()
+        world_cls, simulation = _world_options(options.simulation)
+        prefix = f"hapticlab-emulators-{os.getpid()}"
+        virtual = {
+            name: CanBusSection(interface="virtual", channel=f"{prefix}-{name}")
+            for name, section in buses.items()
+            if section.interface == "socketcand"
+        }
+        own = {**sections, "simulation": simulation, "buses": virtual}
+        self.context = BackendContext(self.clock, "", float(rate_hz), own, {})
+        self.world = world_cls.from_context(grid_context(self.context))
+        self.context.world = self.world
+        self.emulators: dict[str, Any] = self.context.emulators
+        self.server: SocketcandServer | None = None
+        try:
+            for name, entry in options.emulators.items():
+                cls = _emulator_class(entry.kind)
+                emulator = cls(
+                    cls.Options.model_validate(entry.options),
+                    self.context.for_device(name),
+                    entry.bus,
+                )
+                self.emulators[name] = emulator
+                emulator.start()
+            port = options.socketcand_port if socketcand_port is None else socketcand_port
+            self.server = SocketcandServer(
+                {buses[name].channel: section.channel for name, section in virtual.items()}, port
+            )
+            self.server.start()
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def ports(self) -> dict[str, Any]:
+        """``{"socketcand": port, "tcp": {emulator: port}}`` (the QTM server's port)."""
+        tcp = {n: int(e.port) for n, e in self.emulators.items() if hasattr(e, "port")}
+        return {"socketcand": None if self.server is None else self.server.port, "tcp": tcp}
+
+    def call_participant(self, name: str, args: list) -> Any:
+        """A :class:`ParticipantLink` call, on the world's participant (under ``world.lock``)."""
+        if name not in PARTICIPANT_CALLS:
+            raise ValueError(f"unknown participant call {name!r}")
+        participant = getattr(self.world, "participant", None)
+        if participant is None:
+            raise ValueError("the simulated world has no participant")
+        with self.world.lock:
+            if name == "reach":
+                return participant.reach(np.asarray(args[0], dtype=float), float(args[1]))
+            if name == "hold":
+                return participant.hold(np.asarray(args[0], dtype=float))
+            if name == "follow":
+                return participant.follow()
+            truth = participant.truth()
+        return {k: v.tolist() if hasattr(v, "tolist") else v for k, v in truth.items()}
+
+    def serve_pipe(self, stdin, stdout) -> None:
+        """Answer participant calls from ``stdin`` until it ends (the master is gone)."""
+        for line in stdin:
+            try:
+                request = json.loads(line)
+                answer = {"result": self.call_participant(request["call"], request["args"])}
+            except Exception as exc:  # noqa: BLE001 - the answer carries it to the master
+                answer = {"error": f"{type(exc).__name__}: {exc}"}
+            stdout.write(f"{REPLY} {json.dumps(answer)}\n")
+            stdout.flush()
+
+    def close(self) -> None:
+        """Stop the server, the emulators (reverse order) and the shared buses. Never raises."""
+        if self.server is not None:
+            self.server.close()
+        resources = [*self.emulators.values(), *self.context.shared.values()]
+        for resource in reversed(resources):
+            close = getattr(resource, "close", None)
+            if callable(close):
+                with contextlib.suppress(Exception):
+                    close()
+
+
+__all__ = [
+    "PARTICIPANT_CALLS",
+    "READY",
+    "REPLY",
+    "EmulatorEntry",
+    "EmulatorHost",
+    "EmulatorProcess",
+    "ParticipantLink",
+    "wait_for_socketcand",
+]
