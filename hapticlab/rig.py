@@ -528,6 +528,22 @@ class Rig:
         return None if name is None else self.devices[name]  # type: ignore[return-value]
 
     @property
+    def simulated_participant(self) -> Any:
+        """The simulated participant behind the devices, None on a real rig.
+
+        The world's participant (``rig.world.participant``), or, when the world
+        is in an emulator process (``kind: process``), that emulator's link to
+        it (same methods: ``reach``, ``hold``, ``follow``, ``truth``).
+        """
+        if self.world is not None:
+            return getattr(self.world, "participant", None)
+        for emulator in self.emulators.values():
+            participant = getattr(emulator, "participant", None)
+            if participant is not None:
+                return participant
+        return None
+
+    @property
     def display(self) -> ParticipantScreen | None:
         """The participant's screen (the device of kind ``display``), None when there is none."""
         for device in self.devices.values():

@@ -93,13 +93,12 @@ class ReachingExercise:
         shoulder (``apparatus.shoulder_fallback``), trigger at 0.40 m, with the rig's
         simulated participant (None when the rig has no simulated world)."""
         shoulder = np.asarray(rig.spec.apparatus.shoulder_fallback, dtype=float)
-        world = rig.world
         return cls(
             manipulandum,
             start=shoulder + [0.0, 0.30],
             goal=shoulder + [0.0, 0.55],
             trigger_x2=shoulder[1] + 0.40,
-            participant=None if world is None else world.participant,
+            participant=rig.simulated_participant,
             duration_s=duration_s,
         )
 

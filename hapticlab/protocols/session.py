@@ -83,7 +83,7 @@ class RunResult:
 
 
 def _simulated_participant(rig: Rig):
-    return None if rig.world is None else rig.world.participant
+    return rig.simulated_participant
 
 
 def _display(rig: Rig, display: Display | None) -> Display:

@@ -221,6 +221,7 @@ class EmulatorProcess:
         self.participant: ParticipantLink | None = None
         self._child: subprocess.Popen | None = None
         self._log = None
+        self._keep_log = False  # a failed start keeps the child's stderr for the operator
         self._closed = False
 
     # ------------------------------------------------------------------ spec
@@ -259,9 +260,11 @@ class EmulatorProcess:
         self._child.stdin.flush()
         line = self._lines.next(self.options.startup_timeout_s)
         if line is None or not line.startswith(READY):
+            self._keep_log = True
             self.close()
             raise RuntimeError(
-                f"the emulator process did not start ({self.log_text().strip()[-2000:]!r})"
+                f"the emulator process did not start (its stderr, {self.log_path}): "
+                f"{self.log_text().strip()[-2000:]}"
             )
         self.ports = json.loads(line[len(READY) :])
         self.participant = ParticipantLink(self._child.stdin, self._lines)
@@ -305,6 +308,9 @@ class EmulatorProcess:
             child.stdout.close()
         if self._log is not None:
             self._log.close()
+            if child.returncode == 0 and not self._keep_log:
+                with contextlib.suppress(OSError):
+                    os.unlink(self._log.name)
 
     def __repr__(self) -> str:
         return f"EmulatorProcess({self.name!r}, pid {self.pid}, ports {self.ports})"

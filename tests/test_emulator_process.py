@@ -1,0 +1,137 @@
+"""The emulators in their own process (``devices/emulated-rt.yaml``, ``kind: process``).
+
+Each test loads the rig file with free ports (two xdist workers must not share
+29536 and 22223), so the rig starts its own emulator process; the real backends
+reach it over python-can's socketcand interface and QTM RT on 127.0.0.1. The
+tests assert what the devices report and what the child process does, never a
+wall-time rate (the process runs in real time; a busy machine slows it).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hapticlab.devices.can import cia402_objects as co
+from hapticlab.devices.check import check_rig
+from hapticlab.rig import Rig
+
+pytestmark = pytest.mark.emulated
+
+ROOT = Path(__file__).resolve().parents[1]
+RIG = ROOT / "devices" / "emulated-rt.yaml"
+
+WAIT_S = 20.0
+"""How long a child may take to go away on a busy machine, s."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rig_text(**drive_options) -> str:
+    """devices/emulated-rt.yaml on free ports (and extra options for both drives)."""
+    spec = yaml.safe_load(RIG.read_text())
+    can_port, qtm_port = free_port(), free_port()
+    for bus in spec["buses"].values():
+        bus["options"]["port"] = can_port
+    options = spec["emulators"]["hardware"]["options"]
+    options["socketcand_port"] = can_port
+    options["emulators"]["qtm"]["options"]["port"] = qtm_port
+    for name in ("drive_x1", "drive_x2"):
+        options["emulators"][name]["options"].update(drive_options)
+    spec["devices"]["mocap"]["options"]["port"] = qtm_port
+    return yaml.safe_dump(spec, sort_keys=False)
+
+
+def gone(pid: int) -> bool:
+    """The process ``pid`` has ended (a zombie nobody reaps counts as ended)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return True
+    return "\nState:\tZ" in status
+
+
+def wait_gone(pid: int) -> bool:
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline and not gone(pid):
+        time.sleep(0.05)
+    return gone(pid)
+
+
+@pytest.fixture
+def rig():
+    rig = Rig.from_text(rig_text())
+    yield rig
+    rig.shutdown()
+
+
+def test_every_device_checks_ok_over_socketcand_and_the_child_ends_with_the_rig(rig):
+    process = rig.emulators["hardware"]
+    assert rig.world is None  # the world is in the other process
+    assert process.pid != os.getpid() and not gone(process.pid)
+    assert process.ports["socketcand"] == rig.spec.buses["motion"]["options"]["port"]
+    rows = check_rig(rig, reads=20)
+    assert [(r.device, r.ok) for r in rows] == [
+        ("stage_x1", True),
+        ("stage_x2", True),
+        ("force", True),
+        ("mocap", True),
+    ], [r.error for r in rows]
+    pid = process.pid
+    rig.shutdown()
+    assert wait_gone(pid)
+
+
+def test_the_participant_behind_the_process_answers(rig):
+    participant = rig.simulated_participant
+    assert participant is rig.emulators["hardware"].participant
+    truth = participant.truth()
+    assert truth["pi"].shape == (3,) and truth["l1"] > 0
+    participant.reach([0.0, -0.1], 0.8)
+    participant.hold([0.0, -0.1])
+    participant.follow()
+
+
+def test_a_silent_master_finds_its_drive_quick_stopped(rig):
+    x1 = rig.device("stage_x1")
+    x1.bring_up()
+    x1.enable()
+    for _ in range(5):
+        x1.read()
+        rig.clock.sleep(1e-3)
+    time.sleep(1.0)  # 20 timeouts of the file's 50 ms
+    bus = rig.context.shared[("can_bus", "motion")]
+    word = int.from_bytes(bus.network[1].sdo.upload(co.STATUSWORD, 0), "little")
+    mask, value = co.STATES["QUICK STOP ACTIVE"]
+    assert word & mask == value
+
+
+def test_the_child_ends_when_its_master_is_killed():
+    script = textwrap.dedent(
+        f"""
+        import os, signal, sys
+        from hapticlab.rig import Rig
+        rig = Rig.from_text({rig_text()!r})
+        print(rig.emulators["hardware"].pid, flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+        """
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    master = subprocess.run(  # noqa: S603
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert master.returncode == -9, master.stderr
+    child = int(master.stdout.split()[0])
+    assert wait_gone(child)  # its stdin ended with the master
