@@ -123,15 +123,14 @@ def test_an_endless_command_is_refused():
 # ---------------------------------------------------------------------- the dialogue
 @pytest.fixture
 def server():
-    with SocketcandServer({"motion": "socketcand-test-motion"}, port=0) as srv:
+    with SocketcandServer(["motion"], port=0) as srv:
         yield srv
 
 
 @pytest.fixture
-def emulator_bus():
-    bus = can.Bus(interface="virtual", channel="socketcand-test-motion")
-    yield bus
-    bus.shutdown()
+def emulator_bus(server):
+    """The emulators' end of the channel (no listener: read with recv)."""
+    return server.hubs["motion"]
 
 
 class Raw:
@@ -282,7 +281,7 @@ def test_nodelay_on_the_servers_sockets(server):
     deadline = time.monotonic() + WAIT_S
     while not server.clients and time.monotonic() < deadline:
         time.sleep(0.01)
-    (client,) = server._clients
+    (client,) = server._clients  # the server's side of the connection
     assert client.sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 1
     raw.close()
 

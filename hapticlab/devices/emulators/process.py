@@ -64,7 +64,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from hapticlab.clock import RealTimeClock
 from hapticlab.config.types import integer, real
-from hapticlab.devices.can.bus import CanBusSection
+from hapticlab.devices.can.bus import EMULATOR_KEY, CanBusSection
 from hapticlab.devices.emulators.socketcand import HOST, SocketcandServer
 from hapticlab.devices.registry import (
     DEFAULT_WORLD,
@@ -412,6 +412,25 @@ class ParticipantLink:
 
 
 # ---------------------------------------------------------------------- the process
+class _HubNetwork:
+    """The emulators' canopen network on a served channel (``emulator_network`` finds it).
+
+    ``canopen.Network(hub)`` without ``connect()``: no notifier thread; the
+    clients' frames reach the network on the server's reader thread.
+    """
+
+    def __init__(self, hub) -> None:
+        import canopen
+        from canopen.network import MessageListener
+
+        self.network = canopen.Network(hub)
+        hub.attach(MessageListener(self.network))
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.network.disconnect()
+
+
 class EmulatorHost:
     """The emulator process: clock, world, emulators and the servers.
 
@@ -440,18 +459,18 @@ class EmulatorHost:
         self.options = options
         self.clock = RealTimeClock()
         world_cls, simulation = _world_options(options.simulation)
-        prefix = f"hapticlab-emulators-{os.getpid()}"
-        virtual = {
-            name: CanBusSection(interface="virtual", channel=f"{prefix}-{name}")
-            for name, section in buses.items()
-            if section.interface == "socketcand"
-        }
-        own = {**sections, "simulation": simulation, "buses": virtual}
+        served = {n: b for n, b in buses.items() if b.interface == "socketcand"}
+        port = options.socketcand_port if socketcand_port is None else socketcand_port
+        self.server = SocketcandServer({b.channel for b in served.values()}, port)
+        own = {**sections, "simulation": simulation, "buses": dict(buses)}
         self.context = BackendContext(self.clock, "", float(rate_hz), own, {})
+        for name, section in served.items():  # the emulators' networks sit on the hubs
+            self.context.shared[(EMULATOR_KEY, name)] = _HubNetwork(
+                self.server.hubs[section.channel]
+            )
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
         self.emulators: dict[str, Any] = self.context.emulators
-        self.server: SocketcandServer | None = None
         try:
             for name, entry in options.emulators.items():
                 cls = _emulator_class(entry.kind)
@@ -462,10 +481,6 @@ class EmulatorHost:
                 )
                 self.emulators[name] = emulator
                 emulator.start()
-            port = options.socketcand_port if socketcand_port is None else socketcand_port
-            self.server = SocketcandServer(
-                {buses[name].channel: section.channel for name, section in virtual.items()}, port
-            )
             self.server.start()
         except BaseException:
             self.close()
@@ -475,7 +490,7 @@ class EmulatorHost:
     def ports(self) -> dict[str, Any]:
         """``{"socketcand": port, "tcp": {emulator: port}}`` (the QTM server's port)."""
         tcp = {n: int(e.port) for n, e in self.emulators.items() if hasattr(e, "port")}
-        return {"socketcand": None if self.server is None else self.server.port, "tcp": tcp}
+        return {"socketcand": self.server.port, "tcp": tcp}
 
     def call_participant(self, name: str, args: list) -> Any:
         """A :class:`ParticipantLink` call, on the world's participant (under ``world.lock``)."""
@@ -507,8 +522,7 @@ class EmulatorHost:
 
     def close(self) -> None:
         """Stop the server, the emulators (reverse order) and the shared buses. Never raises."""
-        if self.server is not None:
-            self.server.close()
+        self.server.close()
         resources = [*self.emulators.values(), *self.context.shared.values()]
         for resource in reversed(resources):
             close = getattr(resource, "close", None)

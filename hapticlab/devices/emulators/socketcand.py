@@ -24,32 +24,40 @@ What this server speaks (the subset python-can's client uses):
 - ``< bcmmode >`` -> ``< ok >`` (frames stop); any other command is answered
   with ``< error unknown command >``.
 
-Each client gets its own python-can ``virtual`` bus instance on the channel's
-virtual channel in this process. The virtual interface delivers a frame to
-every other instance on the channel, in order and without loss, and not to its
-sender, so, as on a raw CAN socket, the emulators see the client's frames, the
-client sees the emulators' and the other clients' frames, and never its own.
+Each served channel is a :class:`ChannelHub`: a python-can bus for the
+emulators' side (their canopen network sits on it, ``canopen.Network(hub)``).
+A frame a client sends is delivered on the client's reader thread to the hub's
+listener (the emulators' network: its callbacks run there, with no thread in
+between) and to the other clients on the channel; a frame the emulators send
+(``hub.send``) is written, on the sending thread, to every client in RAW mode.
+So, as on a raw CAN socket, the emulators see the client's frames, the client
+sees the emulators' and the other clients' frames, and never its own; and a
+round trip crosses no thread of this process but the one that receives it.
+A hub without a listener queues the clients' frames for :meth:`ChannelHub.recv`
+(tests, benchmarks).
 
-Two threads per client: the reader (socket -> bus) and the writer (bus ->
-socket, which sends every frame queued at once in one ``sendall``). Sockets
-have ``TCP_NODELAY`` (no Nagle delay, which with the peer's delayed ACK adds up
-to 40 ms) and ``TCP_QUICKACK`` after each receive, as socketcand sets.
+Sockets have ``TCP_NODELAY`` (no Nagle delay, which with the peer's delayed
+ACK adds up to 40 ms) and ``TCP_QUICKACK`` after each receive, as socketcand
+sets. A client that stops reading until its socket's buffer is full is
+disconnected (``MSG_DONTWAIT``), never waited for: the emulators' threads
+write to the sockets.
 
 python-can's client reads ``< ok >`` after ``< rawmode >`` with one
 ``recv(256)`` and compares the whole text, so a frame sent right behind the
-``< ok >`` could arrive in the same read and fail its handshake. The writer
-therefore holds a new client's frames (in its bus queue; none is lost) until
-the client sends its first command after ``< rawmode >`` (its handshake is
-then over) or :data:`HANDSHAKE_GRACE_S` has passed (a client that only
-listens).
+``< ok >`` could arrive in the same read and fail its handshake. A new
+client's frames are therefore held (in order; none is lost) until the client
+sends its first command after ``< rawmode >`` (its handshake is then over) or
+:data:`HANDSHAKE_GRACE_S` has passed (a client that only listens).
 """
 
 from __future__ import annotations
 
 import contextlib
+import queue
 import socket
 import threading
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import can
@@ -62,9 +70,6 @@ DEFAULT_PORT = 29536
 
 HANDSHAKE_GRACE_S = 0.2
 """A listening client's frames start this long after ``< ok >`` to ``< rawmode >``, s."""
-
-WRITER_POLL_S = 0.05
-"""The writer's bus receive timeout, s (how soon it notices a closed client)."""
 
 MAX_COMMAND = 256
 """A command longer than this without its closing ``>`` is garbage: the client is dropped."""
@@ -144,52 +149,156 @@ def split_commands(buffer: str) -> tuple[list[str], str]:
         buffer = buffer[end + 1 :]
 
 
+# ---------------------------------------------------------------------- a served channel
+class ChannelHub(can.BusABC):
+    """The emulators' end of one served channel: a python-can bus.
+
+    ``send()`` writes the frame to every client of the channel in RAW mode (on
+    the calling thread). The clients' frames go to the listener given to
+    :meth:`attach` (on the client's reader thread), else to a queue read by
+    ``recv()``.
+
+    Parameters
+    ----------
+    channel : str
+        The socketcand channel name (what clients ``open``).
+    """
+
+    def __init__(self, channel: str, **kwargs) -> None:
+        self._clients: list[_Client] = []
+        self._lock = threading.Lock()
+        self._listener: Callable[[can.Message], None] | None = None
+        self._queue: queue.Queue[can.Message] = queue.Queue()
+        self.frames_in = 0
+        self.frames_out = 0
+        self.channel_name = channel
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"socketcand channel {channel!r} (hapticlab emulators)"
+
+    def attach(self, listener: can.Listener | Callable[[can.Message], None]) -> None:
+        """Deliver the clients' frames to ``listener`` (a ``can.Listener`` or a callable)."""
+        self._listener = getattr(listener, "on_message_received", listener)
+
+    # ---- the emulators' side
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Put ``msg`` on the channel: to every client in RAW mode."""
+        stamped = can.Message(
+            timestamp=time.time(),
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            data=msg.data,
+        )
+        self.frames_out += 1
+        text = format_frame(stamped)
+        for client in self.clients():
+            client.deliver(text)
+
+    def _recv_internal(self, timeout: float | None):
+        try:
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    # ---- the clients' side
+    def clients(self) -> list[_Client]:
+        with self._lock:
+            return list(self._clients)
+
+    def join(self, client: _Client) -> None:
+        with self._lock:
+            self._clients.append(client)
+
+    def leave(self, client: _Client) -> None:
+        with self._lock:
+            if client in self._clients:
+                self._clients.remove(client)
+
+    def from_client(self, msg: can.Message, sender: _Client) -> None:
+        """A client's frame: to the emulators and to the channel's other clients."""
+        msg.timestamp = time.time()
+        self.frames_in += 1
+        listener = self._listener
+        if listener is None:
+            self._queue.put(msg)
+        else:
+            listener(msg)
+        others = [c for c in self.clients() if c is not sender]
+        if others:
+            text = format_frame(msg)
+            for client in others:
+                client.deliver(text)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+
+
 # ---------------------------------------------------------------------- one client
 @dataclass
 class ClientStats:
-    """Frames one client sent to the bus and received from it."""
+    """Frames one client sent to the channel and received from it."""
 
     sent: int = 0
     received: int = 0
 
 
 class _Client:
-    """One connection: the protocol's states, a virtual bus, a reader and a writer."""
+    """One connection: the protocol's states and a reader thread."""
 
     def __init__(self, server: SocketcandServer, sock: socket.socket, address) -> None:
         self.server = server
         self.sock = sock
         self.address = address
         self.state = "NO_BUS"
-        self.channel: str | None = None
-        self.bus: can.BusABC | None = None
+        self.hub: ChannelHub | None = None
         self.stats = ClientStats()
-        self._raw = threading.Event()  # frames go to the client
-        self._handshake_over = threading.Event()
-        self._send_lock = threading.Lock()
-        self._closed = threading.Event()
+        self._held: list[str] | None = None  # frames held until the handshake is over
+        self._send_lock = threading.RLock()  # one writer at a time, held frames first
+        self._grace: threading.Timer | None = None
+        self._closed = False
         self._reader = threading.Thread(
-            target=self._read_loop, name=f"socketcand-read-{address[1]}", daemon=True
+            target=self._read_loop, name=f"socketcand-{address[1]}", daemon=True
         )
-        self._writer = threading.Thread(
-            target=self._write_loop, name=f"socketcand-write-{address[1]}", daemon=True
-        )
+
+    @property
+    def channel(self) -> str | None:
+        return None if self.hub is None else self.hub.channel_name
 
     def start(self) -> None:
-        self._send(HI)
+        self._write(HI)
         self._reader.start()
-        self._writer.start()
 
     # ---- output
-    def _send(self, text: str) -> None:
-        with self._send_lock:
-            self.sock.sendall(text.encode("ascii"))
+    def _write(self, text: str) -> None:
+        """Send ``text`` now; a full socket buffer (the client stopped reading) closes it."""
+        try:
+            with self._send_lock:
+                self.sock.sendall(text.encode("ascii"), socket.MSG_DONTWAIT)
+        except OSError:
+            self.close()
 
-    # ---- socket -> bus
+    def deliver(self, text: str) -> None:
+        """A frame for the client (RAW mode only; held during the handshake)."""
+        if self.state != "RAW" or self._closed:
+            return
+        with self._send_lock:
+            if self._held is not None:
+                self._held.append(text)
+                return
+        self._write(text)
+        self.stats.received += 1
+
+    def _end_handshake(self) -> None:
+        with self._send_lock:  # no frame overtakes the held ones
+            held, self._held = self._held, None
+            if held:
+                self._write("".join(held))
+                self.stats.received += len(held)
+
+    # ---- input
     def _read_loop(self) -> None:
         buffer = ""
         try:
-            while not self._closed.is_set():
+            while not self._closed:
                 chunk = self.sock.recv(4096)
                 if not chunk:
                     break
@@ -207,108 +316,82 @@ class _Client:
 
     def _command(self, command: str) -> bool:
         """Act on one command; False ends the connection."""
-        if self.state == "RAW":
-            self._handshake_over.set()
+        if self.state == "RAW" and self._held is not None:
+            self._end_handshake()
         if command == ECHO:
-            self._send(ECHO)
+            self._write(ECHO)
             return True
         if self.state == "NO_BUS":
             words = command[1:-1].split()
             if len(words) == 2 and words[0] == "open":
                 return self._open(words[1])
-            self._send(UNKNOWN_COMMAND)
+            self._write(UNKNOWN_COMMAND)
             return True
         if command.startswith("< send "):
             try:
                 msg = parse_send(command)
             except CommandError:
-                self._send(UNKNOWN_COMMAND)  # socketcand logs a syntax error and goes on
+                self._write(UNKNOWN_COMMAND)  # socketcand logs a syntax error and goes on
                 return True
-            self.bus.send(msg)
             self.stats.sent += 1
+            self.hub.from_client(msg, self)
             return True
         if command == "< rawmode >":
-            # socketcand opens its raw socket now: frames from before are not the client's
-            while self.bus.recv(0.0) is not None:
-                pass
+            with self._send_lock:
+                self._held = []
             self.state = "RAW"
-            self._send(OK)
-            self._raw.set()
+            self._write(OK)
+            self._grace = threading.Timer(HANDSHAKE_GRACE_S, self._end_handshake)
+            self._grace.daemon = True
+            self._grace.start()
             return True
         if command == "< bcmmode >":
             self.state = "BCM"
-            self._raw.clear()
-            self._send(OK)
+            self._write(OK)
             return True
-        self._send(UNKNOWN_COMMAND)
+        self._write(UNKNOWN_COMMAND)
         return True
 
     def _open(self, channel: str) -> bool:
-        virtual = self.server.channels.get(channel)
-        if virtual is None:
-            self._send(f"< error unknown bus {channel} >")
+        hub = self.server.hubs.get(channel)
+        if hub is None:
+            self._write(f"< error unknown bus {channel} >")
             return False
-        self.channel = channel
-        self.bus = can.Bus(interface="virtual", channel=virtual, receive_own_messages=False)
+        self.hub = hub
         self.state = "BCM"
-        self._send(OK)
+        hub.join(self)
+        self._write(OK)
         return True
 
-    # ---- bus -> socket
-    def _write_loop(self) -> None:
-        try:
-            while not self._closed.is_set():
-                if not self._raw.wait(WRITER_POLL_S) or self._closed.is_set():
-                    continue
-                if not self._handshake_over.is_set():
-                    self._handshake_over.wait(HANDSHAKE_GRACE_S)
-                    self._handshake_over.set()
-                msg = self.bus.recv(WRITER_POLL_S)
-                if msg is None:
-                    continue
-                texts = [format_frame(msg)]
-                while (more := self.bus.recv(0.0)) is not None:
-                    texts.append(format_frame(more))
-                if not self._raw.is_set():
-                    continue  # bcmmode came while waiting: frames are not for the client
-                self._send("".join(texts))
-                self.stats.received += len(texts)
-        except (OSError, can.CanError):
-            pass
-        finally:
-            self.close()
-
     def close(self) -> None:
-        """Close the connection and the bus (idempotent; from either thread)."""
-        if self._closed.is_set():
+        """Close the connection and leave the channel (idempotent; from any thread)."""
+        if self._closed:
             return
-        self._closed.set()
-        self._raw.set()  # wake the writer
+        self._closed = True
+        if self._grace is not None:
+            self._grace.cancel()
+        if self.hub is not None:
+            self.hub.leave(self)
         with contextlib.suppress(OSError):
             self.sock.shutdown(socket.SHUT_RDWR)
         with contextlib.suppress(OSError):
             self.sock.close()
-        if self.bus is not None:  # leave the channel: a closed client's queue must not grow
-            with contextlib.suppress(Exception):
-                self.bus.shutdown()
         self.server.forget(self)
 
     def join(self, timeout: float) -> None:
-        for thread in (self._reader, self._writer):
-            if thread is not threading.current_thread() and thread.is_alive():
-                thread.join(timeout)
+        if self._reader is not threading.current_thread() and self._reader.is_alive():
+            self._reader.join(timeout)
 
 
 # ---------------------------------------------------------------------- the server
 class SocketcandServer:
-    """socketcand's RAW mode on 127.0.0.1, each served channel a virtual bus of this process.
+    """socketcand's RAW mode on 127.0.0.1; each served channel a :class:`ChannelHub`.
 
     Parameters
     ----------
-    channels : mapping of str to str
-        socketcand channel name (what clients ``open``, the rig file's
-        ``channel:``) -> python-can ``virtual`` channel in this process (where
-        the emulators' networks are).
+    channels : iterable of str
+        The socketcand channel names served (what clients ``open``; the rig
+        file's ``channel:``).
     port : int
         TCP port; 0: a free one (:attr:`port` after :meth:`start`).
     host : str
@@ -316,14 +399,16 @@ class SocketcandServer:
 
     Attributes
     ----------
+    hubs : dict of str to ChannelHub
+        The emulators' end of each channel.
     port : int
         The bound port (after :meth:`start`).
     """
 
-    def __init__(self, channels: Mapping[str, str], port: int = DEFAULT_PORT, host: str = HOST):
+    def __init__(self, channels: Iterable[str], port: int = DEFAULT_PORT, host: str = HOST):
         if not host.startswith("127."):
             raise ValueError(f"the socketcand server listens on loopback only, not {host!r}")
-        self.channels = dict(channels)
+        self.hubs = {name: ChannelHub(name) for name in channels}
         self.host = host
         self.port = int(port)
         self._listener: socket.socket | None = None
@@ -361,10 +446,7 @@ class SocketcandServer:
             client = _Client(self, sock, address)
             with self._lock:
                 self._clients.add(client)
-            try:
-                client.start()
-            except OSError:
-                client.close()
+            client.start()
 
     def forget(self, client: _Client) -> None:
         """Drop a closed client (called by the client)."""
@@ -378,7 +460,7 @@ class SocketcandServer:
             return [(c.channel, c.stats) for c in self._clients]
 
     def close(self, timeout: float = 1.0) -> None:
-        """Stop accepting, close every connection (idempotent, never raises)."""
+        """Stop accepting, close every connection and hub (idempotent, never raises)."""
         if self._closed.is_set():
             return
         self._closed.set()
@@ -394,6 +476,9 @@ class SocketcandServer:
             client.join(timeout)
         if self._thread is not None:
             self._thread.join(timeout)
+        for hub in self.hubs.values():
+            with contextlib.suppress(Exception):
+                hub.shutdown()
 
     def __enter__(self) -> SocketcandServer:
         self.start()
@@ -407,6 +492,7 @@ __all__ = [
     "DEFAULT_PORT",
     "HANDSHAKE_GRACE_S",
     "HOST",
+    "ChannelHub",
     "ClientStats",
     "CommandError",
     "SocketcandServer",
