@@ -657,7 +657,7 @@ def cmd_devices_check(args: argparse.Namespace) -> int:
     """
     from hapticlab.config import ConfigError
     from hapticlab.devices.can.bus import rig_bus_loads
-    from hapticlab.devices.check import check_rig, format_hints, format_table
+    from hapticlab.devices.check import check_rig, format_hints, format_table, transport_lines
     from hapticlab.devices.lifecycle import DeviceError
     from hapticlab.rig import Rig, default_rig_path
 
@@ -673,11 +673,16 @@ def cmd_devices_check(args: argparse.Namespace) -> int:
         return 1
     with rig:
         rows = check_rig(rig, reads=args.reads)
+        transports = transport_lines(rig)
     print(f"rig {rig.name} ({path}), clock {rig.spec.clock}, {rig.spec.rate_hz:g} Hz")
     print(format_table(rows))
     hints = format_hints(rows)
     if hints:
         print(f"\n{hints}")
+    if transports:
+        print("\ntransport:")
+        for line in transports:
+            print(f"  {line}")
     loads = rig_bus_loads(rig.context)
     if loads:
         print("\nbus load (worst-case bit stuffing; warn above 70 %, refuse above 90 %):")

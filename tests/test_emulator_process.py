@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 from hapticlab.devices.can import cia402_objects as co
-from hapticlab.devices.check import check_rig
+from hapticlab.devices.check import check_rig, transport_lines
 from hapticlab.rig import Rig
 
 pytestmark = pytest.mark.emulated
@@ -89,6 +89,11 @@ def test_every_device_checks_ok_over_socketcand_and_the_child_ends_with_the_rig(
         ("force", True),
         ("mocap", True),
     ], [r.error for r in rows]
+    port = process.ports["socketcand"]
+    motion, ft = transport_lines(rig)
+    assert motion.startswith(f"bus 'motion': socketcand 'motion' at 127.0.0.1:{port} (TCP); ")
+    assert f"round trip socketcand echo 127.0.0.1:{port}: p50 " in motion
+    assert ft.startswith("bus 'ft': socketcand 'ft'") and "p50" in ft
     pid = process.pid
     rig.shutdown()
     assert wait_gone(pid)

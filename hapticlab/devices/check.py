@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from hapticlab.devices.can.round_trip import transport_round_trip
 from hapticlab.devices.force_sensor import ForceSensor
 from hapticlab.devices.lifecycle import Device, DeviceStateError, LifecycleState
 from hapticlab.devices.motion_capture import MotionCapture
@@ -351,6 +352,17 @@ def check_rig(rig: Rig, reads: int = 50) -> list[CheckRow]:
         elif name in rig.devices:
             rows.append(check_device(rig.devices[name], rig.clock, rate_hz, reads, rig))
     return rows
+
+
+def transport_lines(rig: Rig) -> list[str]:
+    """One line per bus of the rig: its transport and, where it has one, the measured
+    round trip (``hapticlab.devices.can.round_trip``); call while the rig is open."""
+    lines = []
+    for name, section in ((rig.context.sections or {}).get("buses") or {}).items():
+        trip = transport_round_trip(section)
+        measured = "" if trip is None else f"; round trip {trip.describe()}"
+        lines.append(f"bus {name!r}: {section.transport}{measured}")
+    return lines
 
 
 def format_hints(rows: list[CheckRow]) -> str:
