@@ -10,7 +10,10 @@ frames), overruns, and per bus the frames per second and the load measured
 from the frames seen (bits per frame with worst-case stuffing, as the budget
 counts them) next to the budget declared at configure time.
 
-Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000]
+With ``--rig devices/emulated-rt.yaml`` the emulators run in their own process
+(socketcand and QTM RT on 127.0.0.1; ``docs/emulators.md``, "Out of process").
+
+Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000] [--rig RIG.yaml]
 """
 
 from __future__ import annotations
@@ -37,7 +40,11 @@ class Sniffers:
     @contextlib.contextmanager
     def __call__(self, rig):
         sections = rig.context.sections.get("buses", {})
-        sniffers = {name: BusSniffer(sec.channel) for name, sec in sections.items()}
+        sniffers = {}
+        for name, sec in sections.items():
+            kw = sec.bus_kwargs()  # socketcand: one more client of the emulators' server
+            kw.pop("bitrate", None)
+            sniffers[name] = BusSniffer(kw.pop("channel"), **kw)
         clock = rig.clock
         t0 = clock.now()
         try:

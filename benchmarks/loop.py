@@ -49,7 +49,12 @@ def run(
     bus sniffer), entered once the rig is up."""
     spec = yaml.safe_load(Path(rig_file).read_text())
     spec.update(clock=clock, rate_hz=rate)
-    spec["simulation"]["participant"] = participant
+    simulation = spec.get("simulation")
+    if simulation is None:  # the world is in an emulator process (devices/emulated-rt.yaml)
+        (simulation,) = (
+            e["options"]["simulation"] for e in spec["emulators"].values() if e["kind"] == "process"
+        )
+    simulation["participant"] = participant
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rig.yaml"
         path.write_text(yaml.safe_dump(spec))

@@ -343,3 +343,22 @@ def test_a_closed_client_leaves_the_channel(server, emulator_bus):
     while server.clients and time.monotonic() < deadline:
         time.sleep(0.01)
     assert server.clients == []
+
+
+def test_the_answers_to_a_frame_leave_together(server):
+    """Two drives answering one SYNC: their TPDOs reach the client in one write."""
+    hub = server.hubs["motion"]
+
+    def drives(msg):
+        if msg.arbitration_id == 0x080:
+            hub.send(can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False))
+            hub.send(can.Message(arbitration_id=0x182, data=b"\x02", is_extended_id=False))
+
+    hub.attach(drives)
+    raw = _raw_session(server.port)
+    raw.send("< send 080 0  >")
+    chunk = raw.sock.recv(4096).decode("ascii")
+    frames = [f for f in chunk.split(">") if f.strip()]
+    assert len(frames) == 2, chunk
+    assert frames[0].startswith("< frame 181 ") and frames[1].startswith("< frame 182 ")
+    raw.close()

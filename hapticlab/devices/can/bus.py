@@ -29,6 +29,7 @@ peer's delayed ACK hold a frame up to 40 ms).
 
 from __future__ import annotations
 
+import logging
 import threading
 import warnings
 from dataclasses import dataclass, field
@@ -52,6 +53,12 @@ WARN_LOAD = 0.70
 
 REFUSE_LOAD = 0.90
 """Bus load above which the rig refuses to start."""
+
+SOCKETCAND_CLIENT_LOGGER = "can.interfaces.socketcand.socketcand"
+"""python-can's socketcand client logs a warning each time a TCP read ends inside a
+frame ("Got incomplete message"), an ordinary event it handles (it keeps the rest for
+the next read); at 1 kHz that is hundreds of lines a second, so a rig with a
+socketcand bus shows only its errors."""
 
 NOTIFIER_CYCLE_S = 0.05
 """Receive timeout of canopen's notifier thread, s (canopen's default, 1 s, makes
@@ -280,6 +287,8 @@ class CanBus:
         self.section = section
         self.clock = clock
         self.rate_hz = float(rate_hz)
+        if section.interface == "socketcand":
+            logging.getLogger(SOCKETCAND_CLIENT_LOGGER).setLevel(logging.ERROR)
         if network is None:
             network = canopen.Network()
             network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S

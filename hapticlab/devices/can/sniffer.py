@@ -27,12 +27,15 @@ class BusSniffer:
     """Every frame on the virtual bus ``channel``, in order, from a receive thread.
 
     Use as a context manager; :meth:`frames` returns what was seen so far.
+    Another python-can ``interface`` (with its keyword arguments) listens
+    there instead: on ``socketcand`` the sniffer is one more client of the
+    server and sees every other client's frames and the emulators'.
     """
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, channel: str, interface: str = "virtual", **kwargs) -> None:
         import can
 
-        self._bus = can.Bus(interface="virtual", channel=channel)
+        self._bus = can.Bus(interface=interface, channel=channel, **kwargs)
         self._frames: list[Frame] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()

@@ -26,10 +26,12 @@ What this server speaks (the subset python-can's client uses):
 
 Each served channel is a :class:`ChannelHub`: a python-can bus for the
 emulators' side (their canopen network sits on it, ``canopen.Network(hub)``).
-A frame a client sends is delivered on the client's reader thread to the hub's
-listener (the emulators' network: its callbacks run there, with no thread in
-between) and to the other clients on the channel; a frame the emulators send
-(``hub.send``) is written, on the sending thread, to every client in RAW mode.
+A frame a client sends is delivered on the client's reader thread to the other
+clients on the channel and to the hub's listener (the emulators' network: its
+callbacks run there, with no thread in between); the frames the listener sends
+in answer (the two drives' TPDOs on a SYNC) leave together in one write once it
+returns. Any other frame the emulators send (``hub.send`` from their own
+threads) is written at once, on the sending thread, to every client in RAW mode.
 So, as on a raw CAN socket, the emulators see the client's frames, the client
 sees the emulators' and the other clients' frames, and never its own; and a
 round trip crosses no thread of this process but the one that receives it.
@@ -169,6 +171,7 @@ class ChannelHub(can.BusABC):
         self._lock = threading.Lock()
         self._listener: Callable[[can.Message], None] | None = None
         self._queue: queue.Queue[can.Message] = queue.Queue()
+        self._batch = threading.local()  # frames sent while a client's frame is dispatched
         self.frames_in = 0
         self.frames_out = 0
         self.channel_name = channel
@@ -190,6 +193,10 @@ class ChannelHub(can.BusABC):
         )
         self.frames_out += 1
         text = format_frame(stamped)
+        batch = getattr(self._batch, "texts", None)
+        if batch is not None:  # an answer to the frame being dispatched: sent with the others
+            batch.append(text)
+            return
         for client in self.clients():
             client.deliver(text)
 
@@ -218,15 +225,25 @@ class ChannelHub(can.BusABC):
         msg.timestamp = time.time()
         self.frames_in += 1
         listener = self._listener
-        if listener is None:
-            self._queue.put(msg)
-        else:
-            listener(msg)
         others = [c for c in self.clients() if c is not sender]
         if others:
             text = format_frame(msg)
             for client in others:
                 client.deliver(text)
+        if listener is None:
+            self._queue.put(msg)
+            return
+        # the frames the emulators send in answer (two drives' TPDOs on a SYNC) leave
+        # together, in one TCP segment, once the listener returns
+        self._batch.texts = texts = []
+        try:
+            listener(msg)
+        finally:
+            self._batch.texts = None
+            if texts:
+                joined = "".join(texts)
+                for client in self.clients():
+                    client.deliver(joined, len(texts))
 
     def shutdown(self) -> None:
         super().shutdown()
@@ -252,6 +269,7 @@ class _Client:
         self.hub: ChannelHub | None = None
         self.stats = ClientStats()
         self._held: list[str] | None = None  # frames held until the handshake is over
+        self._held_frames = 0
         self._send_lock = threading.RLock()  # one writer at a time, held frames first
         self._grace: threading.Timer | None = None
         self._closed = False
@@ -276,23 +294,24 @@ class _Client:
         except OSError:
             self.close()
 
-    def deliver(self, text: str) -> None:
-        """A frame for the client (RAW mode only; held during the handshake)."""
+    def deliver(self, text: str, frames: int = 1) -> None:
+        """``frames`` frames for the client (RAW mode only; held during the handshake)."""
         if self.state != "RAW" or self._closed:
             return
         with self._send_lock:
             if self._held is not None:
                 self._held.append(text)
+                self._held_frames += frames
                 return
         self._write(text)
-        self.stats.received += 1
+        self.stats.received += frames
 
     def _end_handshake(self) -> None:
         with self._send_lock:  # no frame overtakes the held ones
             held, self._held = self._held, None
             if held:
                 self._write("".join(held))
-                self.stats.received += len(held)
+                self.stats.received += self._held_frames
 
     # ---- input
     def _read_loop(self) -> None:
@@ -339,6 +358,7 @@ class _Client:
         if command == "< rawmode >":
             with self._send_lock:
                 self._held = []
+                self._held_frames = 0
             self.state = "RAW"
             self._write(OK)
             self._grace = threading.Timer(HANDSHAKE_GRACE_S, self._end_handshake)
