@@ -352,6 +352,7 @@ def test_the_answers_to_a_frame_leave_together(server):
     def drives(msg):
         if msg.arbitration_id == 0x080:
             hub.send(can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False))
+            time.sleep(0.05)  # sent at once, the first would be read alone
             hub.send(can.Message(arbitration_id=0x182, data=b"\x02", is_extended_id=False))
 
     hub.attach(drives)
