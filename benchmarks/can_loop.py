@@ -14,6 +14,7 @@ With ``--rig devices/emulated-rt.yaml`` the emulators run in their own process
 (socketcand and QTM RT on 127.0.0.1; ``docs/emulators.md``, "Out of process").
 
 Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000] [--rig RIG.yaml]
+        [--fifo-first PRIORITY]
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 
 from loop import ROOT, run
 
+from hapticlab.control.realtime import request_realtime
 from hapticlab.devices.can.bus import frame_bits, rig_bus_loads
 from hapticlab.devices.can.sniffer import BusSniffer
 
@@ -67,7 +69,16 @@ def main() -> None:
     p.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
     p.add_argument("--participant", default="linear")
     p.add_argument("--rig", type=Path, default=RIG)
+    p.add_argument(
+        "--fifo-first",
+        type=int,
+        metavar="PRIORITY",
+        help="SCHED_FIFO for this thread before the rig is built, so the buses' receive "
+        "threads inherit it (the loop itself takes 80 when it starts)",
+    )
     a = p.parse_args()
+    if a.fifo_first:
+        print(f"before the rig: {request_realtime(a.fifo_first).message}")
     print(f"rig {a.rig}; participant {a.participant}; {a.duration:.0f} s per rate, real-time\n")
     header = (
         f"{'rate':>6} {'achieved':>9} {'jit p50':>8} {'p99':>8} {'max':>9} "

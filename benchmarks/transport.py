@@ -245,7 +245,9 @@ def main() -> None:
             try:
                 transport.open(not a.no_rt)
                 rtt = round_trips(transport.bus, a.n)
-                cyc = motion_cycles(transport.bus, a.cycles)
+                # serial's cycles wait for Nagle (tens of ms each): a tenth is enough to show it
+                cycles = a.cycles // 10 if name == "serial" else a.cycles
+                cyc = motion_cycles(transport.bus, cycles)
             finally:
                 transport.close()
             late = sum(c > 1e-3 for c in cyc) / len(cyc)

@@ -1058,7 +1058,7 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
     import threading
 
     from hapticlab.control.realtime import request_realtime
-    from hapticlab.devices.emulators.process import READY, EmulatorHost
+    from hapticlab.devices.emulators.process import READY, SWITCH_INTERVAL_S, EmulatorHost
 
     if args.spec is not None:
         rate, sections, buses, options = _emulator_process_from_spec(sys.stdin.readline())
@@ -1066,7 +1066,8 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
         rate, sections, buses, options = _emulator_process_from_rig(args.rig, args.name)
     else:
         raise InputError("give the rig file: --rig RIG.yaml")
-    status = request_realtime(options.priority) if options.realtime else None
+    status = request_realtime(options.priority) if options.realtime else None  # threads inherit
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
 
     def on_signal(signum, frame):

@@ -81,6 +81,11 @@ READY = "hapticlab-emulators ready"
 REPLY = "hapticlab-emulators reply"
 """First words of an answer line to a participant call, then the answer (JSON)."""
 
+SWITCH_INTERVAL_S = 5e-4
+"""The emulator process's GIL switch interval, s (``sys.setswitchinterval``; CPython's
+default is 5 ms): a thread that must answer a frame (the JR3 board's timer, a socket's
+reader) waits at most this long for the thread that holds the interpreter."""
+
 PARTICIPANT_CALLS = ("reach", "hold", "follow", "truth")
 """What the master may ask of the simulated participant (``SimulatedParticipantDisplay``,
 the session's truth)."""
@@ -533,6 +538,7 @@ class EmulatorHost:
 
 __all__ = [
     "PARTICIPANT_CALLS",
+    "SWITCH_INTERVAL_S",
     "READY",
     "REPLY",
     "EmulatorEntry",
