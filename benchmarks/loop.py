@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import socket
 import statistics
 import tempfile
 import time
@@ -34,6 +35,30 @@ from hapticlab.rig import Rig
 from hapticlab.session.recorder import MemorySink, SampleRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _free_ports(spec: dict, process: dict) -> None:
+    """Move an emulator process and the rig's connections to it to free ports, so two
+    runs on one machine (or a served ``devices/emulated-rt.yaml``) do not collide."""
+    port = _free_port()
+    process["socketcand_port"] = port
+    for bus in spec["buses"].values():
+        if bus.get("interface") == "socketcand":
+            bus["options"]["port"] = port
+    for emulator in process["emulators"].values():
+        old = emulator.get("options", {}).get("port")
+        if old is None:
+            continue
+        emulator["options"]["port"] = new = _free_port()
+        for device in spec["devices"].values():
+            if device.get("options", {}).get("port") == old:
+                device["options"]["port"] = new
 
 
 def run(
@@ -51,9 +76,9 @@ def run(
     spec.update(clock=clock, rate_hz=rate)
     simulation = spec.get("simulation")
     if simulation is None:  # the world is in an emulator process (devices/emulated-rt.yaml)
-        (simulation,) = (
-            e["options"]["simulation"] for e in spec["emulators"].values() if e["kind"] == "process"
-        )
+        (process,) = (e["options"] for e in spec["emulators"].values() if e["kind"] == "process")
+        simulation = process["simulation"]
+        _free_ports(spec, process)
     simulation["participant"] = participant
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rig.yaml"

@@ -128,6 +128,8 @@ class Transport:
         self.child: subprocess.Popen | None = None
         self.stop = threading.Event()
         self.bus: can.BusABC | None = None
+        self.emulator: can.BusABC | None = None
+        self.thread: threading.Thread | None = None
 
     def _child(self, kind: str, rt: bool) -> int:
         args = [sys.executable, __file__, "--serve", kind] + ([] if rt else ["--no-rt"])
@@ -140,8 +142,11 @@ class Transport:
         if self.name == "virtual":
             channel = f"transport-bench-{os.getpid()}"
             self.bus = can.Bus(interface="virtual", channel=channel)
-            emulator = can.Bus(interface="virtual", channel=channel)
-            threading.Thread(target=respond, args=(emulator, self.stop), daemon=True).start()
+            self.emulator = can.Bus(interface="virtual", channel=channel)
+            self.thread = threading.Thread(
+                target=respond, args=(self.emulator, self.stop), daemon=True
+            )
+            self.thread.start()
         elif self.name.startswith("socketcand"):
             port = self._child("socketcand", rt)
             tune = "no tcp_tune" not in self.name
@@ -155,8 +160,11 @@ class Transport:
 
     def close(self) -> None:
         self.stop.set()
-        if self.bus is not None:
-            self.bus.shutdown()
+        if self.thread is not None:
+            self.thread.join(1.0)
+        for bus in (self.bus, self.emulator):
+            if bus is not None:
+                bus.shutdown()
         if self.child is not None:
             self.child.stdin.close()
             try:

@@ -86,6 +86,11 @@ SWITCH_INTERVAL_S = 5e-4
 default is 5 ms): a thread that must answer a frame (the JR3 board's timer, a socket's
 reader) waits at most this long for the thread that holds the interpreter."""
 
+WORLD_TICK_S = 1e-3
+"""The emulator process's world advances to the present at least this often, s (its own
+thread), so an emulator's read never computes a long stretch of physics inside a bus
+callback (the world still advances lazily, to the exact time, on every read)."""
+
 PARTICIPANT_CALLS = ("reach", "hold", "follow", "truth")
 """What the master may ask of the simulated participant (``SimulatedParticipantDisplay``,
 the session's truth)."""
@@ -476,6 +481,8 @@ class EmulatorHost:
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
         self.emulators: dict[str, Any] = self.context.emulators
+        self._stop = threading.Event()
+        self._world_thread = threading.Thread(target=self._run_world, name="world", daemon=True)
         try:
             for name, entry in options.emulators.items():
                 cls = _emulator_class(entry.kind)
@@ -486,10 +493,17 @@ class EmulatorHost:
                 )
                 self.emulators[name] = emulator
                 emulator.start()
+            self._world_thread.start()
             self.server.start()
         except BaseException:
             self.close()
             raise
+
+    def _run_world(self) -> None:
+        """The world's own schedule: advance to the present every :data:`WORLD_TICK_S`."""
+        world = self.world
+        while not self._stop.wait(WORLD_TICK_S):
+            world.sync()
 
     @property
     def ports(self) -> dict[str, Any]:
@@ -526,8 +540,12 @@ class EmulatorHost:
             stdout.flush()
 
     def close(self) -> None:
-        """Stop the server, the emulators (reverse order) and the shared buses. Never raises."""
+        """Stop the server, the world's thread, the emulators (reverse order) and the shared
+        buses. Never raises."""
         self.server.close()
+        self._stop.set()
+        if self._world_thread.is_alive():
+            self._world_thread.join(1.0)
         resources = [*self.emulators.values(), *self.context.shared.values()]
         for resource in reversed(resources):
             close = getattr(resource, "close", None)
@@ -539,6 +557,7 @@ class EmulatorHost:
 __all__ = [
     "PARTICIPANT_CALLS",
     "SWITCH_INTERVAL_S",
+    "WORLD_TICK_S",
     "READY",
     "REPLY",
     "EmulatorEntry",
