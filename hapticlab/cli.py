@@ -943,6 +943,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="P",
         help="socketcand port instead of the file's (0: a free one)",
     )
+    q.add_argument(
+        "--free-ports",
+        action="store_true",
+        help="every server on a free port (socketcand and each emulator with a port option); "
+        "the ready line names them",
+    )
     q.add_argument("--spec", metavar="-", help=argparse.SUPPRESS)  # a rig's child: JSON on stdin
     q.set_defaults(func=cmd_emulators_serve)
 
@@ -1058,7 +1064,12 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
     import threading
 
     from hapticlab.control.realtime import request_realtime
-    from hapticlab.devices.emulators.process import READY, SWITCH_INTERVAL_S, EmulatorHost
+    from hapticlab.devices.emulators.process import (
+        READY,
+        SWITCH_INTERVAL_S,
+        EmulatorHost,
+        free_ports,
+    )
 
     if args.spec is not None:
         rate, sections, buses, options = _emulator_process_from_spec(sys.stdin.readline())
@@ -1066,6 +1077,10 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
         rate, sections, buses, options = _emulator_process_from_rig(args.rig, args.name)
     else:
         raise InputError("give the rig file: --rig RIG.yaml")
+    port = args.port
+    if args.free_ports:
+        port = 0
+        options = options.model_copy(update={"emulators": free_ports(options.emulators)})
     status = request_realtime(options.priority) if options.realtime else None  # threads inherit
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
@@ -1075,7 +1090,7 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    host = EmulatorHost(rate, sections, buses, options, socketcand_port=args.port)
+    host = EmulatorHost(rate, sections, buses, options, socketcand_port=port)
     try:
         print(f"{READY} {json.dumps(host.ports)}", flush=True)
         if status is not None:

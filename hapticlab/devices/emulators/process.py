@@ -421,6 +421,17 @@ class ParticipantLink:
         }
 
 
+def free_ports(emulators: dict[str, EmulatorEntry]) -> dict[str, EmulatorEntry]:
+    """The entries with ``port: 0`` (a free port) for every emulator that has a port
+    option (the QTM server), for ``hapticlab emulators serve --free-ports``."""
+    out = {}
+    for name, entry in emulators.items():
+        if "port" in _emulator_class(entry.kind).Options.model_fields:
+            entry = entry.model_copy(update={"options": {**entry.options, "port": 0}})
+        out[name] = entry
+    return out
+
+
 # ---------------------------------------------------------------------- the process
 class _HubNetwork:
     """The emulators' canopen network on a served channel (``emulator_network`` finds it).
@@ -558,6 +569,7 @@ __all__ = [
     "PARTICIPANT_CALLS",
     "SWITCH_INTERVAL_S",
     "WORLD_TICK_S",
+    "free_ports",
     "READY",
     "REPLY",
     "EmulatorEntry",
