@@ -25,7 +25,7 @@ Two sides:
               ...
 
   It starts the emulator process as a child (``launch: child``: ``python -m
-  hapticlab emulators serve --spec -``, the rig's sections as one JSON line on
+  hapticlab.cli emulators serve --spec -``, the rig's sections as one JSON line on
   its stdin) and stops it with the rig; or it waits for one started by hand
   (``launch: external``: ``hapticlab emulators serve --rig FILE``). The
   child's stdin stays open: when the master dies, the child reads its end and
