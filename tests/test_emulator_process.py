@@ -140,3 +140,29 @@ def test_the_child_ends_when_its_master_is_killed():
     assert master.returncode == -9, master.stderr
     child = int(master.stdout.split()[0])
     assert wait_gone(child)  # its stdin ended with the master
+
+
+def test_an_external_process_served_by_hand(tmp_path):
+    spec = yaml.safe_load(rig_text())
+    spec["emulators"]["hardware"]["options"]["launch"] = "external"
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    server = subprocess.Popen(  # noqa: S603
+        [sys.executable, "-m", "hapticlab.cli", "emulators", "serve", "--rig", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        ready = server.stdout.readline()
+        assert ready.startswith("hapticlab-emulators ready "), server.stderr.read()
+        with Rig.load(path) as rig:
+            assert rig.emulators["hardware"].pid is None  # not the rig's child
+            x1 = rig.device("stage_x1")
+            x1.bring_up()
+            assert x1.read().fault is None
+    finally:
+        server.terminate()  # SIGTERM: it closes its servers and exits 0
+        assert server.wait(WAIT_S) == 0
