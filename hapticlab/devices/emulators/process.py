@@ -398,8 +398,11 @@ class ParticipantLink:
                 self._stdin.flush()
             except (OSError, ValueError) as exc:
                 raise RuntimeError(f"the emulator process is gone ({exc})") from exc
+            deadline = time.monotonic() + self.timeout_s
             line = self._lines.next(self.timeout_s)
-        if line is None or not line.startswith(REPLY):
+            while line is not None and not line.startswith(REPLY):  # a stray print: not ours
+                line = self._lines.next(max(0.0, deadline - time.monotonic()))
+        if line is None:
             raise RuntimeError(f"the emulator process did not answer {name}()")
         answer = json.loads(line[len(REPLY) :])
         if "error" in answer:
