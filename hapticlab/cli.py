@@ -1092,7 +1092,7 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     host = EmulatorHost(rate, sections, buses, options, socketcand_port=port)
     try:
-        print(f"{READY} {json.dumps(host.ports)}", flush=True)
+        print(f"{READY} {json.dumps(host.ready)}", flush=True)
         if status is not None:
             print(f"emulators: {status.policy}: {status.message}", file=sys.stderr, flush=True)
         if args.spec is not None:  # a rig's child: its stdin ends when the master goes

@@ -166,3 +166,11 @@ def test_an_external_process_served_by_hand(tmp_path):
     finally:
         server.terminate()  # SIGTERM: it closes its servers and exits 0
         assert server.wait(WAIT_S) == 0
+
+
+def test_a_world_without_participant_gives_no_link():
+    spec = yaml.safe_load(rig_text())
+    spec["emulators"]["hardware"]["options"]["simulation"]["participant"] = "none"
+    with Rig.from_text(yaml.safe_dump(spec, sort_keys=False)) as rig:
+        assert rig.emulators["hardware"].ports["socketcand"] > 0
+        assert rig.simulated_participant is None  # as rig.world.participant on a world without

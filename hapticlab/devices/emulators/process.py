@@ -276,8 +276,10 @@ class EmulatorProcess:
                 f"the emulator process did not start (its stderr, {self.log_path}): "
                 f"{self.log_text().strip()[-2000:]}"
             )
-        self.ports = json.loads(line[len(READY) :])
-        self.participant = ParticipantLink(self._child.stdin, self._lines)
+        ready = json.loads(line[len(READY) :])
+        self.ports = {k: ready[k] for k in ("socketcand", "tcp")}
+        if ready.get("participant"):  # else the world has none (participant: none)
+            self.participant = ParticipantLink(self._child.stdin, self._lines)
 
     @property
     def log_path(self) -> str | None:
@@ -524,6 +526,11 @@ class EmulatorHost:
         """``{"socketcand": port, "tcp": {emulator: port}}`` (the QTM server's port)."""
         tcp = {n: int(e.port) for n, e in self.emulators.items() if hasattr(e, "port")}
         return {"socketcand": self.server.port, "tcp": tcp}
+
+    @property
+    def ready(self) -> dict[str, Any]:
+        """What the ready line says: :attr:`ports` and whether the world has a participant."""
+        return {**self.ports, "participant": getattr(self.world, "participant", None) is not None}
 
     def call_participant(self, name: str, args: list) -> Any:
         """A :class:`ParticipantLink` call, on the world's participant (under ``world.lock``)."""
