@@ -14,7 +14,7 @@ With ``--rig devices/emulated-rt.yaml`` the emulators run in their own process
 (socketcand and QTM RT on 127.0.0.1; ``docs/emulators.md``, "Out of process").
 
 Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000] [--rig RIG.yaml]
-        [--fifo-first PRIORITY]
+        [--fifo-first PRIORITY] [--no-sniff]
 """
 
 from __future__ import annotations
@@ -76,6 +76,11 @@ def main() -> None:
         help="SCHED_FIFO for this thread before the rig is built, so the buses' receive "
         "threads inherit it (the loop itself takes 80 when it starts)",
     )
+    p.add_argument(
+        "--no-sniff",
+        action="store_true",
+        help="no bus sniffers (on socketcand each is one more client the emulators serve)",
+    )
     a = p.parse_args()
     if a.fifo_first:
         print(f"before the rig: {request_realtime(a.fifo_first).message}")
@@ -88,7 +93,8 @@ def main() -> None:
     buses = []
     for rate in a.rates:
         sniff = Sniffers()
-        tm, _, reaches = run("realtime", rate, a.duration, a.participant, True, a.rig, sniff)
+        during = None if a.no_sniff else sniff
+        tm, _, reaches = run("realtime", rate, a.duration, a.participant, True, a.rig, during)
         print(
             f"{rate:6.0f} {tm.achieved_rate_hz:9.1f} {tm.period_jitter_us_p50:7.1f}u "
             f"{tm.period_jitter_us_p99:7.1f}u {tm.period_jitter_us_max:8.0f}u "
