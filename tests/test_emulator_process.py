@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from hapticlab.config import ConfigError
 from hapticlab.devices.can import cia402_objects as co
 from hapticlab.devices.check import check_rig, transport_lines
 from hapticlab.rig import Rig
@@ -174,3 +175,10 @@ def test_a_world_without_participant_gives_no_link():
     with Rig.from_text(yaml.safe_dump(spec, sort_keys=False)) as rig:
         assert rig.emulators["hardware"].ports["socketcand"] > 0
         assert rig.simulated_participant is None  # as rig.world.participant on a world without
+
+
+def test_a_bus_on_another_port_than_the_process_is_refused():
+    spec = yaml.safe_load(rig_text())
+    spec["buses"]["ft"]["options"]["port"] = 1
+    with pytest.raises(ConfigError, match="port 1, the process serves socketcand_port"):
+        Rig.from_text(yaml.safe_dump(spec, sort_keys=False))

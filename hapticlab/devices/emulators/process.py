@@ -226,6 +226,12 @@ class EmulatorProcess:
                     f"emulator {name!r}: bus {entry.bus!r} is {section.interface!r}; the "
                     "emulator process serves socketcand buses only"
                 )
+            if int(section.options["port"]) != options.socketcand_port:
+                raise ValueError(
+                    f"emulator {name!r}: bus {entry.bus!r} connects to port "
+                    f"{section.options['port']}, the process serves socketcand_port "
+                    f"{options.socketcand_port}"
+                )
         self.ports: dict[str, Any] = {}
         self.pid: int | None = None
         self.participant: ParticipantLink | None = None
