@@ -10,7 +10,11 @@ frames), overruns, and per bus the frames per second and the load measured
 from the frames seen (bits per frame with worst-case stuffing, as the budget
 counts them) next to the budget declared at configure time.
 
-Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000]
+With ``--rig devices/emulated-rt.yaml`` the emulators run in their own process
+(socketcand and QTM RT on 127.0.0.1; ``docs/emulators.md``, "Out of process").
+
+Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000] [--rig RIG.yaml]
+        [--fifo-first PRIORITY] [--no-sniff]
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 
 from loop import ROOT, run
 
+from hapticlab.control.realtime import request_realtime
 from hapticlab.devices.can.bus import frame_bits, rig_bus_loads
 from hapticlab.devices.can.sniffer import BusSniffer
 
@@ -37,7 +42,11 @@ class Sniffers:
     @contextlib.contextmanager
     def __call__(self, rig):
         sections = rig.context.sections.get("buses", {})
-        sniffers = {name: BusSniffer(sec.channel) for name, sec in sections.items()}
+        sniffers = {}
+        for name, sec in sections.items():
+            kw = sec.bus_kwargs()  # socketcand: one more client of the emulators' server
+            kw.pop("bitrate", None)
+            sniffers[name] = BusSniffer(kw.pop("channel"), **kw)
         clock = rig.clock
         t0 = clock.now()
         try:
@@ -60,7 +69,21 @@ def main() -> None:
     p.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
     p.add_argument("--participant", default="linear")
     p.add_argument("--rig", type=Path, default=RIG)
+    p.add_argument(
+        "--fifo-first",
+        type=int,
+        metavar="PRIORITY",
+        help="SCHED_FIFO for this thread before the rig is built, so the buses' receive "
+        "threads inherit it (the loop itself takes 80 when it starts)",
+    )
+    p.add_argument(
+        "--no-sniff",
+        action="store_true",
+        help="no bus sniffers (on socketcand each is one more client the emulators serve)",
+    )
     a = p.parse_args()
+    if a.fifo_first:
+        print(f"before the rig: {request_realtime(a.fifo_first).message}")
     print(f"rig {a.rig}; participant {a.participant}; {a.duration:.0f} s per rate, real-time\n")
     header = (
         f"{'rate':>6} {'achieved':>9} {'jit p50':>8} {'p99':>8} {'max':>9} "
@@ -70,7 +93,8 @@ def main() -> None:
     buses = []
     for rate in a.rates:
         sniff = Sniffers()
-        tm, _, reaches = run("realtime", rate, a.duration, a.participant, True, a.rig, sniff)
+        during = None if a.no_sniff else sniff
+        tm, _, reaches = run("realtime", rate, a.duration, a.participant, True, a.rig, during)
         print(
             f"{rate:6.0f} {tm.achieved_rate_hz:9.1f} {tm.period_jitter_us_p50:7.1f}u "
             f"{tm.period_jitter_us_p99:7.1f}u {tm.period_jitter_us_max:8.0f}u "

@@ -15,19 +15,28 @@ because the budget guards a deadline).
 
 The master's end is a python-can bus like any other: ``virtual`` (python-can's
 in-process interface, which connects bus instances of one process on the same
-channel, in order and without loss), ``socketcan`` or any other interface. What
-is at the other end is not this module's business: a test's scripted bus, an
-emulated device, or the lab's hardware (``docs/emulators.md``).
+channel, in order and without loss), ``socketcand`` (a socketcand server on
+127.0.0.1, e.g. the emulators in their own process, ``devices/emulated-rt.yaml``),
+``socketcan`` or any other interface::
+
+    motion: {interface: socketcand, channel: motion,
+             options: {host: 127.0.0.1, port: 29536}}
+
+(``tcp_tune`` on by default there: TCP_NODELAY, else Nagle's algorithm and the
+peer's delayed ACK hold a frame up to 40 ms). What is at the other end is not
+this module's business: a test's scripted bus, an emulated device, or the lab's
+hardware (``docs/emulators.md``).
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hapticlab.config.types import integer
 
@@ -43,6 +52,12 @@ WARN_LOAD = 0.70
 REFUSE_LOAD = 0.90
 """Bus load above which the rig refuses to start."""
 
+SOCKETCAND_CLIENT_LOGGER = "can.interfaces.socketcand.socketcand"
+"""python-can's socketcand client logs a warning each time a TCP read ends inside a
+frame ("Got incomplete message"), an ordinary event it handles (it keeps the rest for
+the next read); at 1 kHz that is hundreds of lines a second, so a rig with a
+socketcand bus shows only its errors."""
+
 NOTIFIER_CYCLE_S = 0.05
 """Receive timeout of canopen's notifier thread, s (canopen's default, 1 s, makes
 every ``disconnect()`` wait up to a second)."""
@@ -55,7 +70,9 @@ class CanBusSection(BaseModel):
     ----------
     interface : str
         python-can interface: ``virtual`` (in-process: tests, emulated devices),
-        ``socketcan``, ``pcan``, ``kvaser``, ``ixxat``, ...
+        ``socketcand`` (a socketcand server: ``options`` give ``host`` and
+        ``port``; the emulators' process), ``socketcan``, ``pcan``, ``kvaser``,
+        ``ixxat``, ...
     channel : str
         The interface's channel (``can0``, ``PCAN_USBBUS1``, or any name for
         ``virtual``).
@@ -72,13 +89,36 @@ class CanBusSection(BaseModel):
     bitrate: integer(ge=10_000, le=1_000_000) = 1_000_000
     options: dict[str, Any] = Field(default_factory=dict)
 
+    @model_validator(mode="after")
+    def _socketcand_address(self):
+        if self.interface == "socketcand":
+            missing = [k for k in ("host", "port") if k not in self.options]
+            if missing:
+                raise ValueError(
+                    f"a socketcand bus needs options {' and '.join(missing)} "
+                    "(e.g. options: {host: 127.0.0.1, port: 29536})"
+                )
+        return self
+
     def bus_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``can.Bus`` / ``canopen.Network.connect``."""
         kw: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
-        if self.interface != "virtual":
+        if self.interface not in ("virtual", "socketcand"):  # socketcand: the server's bus
             kw["bitrate"] = self.bitrate
+        if self.interface == "socketcand":
+            kw["tcp_tune"] = True  # TCP_NODELAY: no Nagle delay on each frame
         kw.update(self.options)
         return kw
+
+    @property
+    def transport(self) -> str:
+        """How frames travel, in one line (``hapticlab devices check``)."""
+        if self.interface == "virtual":
+            return f"python-can virtual channel {self.channel!r} (in-process)"
+        if self.interface == "socketcand":
+            host, port = self.options.get("host"), self.options.get("port")
+            return f"socketcand {self.channel!r} at {host}:{port} (TCP)"
+        return f"python-can {self.interface} channel {self.channel!r}"
 
 
 # ---------------------------------------------------------------------- frame budget
@@ -245,6 +285,8 @@ class CanBus:
         self.section = section
         self.clock = clock
         self.rate_hz = float(rate_hz)
+        if section.interface == "socketcand":
+            logging.getLogger(SOCKETCAND_CLIENT_LOGGER).setLevel(logging.ERROR)
         if network is None:
             network = canopen.Network()
             network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
