@@ -46,17 +46,35 @@ class RealTimeClock:
     ----------
     spin_s : float
         Busy-wait margin in s (0 disables spinning).
+    origin : float or None
+        The :func:`time.perf_counter` value that is time 0 (default: now). The
+        loop process gets its session's origin, so both processes read the same
+        time (``perf_counter`` is ``CLOCK_MONOTONIC``, one clock for the machine).
     """
 
     simulated = False
 
-    def __init__(self, spin_s: float = 2e-4) -> None:
-        self._t0 = time.perf_counter()
+    def __init__(self, spin_s: float = 2e-4, origin: float | None = None) -> None:
+        self._t0 = time.perf_counter() if origin is None else float(origin)
         self.spin_s = float(spin_s)
         self.cycle_time: float | None = None
         """Scheduled time of the control cycle running now (set by the control loop
         through :meth:`publish_cycle`), None when no loop runs; read by
         :class:`GridClock`."""
+
+    @property
+    def origin(self) -> float:
+        """The :func:`time.perf_counter` value of time 0.
+
+        Settable before anything reads the clock: a session with a loop
+        process takes the loop process's origin, so that the simulated world
+        it builds starts near time 0 as it does in one process.
+        """
+        return self._t0
+
+    @origin.setter
+    def origin(self, value: float) -> None:
+        self._t0 = float(value)
 
     def publish_cycle(self, t: float | None) -> None:
         """The control loop starts the cycle scheduled at ``t`` (s); None: it stopped."""

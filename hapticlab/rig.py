@@ -111,6 +111,41 @@ class DeviceEntry(BaseModel):
     travel: tuple[TravelLimit, TravelLimit] | None = None
 
 
+class LoopSection(BaseModel):
+    """The ``loop:`` section: where the control cycle runs (``docs/control-loop.md``).
+
+    Attributes
+    ----------
+    process : bool
+        Run the control cycle (stages, force sensor, supervisor, admittance) in
+        a process of its own, exchanging samples and commands with the main
+        process through shared-memory rings (:mod:`hapticlab.protocols.loop_host`).
+        Needs ``clock: realtime``. Default False: the loop runs in the main process.
+    priority : int
+        ``SCHED_FIFO`` priority of the loop process (1-99; refused without
+        rtprio limits: the loop then runs at normal priority and says so).
+    cpu : int or None
+        Pin the loop process to this CPU (``os.sched_setaffinity``), e.g. a core
+        isolated with ``isolcpus``; None: any CPU.
+    lock_memory : bool
+        ``mlockall`` in the loop process (no page fault in a cycle).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    process: bool = False
+    priority: int = Field(80, ge=1, le=99)
+    cpu: int | None = Field(None, ge=0)
+    lock_memory: bool = True
+
+
+RigPart = Literal["all", "loop", "host", "auto"]
+"""Which devices a :class:`Rig` builds: ``all``; ``loop``: the emulators, the world,
+the stages and the force sensor (in the loop process); ``host``: the other devices
+(in the main process, beside a loop process); ``auto``: ``host`` when the file's
+``loop.process`` is set, else ``all``."""
+
+
 class RigFile(BaseModel):
     """Schema of a rig file (top level). Unknown fields are errors.
 
@@ -132,6 +167,8 @@ class RigFile(BaseModel):
         CAN buses by name (:class:`hapticlab.devices.can.bus.CanBusSection`).
     emulators : dict or None
         Emulators started before the devices (:class:`EmulatorEntry`).
+    loop : LoopSection
+        Where the control cycle runs.
     devices : dict of str to DeviceEntry
         The devices by name, in file order.
     """
@@ -146,6 +183,7 @@ class RigFile(BaseModel):
     simulation: dict[str, Any] | None = None
     buses: dict[str, dict[str, Any]] | None = None
     emulators: dict[str, dict[str, Any]] | None = None
+    loop: LoopSection = LoopSection()
     devices: dict[str, DeviceEntry]
 
 
@@ -338,10 +376,21 @@ def parse_rig(
     for name, entry in spec.devices.items():
         _check_entry(name, entry, source)
     _check_apparatus(spec, source)
+    if spec.loop.process and spec.clock != "realtime":
+        raise source.error(
+            ("loop", "process"),
+            "a loop process needs clock: realtime (a simulated clock keeps the loop "
+            "in the main process)",
+        )
     backends = {
         name: _backend(name, entry, source, spec, sections) for name, entry in spec.devices.items()
     }
     return spec, sections, backends, emulators
+
+
+def loop_device_names(spec: RigFile) -> tuple[str, ...]:
+    """The devices of the control cycle: the two stages and the force sensor."""
+    return (*spec.apparatus.stages, spec.apparatus.force_sensor)
 
 
 # ---------------------------------------------------------------------------- rig
@@ -384,8 +433,20 @@ class Rig:
         clock: Clock | None = None,
         path: Path | None = None,
         keep_going: bool = False,
+        part: RigPart = "all",
     ) -> None:
         spec, sections, backends, emulators = parse_rig(source)
+        if part == "auto":
+            part = "host" if spec.loop.process else "all"
+        if part not in ("all", "loop", "host"):
+            raise ValueError(f"unknown rig part {part!r}; known: all, loop, host, auto")
+        self.part = part
+        """Which devices this object built (:data:`RigPart`)."""
+        if part != "all":
+            in_loop = set(loop_device_names(spec))
+            backends = {n: b for n, b in backends.items() if (n in in_loop) == (part == "loop")}
+            if part == "host":
+                emulators = {}  # the loop process starts them beside its devices
         self.path = path
         self.source = source
         self.text = source.text
@@ -401,7 +462,7 @@ class Rig:
         host missing), in file order; the cause is the exception's ``__cause__``."""
         self._closed = False
         users = [cls for cls, *_ in (*backends.values(), *emulators.values())]
-        needs_world = spec.simulation is not None or any(
+        needs_world = (spec.simulation is not None and part != "host") or any(
             isinstance(cls, WorldUser) and cls.uses_world for cls in users
         )
         self.world: Any = None
@@ -451,7 +512,13 @@ class Rig:
                 self.warnings.append(message)
 
     @classmethod
-    def load(cls, path: str | Path, clock: Clock | None = None, keep_going: bool = False) -> Rig:
+    def load(
+        cls,
+        path: str | Path,
+        clock: Clock | None = None,
+        keep_going: bool = False,
+        part: RigPart = "all",
+    ) -> Rig:
         """Read, validate and build the rig file ``path``.
 
         Parameters
@@ -464,6 +531,10 @@ class Rig:
             :attr:`failed` instead of raising (``hapticlab devices check``). A
             rig with failed devices is for reporting only: its apparatus is
             incomplete.
+        part : {"all", "loop", "host", "auto"}
+            Which devices to build (:data:`RigPart`): a rig with a loop
+            process is built as ``host`` in the main process and ``loop`` in
+            the loop process.
 
         Raises
         ------
@@ -472,12 +543,18 @@ class Rig:
         DeviceFault
             A backend could not be created for another reason than its options.
         """
-        return cls(load_yaml(path), clock, Path(path), keep_going)
+        return cls(load_yaml(path), clock, Path(path), keep_going, part)
 
     @classmethod
-    def from_text(cls, text: str, file: str = "<rig>", clock: Clock | None = None) -> Rig:
+    def from_text(
+        cls,
+        text: str,
+        file: str = "<rig>",
+        clock: Clock | None = None,
+        part: RigPart = "all",
+    ) -> Rig:
         """Build a rig from YAML text (e.g. the copy stored in a session file)."""
-        return cls(parse_yaml(text, file), clock)
+        return cls(parse_yaml(text, file), clock, part=part)
 
     def _build(self, name: str, entry: DeviceEntry, cls: type, options: Any) -> Device:
         try:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hapticlab.apparatus.loop_process import LoopProcessDied, ManipulandumProxy
 from hapticlab.apparatus.manipulandum import Manipulandum, Mode
 from hapticlab.control.loop import ControlLoop
 from hapticlab.devices import LifecycleState
@@ -45,6 +46,8 @@ MAX_ATTEMPTS = 5
 """Attempts of one design entry in one run before it is left unfinished (for --resume)."""
 STOPPED = "stopped by operator"
 """Run status of a session the operator ended (Ctrl-C twice, abort, a declined prompt)."""
+LOOP_DIED = "loop process died"
+"""Run status of a session whose loop process ended or stopped answering."""
 
 
 class Interrupts:
@@ -190,8 +193,10 @@ class ExperimentRunner:
         The validated protocol (``hapticlab.protocols.schema``).
     entries : sequence of DesignEntry
         The entries to run (all of the drawn list, or the unfinished ones on resume).
-    manipulandum : Manipulandum
-        Enabled; its recorder already set.
+    manipulandum : Manipulandum or ManipulandumProxy
+        Enabled; its recorder already set. A proxy runs each loop run in the
+        loop process (:mod:`hapticlab.apparatus.loop_process`) and the runner's
+        per-cycle work here, once per sample received.
     rig : Rig
         For the clock, the rate and device recovery after a fault.
     recording : SessionRecording
@@ -230,6 +235,9 @@ class ExperimentRunner:
     ) -> None:
         self.spec = spec
         self.m = manipulandum
+        self.remote = isinstance(manipulandum, ManipulandumProxy)
+        """The control cycle runs in a loop process; the runner acts on its samples."""
+        self._path_seq = 0
         self.rig = rig
         self.clock = rig.clock
         self.rate = float(rig.spec.rate_hz)
@@ -323,6 +331,11 @@ class ExperimentRunner:
                 self._stopped(STOPPED, "Ctrl-C at a prompt: motion stopped")
             except InputClosed:
                 self._stopped(STOPPED, "end of input at a prompt: motion stopped")
+            except LoopProcessDied as exc:
+                detail = f"{exc}: the stages are no longer controlled by hapticlab"
+                self._log("loop_process_died", detail)
+                self.operator.info(f"LOOP PROCESS DIED: {detail}. The session ends here.")
+                self._stopped(LOOP_DIED, str(exc))
             finally:
                 self.interrupts.restore()
                 self._safe_stop()
@@ -358,11 +371,17 @@ class ExperimentRunner:
         run = 0
         while True:
             self._exit = None
-            loop = ControlLoop(self.clock, self.rate, realtime=not self.clock.simulated)
-            if live is not None:
-                live.loop, live.k = loop, 0
-            timing = loop.run(self._step)
-            starts, compute = loop.cycle_times()
+            if self.remote:
+                if live is not None:
+                    live.loop, live.k = None, 0
+                timing, starts, compute = self.m.run(self._remote_step)
+                self._cycle = self.m.next_cycle
+            else:
+                loop = ControlLoop(self.clock, self.rate, realtime=not self.clock.simulated)
+                if live is not None:
+                    live.loop, live.k = loop, 0
+                timing = loop.run(self._step)
+                starts, compute = loop.cycle_times()
             self.recording.store_loop_timing(
                 f"{name.replace(' ', '_')}_{run:02d}", timing.as_attrs(), starts, compute
             )
@@ -420,15 +439,26 @@ class ExperimentRunner:
             if device.state is LifecycleState.FAULT:
                 device.reset()
                 device.bring_up()
+        if self.remote:
+            self.m.reset_faulted_devices()  # the loop process's stages and sensor
         self.m.clear_trip()
         self.m.enable()
         return True
 
     # ------------------------------------------------------------------ the cycle
     def _step(self, k: int, t: float) -> bool:
+        self.m.step(self._cycle, t)
+        return self._after_step(k, t)
+
+    def _remote_step(self, k: int, cycle: int, t: float) -> bool:
+        """The per-cycle work for a sample of the loop process (its cycle ``cycle``)."""
+        self._cycle = cycle
+        return self._after_step(k, t)
+
+    def _after_step(self, k: int, t: float) -> bool:
+        """The main process's work of cycle ``k`` at ``t``: the machine, displays, mocap."""
         self._t = t
         m = self.m
-        m.step(self._cycle, t)
         if self.interrupts.stop_now and m.trip is None:
             m.emergency_stop("Ctrl-C twice")
         self._ticks[self.state](t)
@@ -596,10 +626,18 @@ class ExperimentRunner:
         self._onset = self.m.capture_count  # the path's first cycle is the next sample
         self._onset_t = self._t + 1.0 / self.rate
         self.m.follow_path(x, v)
+        if self.remote:
+            self._path_seq = self.m.last_path_seq  # its first cycle: when the loop applied it
         self.display.cursor_visible(False)  # hidden from the perturbation to the trial's end
         self._log("cursor", "hidden")
 
     def on_enter_static_record(self, event) -> None:
+        if self.remote:
+            # the path is done (HOLD), so the loop process has applied it: its first
+            # sample is the onset (the in-process loop applies it at the next cycle)
+            applied = self.m.applied(self._path_seq)
+            if applied is not None:
+                _, self._onset_t, self._onset = applied
         self._until = self._onset_t + self.spec.static.record_after - 1.0 / self.rate
 
     # ------------------------------------------------------------------ dynamic task

@@ -33,6 +33,7 @@ from hapticlab.protocols.design import (
 )
 from hapticlab.protocols.limits import check_against_rig
 from hapticlab.protocols.live import LiveOperator, LiveSnapshot, LiveView
+from hapticlab.protocols.loop_host import LoopHost, start_loop_process
 from hapticlab.protocols.operator import (
     AutoOperator,
     InputClosed,
@@ -86,11 +87,14 @@ def _simulated_participant(rig: Rig):
     return None if rig.world is None else rig.world.participant
 
 
-def _display(rig: Rig, display: Display | None) -> Display:
+def _display(rig: Rig, display: Display | None, loop: LoopHost | None = None) -> Display:
     displays: list[Display] = []
     participant = _simulated_participant(rig)
     if participant is not None:
         displays.append(SimulatedParticipantDisplay(participant))
+    cues = None if loop is None else loop.participant_display()
+    if cues is not None:
+        displays.append(cues)  # the participant of the loop process's world
     if rig.display is not None:
         displays.append(rig.display)  # the participant's screen of the rig file
     displays.append(display or NullDisplay())
@@ -232,14 +236,15 @@ def run_session(
         rig = (
             Rig.load(rig_path)
             if rig_path is not None
-            else Rig.from_text(stored.rig_text, stored.rig_file)
+            else Rig.from_text(stored.rig_text, stored.rig_file, part="auto")
         )
     else:
         if protocol_path is None or participant_id is None:
             raise ValueError("a new session needs a protocol and a participant id")
         loaded = load_protocol(protocol_path)
-        rig = Rig.load(rig_path if rig_path is not None else default_rig_path())
+        rig = Rig.load(rig_path if rig_path is not None else default_rig_path(), part="auto")
         entries = todo = []
+    loop: LoopHost | None = None
     try:
         if stored is not None:
             check_resume_rig(stored, rig)
@@ -263,19 +268,33 @@ def run_session(
             check_output(out_dir, _expected_bytes(loaded, rig, entries))
         for warning in rig.warnings:
             operator.info(f"warning: {warning}")
+        if rig.part == "host":
+            loop = start_loop_process(rig)  # before the rig's devices: it sets time 0
+            operator.info(f"Loop process {loop.pid}: {loop.info.realtime}")
         rig.bring_up()
         if recording is None:
             info = _participant_info(rig, operator, participant_id, handedness)
             check_against_rig(loaded, rig.spec, shoulder=info.shoulder, rig_file=str(rig.path))
-            recording = _create(loaded, rig, info, out_dir, seed, entries, file)
+            recording = _create(loaded, rig, info, out_dir, seed, entries, file, loop)
             operator.info(f"Session file: {recording.path}")
-        summary = _run(loaded, rig, recording, operator, display, todo, len(entries), seed, live)
+        summary = _run(
+            loaded, rig, recording, operator, display, todo, len(entries), seed, live, loop
+        )
         return RunResult(Path(recording.path), summary)
     finally:
-        _close(rig, recording)
+        _close(rig, recording, loop)
 
 
-def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries, file=None):
+def _create(
+    loaded,
+    rig: Rig,
+    info: ParticipantInfo,
+    out_dir,
+    seed: int,
+    entries,
+    file=None,
+    loop: LoopHost | None = None,
+):
     """Create the session file with the participant, the sources and the trial list.
 
     An automatic name that is taken gets a numbered suffix (two runs started
@@ -287,6 +306,10 @@ def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries
     M_adm, D_adm, M_handle = rig.spec.apparatus.matrices()
     participant = _simulated_participant(rig)
     pi_truth = None if participant is None else np.asarray(participant.truth()["pi"])
+    if loop is not None:  # the force sensor and the world are the loop process's
+        pi_truth, force_delay_s = loop.info.pi_truth, loop.info.force_delay_s
+    else:
+        force_delay_s = rig.force_sensor.group_delay_s
     path = (
         Path(file)
         if file is not None
@@ -300,7 +323,7 @@ def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries
             M_adm=M_adm,
             D_adm=D_adm,
             M_handle=M_handle,
-            force_delay_s=rig.force_sensor.group_delay_s,
+            force_delay_s=force_delay_s,
         ),
         protocol_text=loaded.text,
         protocol_file=str(loaded.path),
@@ -314,10 +337,12 @@ def _create(loaded, rig: Rig, info: ParticipantInfo, out_dir, seed: int, entries
     )
 
 
-def _close(rig: Rig, recording: SessionRecording | None) -> None:
+def _close(rig: Rig, recording: SessionRecording | None, loop: LoopHost | None = None) -> None:
     """Shut the devices down and close the file; an error here never hides the first one."""
     in_flight = sys.exc_info()[1] is not None
     try:
+        if loop is not None:
+            loop.shutdown()  # its stages first: disabled, then its devices shut down
         rig.shutdown()
     finally:
         if recording is not None:
@@ -328,7 +353,9 @@ def _close(rig: Rig, recording: SessionRecording | None) -> None:
                     raise
 
 
-def _run(loaded, rig, recording, operator, display, todo, total, seed, live=False) -> RunSummary:
+def _run(
+    loaded, rig, recording, operator, display, todo, total, seed, live=False, loop=None
+) -> RunSummary:
     summary = RunSummary(status="failed", total=total, done_before=total - len(todo))
     samples = mocap = None
     view = snapshot = None
@@ -337,7 +364,11 @@ def _run(loaded, rig, recording, operator, display, todo, total, seed, live=Fals
         channels = _mocap_channels(rig)
         mocap = recording.raw_recorder("markers", channels) if channels else None
         recording.set_status("running")
-        m = manipulandum_from_rig(rig, samples)
+        if loop is not None:
+            m = loop.proxy
+            m.recorder = samples  # the loop process's samples are written here
+        else:
+            m = manipulandum_from_rig(rig, samples)
         if operator.confirm("Nobody touching the handle: tare the force sensor now?", True):
             m.tare()
         m.enable()
@@ -355,7 +386,7 @@ def _run(loaded, rig, recording, operator, display, todo, total, seed, live=Fals
             rig,
             recording,
             run_operator,
-            _display(rig, display),
+            _display(rig, display, loop),
             np.asarray(recording.participant.shoulder),
             seed,
             Interrupts(operator),
