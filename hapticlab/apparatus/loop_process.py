@@ -602,7 +602,10 @@ class ManipulandumProxy:
         if code not in TRIP_CODES:
             raise ValueError(f"unknown trip code {code!r}; known: {', '.join(TRIP_CODES)}")
         self._command(
-            OP_RAISE_TRIP, (TRIP_CODES.index(code),), text=message, call=("raise_trip", (code, message))
+            OP_RAISE_TRIP,
+            (TRIP_CODES.index(code),),
+            text=message,
+            call=("raise_trip", (code, message)),
         )
         self._provisional_trip(code, message)
 
