@@ -20,6 +20,7 @@ import h5py
 import hdf5plugin  # noqa: F401 - the session files' compression filter
 import numpy as np
 import pytest
+from tiny_protocol import tiny_protocol
 
 from hapticlab.apparatus.loop_process import ROW_WIDTH, LoopProcessDied
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Mode
@@ -29,8 +30,6 @@ from hapticlab.protocols.operator import AutoOperator
 from hapticlab.protocols.runner import LOOP_DIED
 from hapticlab.protocols.session import run_session
 from hapticlab.rig import Rig
-
-from tiny_protocol import tiny_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "devices" / "simulated-rt.yaml"
