@@ -15,6 +15,11 @@ rig: emulated-rt
 clock: realtime
 rate_hz: 1000
 
+loop:                             # the control cycle in its own process (docs/control-loop.md)
+  process: true                   # it starts the emulator process below and owns the buses
+  priority: 80                    # SCHED_FIFO (the emulator process: 70)
+  lock_memory: true
+
 apparatus:
   stages: [stage_x1, stage_x2]
   force_sensor: force

@@ -194,7 +194,8 @@ def serve(rig_text: str, rig_file: str, rings: LoopRings, conn) -> None:
             spec.rate_hz,
             recorder,
         )
-        participant = None if rig.world is None else getattr(rig.world, "participant", None)
+        # the world's participant, or the emulator process's link to it
+        participant = rig.simulated_participant
         cues = None if participant is None else SimulatedParticipantDisplay(participant)
         pi_truth = None if participant is None else np.asarray(participant.truth()["pi"])
 
