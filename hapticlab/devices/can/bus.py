@@ -13,18 +13,19 @@ frames too, through :meth:`CanBus.subscribe`), the SYNC producer of the
 control cycle and the bus-load budget (:func:`bus_load`, with worst-case bit stuffing,
 because the budget guards a deadline).
 
-The emulators of :mod:`hapticlab.devices.emulators` open their own end of a
-``virtual`` bus (:func:`emulator_network`): python-can's virtual interface
-connects bus instances of one process on the same channel, in order and
-without loss, and an instance does not receive its own frames. Emulators in
-their own process (``devices/emulated-rt.yaml``) are reached with python-can's
-``socketcand`` interface on 127.0.0.1, like any socketcand server::
+The master's end is a python-can bus like any other: ``virtual`` (python-can's
+in-process interface, which connects bus instances of one process on the same
+channel, in order and without loss), ``socketcand`` (a socketcand server on
+127.0.0.1, e.g. the emulators in their own process, ``devices/emulated-rt.yaml``),
+``socketcan`` or any other interface::
 
     motion: {interface: socketcand, channel: motion,
              options: {host: 127.0.0.1, port: 29536}}
 
 (``tcp_tune`` on by default there: TCP_NODELAY, else Nagle's algorithm and the
-peer's delayed ACK hold a frame up to 40 ms).
+peer's delayed ACK hold a frame up to 40 ms). What is at the other end is not
+this module's business: a test's scripted bus, an emulated device, or the lab's
+hardware (``docs/emulators.md``).
 """
 
 from __future__ import annotations
@@ -44,9 +45,6 @@ if TYPE_CHECKING:
 BUS_KEY = "can_bus"
 """``BackendContext.shared`` key prefix of a master-side bus: ``("can_bus", name)``."""
 
-EMULATOR_KEY = "can_emulator_network"
-"""``BackendContext.shared`` key prefix of an emulator-side network."""
-
 WARN_LOAD = 0.70
 """Bus load above which the rig warns (fraction of the bitrate)."""
 
@@ -64,7 +62,7 @@ class CanBusSection(BaseModel):
     Attributes
     ----------
     interface : str
-        python-can interface: ``virtual`` (in-process, tests and emulation),
+        python-can interface: ``virtual`` (in-process: tests, emulated devices),
         ``socketcand`` (a socketcand server: ``options`` give ``host`` and
         ``port``; the emulators' process), ``socketcan``, ``pcan``, ``kvaser``,
         ``ixxat``, ...
@@ -411,37 +409,6 @@ def check_rig_buses(context) -> list[str]:
     return found
 
 
-# ---------------------------------------------------------------------- emulator side
-class _EmulatorNetwork:
-    """An emulator-side canopen network on a virtual bus, closed with the rig."""
-
-    def __init__(self, section: CanBusSection) -> None:
-        import canopen
-
-        if section.interface != "virtual":
-            raise ValueError(
-                f"emulators run on a 'virtual' bus only (in-process), not {section.interface!r}"
-            )
-        self.network = canopen.Network()
-        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
-        self.network.connect(**section.bus_kwargs())
-
-    def close(self) -> None:
-        try:
-            self.network.disconnect()
-        except Exception:  # noqa: BLE001, S110 - closing must not raise
-            pass
-
-
-def emulator_network(context, name: str):
-    """The emulators' end of the virtual bus ``name``: a canopen Network shared by the
-    emulators on that bus (its own python-can bus instance, so the master's frames
-    reach it and its frames reach the master)."""
-    section = bus_section(context, name)
-    holder = context.get_shared((EMULATOR_KEY, name), lambda: _EmulatorNetwork(section))
-    return holder.network
-
-
 __all__ = [
     "BusLoad",
     "BusOverloadError",
@@ -453,7 +420,6 @@ __all__ = [
     "bus_section",
     "check_load",
     "check_rig_buses",
-    "emulator_network",
     "frame_bits",
     "master_bus",
     "rig_bus_loads",
