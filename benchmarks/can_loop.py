@@ -10,21 +10,111 @@ frames), overruns, and per bus the frames per second and the load measured
 from the frames seen (bits per frame with worst-case stuffing, as the budget
 counts them) next to the budget declared at configure time.
 
+``--loop-process``: the rig's control cycle in its own process (``loop: {process:
+true}``, ``devices/emulated-rt.yaml`` by default: the real backends against the
+emulators in their own process over socketcand). The main process only takes the
+samples, as a session's does; the loop renders the admittance while the emulator
+process's simulated participant reaches back and forth (a cue every 2 s). It
+prints, per rate, the loop process's timing: achieved rate, jitter, lateness, the
+master's compute per cycle p50/p99/max, late starts and their share of the
+cycles, and the samples the main process received (all of them, or the run
+fails). Bus loads are not sniffed there (the buses are in the other processes).
+
 Usage:  python benchmarks/can_loop.py [--duration 30] [--rates 500 1000]
+        python benchmarks/can_loop.py --loop-process [--rig devices/emulated-rt.yaml]
+                                      [--duration 30] [--rates 1000 2000]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 from pathlib import Path
 
+import numpy as np
 from loop import ROOT, run
 
+from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Mode
 from hapticlab.devices.can.bus import frame_bits, rig_bus_loads
 from hapticlab.devices.can.sniffer import BusSniffer
+from hapticlab.protocols.loop_host import start_loop_process
+from hapticlab.rig import Rig
 
 RIG = ROOT / "devices" / "emulated.yaml"
+RT_RIG = ROOT / "devices" / "emulated-rt.yaml"
+REACH_EVERY_S = 2.0
+REACH_S = 1.0
+REACH_M = 0.08
+
+
+class Counter:
+    """The main process's recorder here: counts the samples received."""
+
+    channels = RECORD_CHANNELS
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def write_packed(self, row) -> None:
+        self.n += 1
+
+
+def run_loop_process(rig_path: Path, rate: float, duration: float):
+    """The admittance for ``duration`` s in the loop process of ``rig_path`` at ``rate``.
+
+    Returns (timing, samples the main process received, cycles run, trip or None).
+    """
+    text = re.sub(r"(?m)^rate_hz:.*$", f"rate_hz: {rate:g}", rig_path.read_text())
+    rig = Rig.from_text(text, str(rig_path), part="host")
+    host = start_loop_process(rig)
+    received = Counter()
+    try:
+        rig.bring_up()
+        m = host.proxy
+        m.recorder = received
+        cues = host.participant_display()
+        m.enable()
+        start = m.x.copy()
+        goals = [start + np.array([0.0, REACH_M]), start]
+        m.start_admittance()
+        every = int(REACH_EVERY_S * rate)
+        n = int(duration * rate)
+
+        def step(k: int, cycle: int, t: float) -> bool:
+            if cues is not None and k % every == 0:
+                cues.go(goals[(k // every) % 2], REACH_S)
+            return k + 1 < n and m.mode is not Mode.STOPPED
+
+        timing, starts, _ = m.run(step)
+        return timing, received.n, starts.size, m.trip
+    finally:
+        host.shutdown()
+        rig.shutdown()
+
+
+def main_loop_process(a) -> None:
+    rig = a.rig if a.rig != RIG else RT_RIG
+    print(f"rig {rig}; the loop in its own process; {a.duration:.0f} s per rate, real-time\n")
+    print(
+        f"{'rate':>6} {'achieved':>9} {'jit p50':>8} {'p99':>8} {'late p99':>9} {'max':>8}"
+        f" {'comp p50':>9} {'p99':>8} {'max':>8} {'late':>6} {'late %':>7} {'samples':>9}  RT"
+    )
+    for rate in a.rates:
+        tm, received, cycles, trip = run_loop_process(rig, rate, a.duration)
+        share = tm.late_starts / max(tm.cycles, 1)
+        print(
+            f"{rate:6.0f} {tm.achieved_rate_hz:9.1f} {tm.period_jitter_us_p50:7.1f}u "
+            f"{tm.period_jitter_us_p99:7.1f}u {tm.lateness_us_p99:8.1f}u "
+            f"{tm.lateness_us_max:7.0f}u {tm.compute_us_p50:8.1f}u {tm.compute_us_p99:7.1f}u "
+            f"{tm.compute_us_max:7.0f}u {tm.late_starts:6d} {100 * share:6.3f}% "
+            f"{received:>4d}/{cycles:<4d}  {'granted' if tm.realtime_granted else 'no'}"
+            + (f"  TRIP {trip.code}: {trip.message}" if trip is not None else "")
+        )
+    print(
+        "\ncompute: the loop process's step (commands, the master's bus cycle, supervisor, "
+        "admittance, the sample pushed);\nsamples: received by the main process / cycles run."
+    )
 
 
 class Sniffers:
@@ -60,7 +150,11 @@ def main() -> None:
     p.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
     p.add_argument("--participant", default="linear")
     p.add_argument("--rig", type=Path, default=RIG)
+    p.add_argument("--loop-process", action="store_true", help="the loop in its own process")
     a = p.parse_args()
+    if a.loop_process:
+        main_loop_process(a)
+        return
     print(f"rig {a.rig}; participant {a.participant}; {a.duration:.0f} s per rate, real-time\n")
     header = (
         f"{'rate':>6} {'achieved':>9} {'jit p50':>8} {'p99':>8} {'max':>9} "

@@ -44,6 +44,7 @@ from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Manipulandum, Mode
 from hapticlab.apparatus.safety import TRIP_CODES, SafetyTrip
 from hapticlab.control.loop import ControlLoop, LoopTiming
+from hapticlab.control.realtime import realtime_for_all_threads
 from hapticlab.control.shm_ring import RingFull, ShmRing
 
 # ---------------------------------------------------------------------------- wire formats
@@ -174,6 +175,10 @@ class LoopServer:
         ``cue(kind, a)`` for :data:`OP_CUE` (a simulated participant's cue).
     calls : dict of str to callable
         Extra between-run calls by name (e.g. resetting faulted devices).
+    realtime_threads : bool
+        Before each run, move the process's other threads (its bus threads)
+        to ``SCHED_FIFO`` at ``priority`` too
+        (:func:`~hapticlab.control.realtime.realtime_for_all_threads`).
     """
 
     def __init__(
@@ -186,11 +191,13 @@ class LoopServer:
         priority: int = 80,
         cue: Callable[[int, np.ndarray], None] | None = None,
         calls: dict[str, Callable] | None = None,
+        realtime_threads: bool = True,
     ) -> None:
         self.m = manipulandum
         self.recorder = recorder
         self.conn = conn
         self.priority = int(priority)
+        self.realtime_threads = realtime_threads
         self.cue = cue
         self.calls = dict(calls or {})
         self.samples = ShmRing.attach(rings.samples, SAMPLE)
@@ -301,6 +308,9 @@ class LoopServer:
     def run(self) -> tuple[LoopTiming, np.ndarray, np.ndarray, int]:
         """One loop run until the main process sends :data:`OP_STOP_RUN`."""
         self._stop = False
+        if self.realtime_threads:
+            # the bus threads the cycle waits for (the devices may have started new ones)
+            realtime_for_all_threads(self.priority)
         gc.collect()
         gc.freeze()  # the objects alive now are never scanned again
         timing = self.loop.run(self._step)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import threading
 from dataclasses import dataclass
 
 _MCL_CURRENT = 1
@@ -196,3 +197,42 @@ def restore_scheduling(previous: RealtimeStatus) -> None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except (OSError, AttributeError):
             pass
+
+
+def realtime_for_all_threads(priority: int) -> int:
+    """Move every other thread of this process to ``SCHED_FIFO`` at ``priority``.
+
+    The loop process's cycle waits for frames that its bus threads receive
+    (python-can's and canopen's notifier threads, created when the devices
+    were built, at normal priority). Left at normal priority, those threads
+    queue behind every ordinary process on a busy machine while the real-time
+    loop waits for them: a priority inversion of milliseconds. Linux only
+    (``/proc/self/task``); a refusal leaves a thread as it was.
+
+    Parameters
+    ----------
+    priority : int
+        ``SCHED_FIFO`` priority for the threads (the loop's own, normally).
+
+    Returns
+    -------
+    int
+        Threads moved (the calling thread is not counted, nor changed).
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return 0
+    me = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return 0
+    moved = 0
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+            moved += 1
+        except (OSError, ValueError):
+            pass
+    return moved
