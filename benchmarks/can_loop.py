@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from loop import ROOT, run
 
+from hapticlab.apparatus.loop_process import LoopProcessDied
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Mode
 from hapticlab.devices.can.bus import frame_bits, rig_bus_loads
 from hapticlab.devices.can.sniffer import BusSniffer
@@ -46,6 +47,7 @@ RT_RIG = ROOT / "devices" / "emulated-rt.yaml"
 REACH_EVERY_S = 2.0
 REACH_S = 1.0
 REACH_M = 0.08
+"""The reaches go between x2 = -0.04 and +0.04 m at x1 = 0 (apparatus frame)."""
 
 
 class Counter:
@@ -75,8 +77,9 @@ def run_loop_process(rig_path: Path, rate: float, duration: float):
         m.recorder = received
         cues = host.participant_display()
         m.enable()
-        start = m.x.copy()
-        goals = [start + np.array([0.0, REACH_M]), start]
+        goals = [np.array([0.0, -REACH_M / 2]), np.array([0.0, REACH_M / 2])]
+        m.move_to(goals[1])  # between runs: the loop process moves the handle there first
+        m.run(lambda k, cycle, t: m.mode is not Mode.HOLD)
         m.start_admittance()
         every = int(REACH_EVERY_S * rate)
         n = int(duration * rate)
@@ -101,7 +104,11 @@ def main_loop_process(a) -> None:
         f" {'comp p50':>9} {'p99':>8} {'max':>8} {'late':>6} {'late %':>7} {'samples':>9}  RT"
     )
     for rate in a.rates:
-        tm, received, cycles, trip = run_loop_process(rig, rate, a.duration)
+        try:
+            tm, received, cycles, trip = run_loop_process(rig, rate, a.duration)
+        except LoopProcessDied as exc:  # e.g. the bus budget refuses the rate
+            print(f"{rate:6.0f} not run: {exc}")
+            continue
         share = tm.late_starts / max(tm.cycles, 1)
         print(
             f"{rate:6.0f} {tm.achieved_rate_hz:9.1f} {tm.period_jitter_us_p50:7.1f}u "

@@ -42,7 +42,8 @@ def main() -> None:
     p50, p99 = np.percentile(late, [50, 99]) * 1e6
     print(f"{status.message} load {open('/proc/loadavg').read().split()[:3]}")
     print(
-        f"{a.cycles} cycles at {a.rate:g} Hz, spin {a.spin * 1e6:.0f} us: lateness p50 {p50:.1f} us,"
+        f"{a.cycles} cycles at {a.rate:g} Hz, spin {a.spin * 1e6:.0f} us:"
+        f" lateness p50 {p50:.1f} us,"
         f" p99 {p99:.1f} us, max {late.max() * 1e6:.0f} us; late starts (> 1 period)"
         f" {int(big.sum())} = {100 * big.mean():.3f} %"
     )

@@ -251,8 +251,13 @@ def check_resume_rig(stored: StoredSession, rig) -> None:
         ("apparatus.M_adm", stored.apparatus.M_adm, M_adm),
         ("apparatus.D_adm", stored.apparatus.D_adm, D_adm),
         ("apparatus.M_handle", stored.apparatus.M_handle, M_handle),
-        ("force delay (s)", stored.apparatus.force_delay_s, rig.force_sensor.group_delay_s),
     ]
+    if getattr(rig, "part", "all") != "host":
+        # a loop process's force sensor is not built here: its options, which give the
+        # delay, are compared with the other devices' entries below
+        pairs.append(
+            ("force delay (s)", stored.apparatus.force_delay_s, rig.force_sensor.group_delay_s)
+        )
     for name, in_file, in_rig in pairs:
         if _differs(in_file, in_rig):
             raise RigMismatch(
