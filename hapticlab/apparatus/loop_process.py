@@ -83,6 +83,9 @@ EVENT = np.dtype(
 """One record of the event ring."""
 EVENT_TRIP, EVENT_REFUSED = 1, 2
 
+_IDLE_MODES = (Mode.DISABLED, Mode.STOPPED)
+"""Modes in which nothing steps between loop runs (the stages are off)."""
+
 (
     OP_HOLD,
     OP_FOLLOW_PATH,
@@ -213,6 +216,8 @@ class LoopServer:
         self._trip_seen: SafetyTrip | None = None
         self._stop = False
         self._parent = os.getppid()
+        if realtime_threads:
+            realtime_for_all_threads(self.priority)
         rate = manipulandum.rate_hz
         # a run of up to 30 min needs no growth of the timing arrays (no copy in a cycle)
         self.loop = ControlLoop(
@@ -331,11 +336,41 @@ class LoopServer:
             "cycle": self.cycle,
         }
 
+    def hold_between_runs(self) -> None:
+        """Keep the cycle going between loop runs while the stages are enabled.
+
+        Between runs (a prompt, the block's storage) the cycle still reads the
+        devices, lets the supervisor check them and commands the hold, on the
+        loop's grid, until the main process sends a request; nothing is
+        recorded. In one process nothing steps between runs and the drives
+        extrapolate their last setpoint; a drive that watches the SYNC (a real
+        one, or the emulator's ``sync_timeout_periods``) would quick-stop
+        instead, and the supervisor would not watch a participant pushing the
+        handle during a prompt. A trip here takes its safe stop as in a run.
+        """
+        m = self.m
+        conn = self.conn
+        clock = m.clock
+        period = m.period
+        self.recorder.row = None  # no sample leaves the process between runs
+        deadline = clock.now()
+        while m.mode not in _IDLE_MODES and not conn.poll():
+            deadline += period
+            clock.sleep_until(deadline)
+            now = clock.now()
+            if now - deadline > period:
+                deadline = now - (now - deadline) % period  # keep the phase, skip the rest
+            m.step(self.cycle, deadline)
+            self.cycle += 1
+        # a trip here reaches the main process in the state of its call and, as an
+        # event, in the first cycle of the next run
+
     def serve(self) -> None:
         """Answer the main process until it says ``shutdown`` or goes away."""
         conn = self.conn
         while True:
             try:
+                self.hold_between_runs()
                 msg = conn.recv()
             except (EOFError, OSError):
                 return  # the main process is gone
