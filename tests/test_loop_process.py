@@ -103,10 +103,13 @@ def test_samples_arrive_in_order_and_commands_take_effect_in_the_loop(loop):
     ks = np.array([s[0] for s in seen])
     cycles = np.array([s[1] for s in seen])
     np.testing.assert_array_equal(ks, np.arange(ks.size))  # none lost, none reordered
-    np.testing.assert_array_equal(cycles, np.arange(cycles.size))
+    # the session's cycles, consecutive (the cycles that held between the runs, after
+    # enable(), came before: they are not recorded)
+    first = int(cycles[0])
+    np.testing.assert_array_equal(cycles, first + np.arange(cycles.size))
     # every sample the loop produced is recorded, also those after the last step
     assert len(rows.rows) == timing.cycles == starts.size == compute.size
-    assert len(rows.rows) >= len(seen) and m.next_cycle == timing.cycles
+    assert len(rows.rows) >= len(seen) and m.next_cycle == first + timing.cycles
     table = np.array(rows.rows)
     assert table.shape[1] == ROW_WIDTH
     t = table[:, 0]
@@ -114,12 +117,30 @@ def test_samples_arrive_in_order_and_commands_take_effect_in_the_loop(loop):
     applied = m.applied(m.last_path_seq)
     assert applied is not None
     cycle, t_applied, index = applied
-    assert cycle > 5 and t_applied == pytest.approx(t[cycle])
+    assert cycle > first + 5 and t_applied == pytest.approx(t[cycle - first])
     cap = m.capture_end()
     assert cap["t"][index] == t_applied  # the capture index of the path's first sample
     assert m.mode is Mode.HOLD  # the move ended: held at the target
     np.testing.assert_allclose(m.x, target, atol=2e-4)
     m.disable()
+    assert m.mode is Mode.DISABLED
+
+
+def test_the_cycle_holds_between_runs_while_the_stages_are_enabled(loop):
+    _, host = loop
+    m = host.proxy
+    m.enable()
+    c0 = m.next_cycle
+    time.sleep(0.3)
+    m.hold()  # a call between runs: its state has the loop's cycle
+    c1 = m.next_cycle
+    # 300 cycles at 1 kHz; at least 50 also on a busy machine (counts, not timing)
+    assert c1 - c0 >= 50
+    m.disable()
+    c2 = m.next_cycle
+    time.sleep(0.1)
+    m.clear_trip()
+    assert m.next_cycle == c2  # disabled: nothing steps
     assert m.mode is Mode.DISABLED
 
 
