@@ -81,6 +81,7 @@ def run_loop_process(rig_path: Path, rate: float, duration: float):
         m.move_to(goals[1])  # between runs: the loop process moves the handle there first
         m.run(lambda k, cycle, t: m.mode is not Mode.HOLD)
         m.start_admittance()
+        received.n = 0  # the admittance run's samples only
         every = int(REACH_EVERY_S * rate)
         n = int(duration * rate)
 
