@@ -160,6 +160,10 @@ class RecordingOperator(AutoOperator):
 def test_a_killed_loop_process_is_noticed_recorded_and_the_session_ends(tmp_path):
     protocol = tmp_path / "tiny.yaml"
     protocol.write_text(tiny_protocol(settle_s=2.0))
+    # static trials only, no participant: the handle stays where it is while the stages
+    # are still disabled, however long a busy machine takes to start the session
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(RIG.read_text().replace("participant: linear", "participant: none"))
     operator = RecordingOperator()
     killed: dict[str, float] = {}
 
@@ -179,11 +183,11 @@ def test_a_killed_loop_process_is_noticed_recorded_and_the_session_ends(tmp_path
     killer = threading.Thread(target=kill_when_trials_run, daemon=True)
     killer.start()
     out = tmp_path / "killed.h5"
-    result = run_session(protocol, RIG, "KILL", yes=True, operator=operator, file=out)
+    result = run_session(protocol, rig, "KILL", yes=True, operator=operator, file=out)
     killer.join(5)
     assert "t" in killed, "the loop process was never killed"
     summary = result.summary
-    assert summary.status == LOOP_DIED
+    assert summary.status == LOOP_DIED, summary.trips
     assert "SIGKILL" in summary.detail
     told = [(t, m) for t, m in operator.messages if m.startswith("LOOP PROCESS DIED")]
     assert told, "the operator was not told"
