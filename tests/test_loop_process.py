@@ -51,9 +51,17 @@ class Rows:
         self.rows.append(np.array(row))
 
 
+def rig_text_without_participant() -> str:
+    """devices/simulated-rt.yaml without the simulated participant: on the real-time clock
+    the simulated world runs while the stages are still disabled, and its participant lets
+    the free handle drift (tens of mm a second); without one the handle stays put, however
+    long a busy machine takes to get to enable()."""
+    return RIG.read_text().replace("participant: linear", "participant: none")
+
+
 @pytest.fixture
 def loop():
-    rig = Rig.load(RIG, part="host")
+    rig = Rig.from_text(rig_text_without_participant(), str(RIG), part="host")
     host = start_loop_process(rig)
     try:
         rig.bring_up()
@@ -163,7 +171,7 @@ def test_a_killed_loop_process_is_noticed_recorded_and_the_session_ends(tmp_path
     # static trials only, no participant: the handle stays where it is while the stages
     # are still disabled, however long a busy machine takes to start the session
     rig = tmp_path / "rig.yaml"
-    rig.write_text(RIG.read_text().replace("participant: linear", "participant: none"))
+    rig.write_text(rig_text_without_participant())
     operator = RecordingOperator()
     killed: dict[str, float] = {}
 

@@ -152,13 +152,14 @@ class RingRecorder:
     channels = RECORD_CHANNELS
 
     def __init__(self) -> None:
-        self.row: np.ndarray | None = None
-        """The reserved slot's row (a view into the ring), None when the ring is full."""
+        self.rows: np.ndarray | None = None
+        """The ring's rows, (capacity, ROW_WIDTH), a view set by the server."""
+        self.slot = -1
+        """The reserved slot, -1 when the ring is full (or between runs): nothing written."""
 
     def write_packed(self, row: np.ndarray) -> None:
-        target = self.row
-        if target is not None:
-            target[:] = row
+        if self.slot >= 0:
+            self.rows[self.slot] = row  # one row copy, no view made
 
 
 class LoopServer:
@@ -206,7 +207,12 @@ class LoopServer:
         self.samples = ShmRing.attach(rings.samples, SAMPLE)
         self.commands = ShmRing.attach(rings.commands, command_dtype(rings.max_rows))
         self.events = ShmRing.attach(rings.events, EVENT)
-        self._rows = self.samples.records["row"]  # (capacity, ROW_WIDTH) view
+        records = self.samples.records
+        recorder.rows = records["row"]  # (capacity, ROW_WIDTH) view
+        # the status columns as views made once: a cycle assigns into them by index
+        self._k, self._cycle, self._acked = records["k"], records["cycle"], records["acked"]
+        self._trips, self._onset = records["trips"], records["onset"]
+        self._dropped = records["dropped"]
         self._mask = self.samples.capacity - 1
         self._event = np.zeros((), dtype=EVENT)
         self.cycle = 0
@@ -283,7 +289,8 @@ class LoopServer:
         samples = self.samples
         w = samples.written
         full = w - samples.read >= samples.capacity
-        self.recorder.row = None if full else self._rows[w & self._mask]
+        i = w & self._mask
+        self.recorder.slot = -1 if full else i
         m = self.m
         m.step(self.cycle, t)
         trip = m.trip
@@ -296,14 +303,13 @@ class LoopServer:
             if trip is None:  # the main process stopped taking samples: stop safely
                 m.raise_trip("device_fault", "the main process stopped taking samples")
         else:
-            slot = samples.records[w & self._mask]
-            slot["k"] = k
-            slot["cycle"] = self.cycle
-            slot["acked"] = self.acked
-            slot["trips"] = self.trips
+            self._k[i] = k
+            self._cycle[i] = self.cycle
+            self._acked[i] = self.acked
+            self._trips[i] = self.trips
             onset = m.perturbation_onset
-            slot["onset"] = -1 if onset is None else onset
-            slot["dropped"] = self.dropped
+            self._onset[i] = -1 if onset is None else onset
+            self._dropped[i] = self.dropped
             samples.publish()
         self.cycle += 1
         if not (k & 255) and os.getppid() != self._parent and m.trip is None:
@@ -352,7 +358,7 @@ class LoopServer:
         conn = self.conn
         clock = m.clock
         period = m.period
-        self.recorder.row = None  # no sample leaves the process between runs
+        self.recorder.slot = -1  # no sample leaves the process between runs
         deadline = clock.now()
         while m.mode not in _IDLE_MODES and not conn.poll():
             deadline += period
@@ -393,8 +399,10 @@ class LoopServer:
             conn.send(("ok", result, self.state()))
 
     def close(self) -> None:
-        self.recorder.row = None
-        self._rows = None  # type: ignore[assignment]
+        self.recorder.slot = -1
+        self.recorder.rows = None
+        self._k = self._cycle = self._acked = self._trips = self._onset = None
+        self._dropped = None
         for ring in (self.samples, self.commands, self.events):
             ring.close()
 
