@@ -18,6 +18,7 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,11 +35,12 @@ from hapticlab.apparatus.loop_process import (
 )
 from hapticlab.apparatus.manipulandum import Manipulandum
 from hapticlab.clock import RealTimeClock
+from hapticlab.config import parse_yaml
 from hapticlab.control.realtime import request_realtime
 from hapticlab.control.shm_ring import ShmRing
 from hapticlab.devices import LifecycleState
 from hapticlab.protocols.outputs import NullDisplay, SimulatedParticipantDisplay
-from hapticlab.rig import Rig
+from hapticlab.rig import Rig, parse_rig
 
 SAMPLE_RING = 1 << 16
 """Samples the ring holds: 65 s at 1 kHz of a main process that takes none."""
@@ -128,9 +130,10 @@ def start_loop_process(rig: Rig) -> LoopHost:
     """Start the loop process of ``rig`` (built as ``part="host"``) and wait until it is ready.
 
     Call it before the rig's devices are brought up: the loop process chooses
-    the session's time 0 (its clock's origin, before it builds its world) and
-    ``rig.clock`` takes it, so both processes read the same time and the
-    simulated world starts at time 0 as in one process.
+    the session's time 0 (its clock's origin, once its devices and world are
+    built) and ``rig.clock`` takes it, so both processes read the same time
+    and the simulated world starts at time 0 as in one process. A script that
+    calls it needs the ``if __name__ == "__main__":`` guard (``spawn``).
 
     Raises
     ------
@@ -176,12 +179,22 @@ def start_loop_process(rig: Rig) -> LoopHost:
 def serve(rig_text: str, rig_file: str, rings: LoopRings, conn) -> None:
     """The loop process's main function (``spawn`` target)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
-    clock = RealTimeClock()  # the session's time 0 (start_loop_process)
+    try:
+        # import the backends, emulators and world the file names before time 0: on a
+        # real-time clock a simulated world runs from time 0, the stages still disabled
+        parse_rig(parse_yaml(rig_text, rig_file))
+    except Exception:  # noqa: BLE001, S110 - Rig.from_text below reports it
+        pass
+    clock = RealTimeClock()
     rig = None
     m = None
     server = None
     try:
         rig = Rig.from_text(rig_text, rig_file, clock, part="loop")
+        # time 0 is now, the devices built: a simulated world on this clock starts its
+        # physics here (building it, compiled kernels loaded, takes seconds on a busy
+        # machine, during which a disabled handle would drift)
+        clock.origin = time.perf_counter()
         spec = rig.spec
         rig.bring_up()
         recorder = RingRecorder()
