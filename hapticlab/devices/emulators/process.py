@@ -64,8 +64,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from hapticlab.clock import RealTimeClock
 from hapticlab.config.types import integer, real
-from hapticlab.devices.can.bus import EMULATOR_KEY, CanBusSection
+from hapticlab.devices.can.bus import CanBusSection
 from hapticlab.devices.emulators.socketcand import HOST, SocketcandServer
+from hapticlab.devices.emulators.virtual_bus import EMULATOR_KEY, VirtualLink
 from hapticlab.devices.registry import (
     DEFAULT_WORLD,
     EMULATOR_KINDS,
@@ -457,6 +458,7 @@ class _HubNetwork:
 
         self.network = canopen.Network(hub)
         hub.attach(MessageListener(self.network))
+        self.link = VirtualLink(False)  # emulator_link: nothing to settle off a virtual bus
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
