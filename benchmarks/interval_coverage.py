@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from robustness import case_file
 
-from hapticlab.analysis.bootstrap import bootstrap_result
+from hapticlab.analysis.bootstrap import bootstrap_result, percentile_interval
 from hapticlab.analysis.pipeline import AnalysisConfig, analyze_session
 from hapticlab.analysis.reisolation import bootstrap_reisolated
 from hapticlab.analysis.summary import result_summary
@@ -69,11 +69,22 @@ def run_case(path: Path, method: str, n_fixed: int, n_rerun: int, workers: int) 
     t2 = time.perf_counter()
     rerun = bootstrap_reisolated(result, n_rerun, workers=workers)
     t3 = time.perf_counter()
-    for name, b in (("fixed", fixed), ("rerun", rerun)):
-        row[f"{name}_D"] = covered(b.D_ci, D_t, D_ELEMENTS)
-        row[f"{name}_K"] = covered(b.K_ci, K_t, K_ELEMENTS)
-        row[f"{name}_width_D"] = half_width(b.D_ci, D_t, D_ELEMENTS)
-        row[f"{name}_width_K"] = half_width(b.K_ci, K_t, K_ELEMENTS)
+    replicates = (  # the rerun intervals without the isolation's bias term (if any)
+        percentile_interval(rerun.D_boot, rerun.level),
+        percentile_interval(rerun.K_boot, rerun.level),
+    )
+    for name, (D_ci, K_ci) in (
+        ("fixed", (fixed.D_ci, fixed.K_ci)),
+        ("replicates", replicates),
+        ("rerun", (rerun.D_ci, rerun.K_ci)),
+    ):
+        row[f"{name}_D"] = covered(D_ci, D_t, D_ELEMENTS)
+        row[f"{name}_K"] = covered(K_ci, K_t, K_ELEMENTS)
+        row[f"{name}_width_D"] = half_width(D_ci, D_t, D_ELEMENTS)
+        row[f"{name}_width_K"] = half_width(K_ci, K_t, K_ELEMENTS)
+        row[f"{name}_ci_D"] = np.asarray(D_ci).tolist()
+        row[f"{name}_ci_K"] = np.asarray(K_ci).tolist()
+    row["truth_D"], row["truth_K"] = D_t.tolist(), K_t.tolist()
     row.update(
         fixed_s=t2 - t1,
         rerun_s=t3 - t2,
@@ -91,18 +102,25 @@ def _cov(flags: list[bool]) -> str:
 def table(results: dict[str, list[dict]]) -> str:
     """Case x method rows and the summary per method, as text."""
     lines = [
-        f"{'case':<14}{'method':<7}{'D %':>6}{'K %':>6}   cov D fixed->rerun   cov K fixed->rerun"
-        "   half-width D, K % (rerun)"
+        f"{'case':<14}{'method':<7}{'D %':>6}{'K %':>6}   cov D fixed->repl->rerun"
+        "   cov K fixed->repl->rerun   half-width D, K % (rerun)"
     ]
     for case, rows in results.items():
         for r in rows:
+            repl_D = r.get("replicates_D", r["rerun_D"])
+            repl_K = r.get("replicates_K", r["rerun_K"])
             lines.append(
                 f"{case:<14}{r['method']:<7}{r['D']:>6.1f}{r['K']:>6.1f}   "
-                f"{_cov(r['fixed_D']):>5} -> {_cov(r['rerun_D']):<5}        "
-                f"{_cov(r['fixed_K']):>5} -> {_cov(r['rerun_K']):<5}        "
+                f"{_cov(r['fixed_D']):>5} -> {_cov(repl_D)} -> {_cov(r['rerun_D']):<5}     "
+                f"{_cov(r['fixed_K']):>5} -> {_cov(repl_K)} -> {_cov(r['rerun_K']):<5}     "
                 f"{r['rerun_width_D']:5.1f}, {r['rerun_width_K']:5.1f}"
             )
-    lines += ["", "per method over the cases: coverage of D, K elements (fixed -> rerun)"]
+    lines += [
+        "",
+        "per method over the cases: coverage of D, K elements (fixed -> rerun); repl: the rerun"
+        " replicates' percentile interval without the isolation's bias term (the same where a"
+        " method gives none)",
+    ]
     methods = list(dict.fromkeys(r["method"] for rows in results.values() for r in rows))
     for m in methods:
         rows = [r for rs in results.values() for r in rs if r["method"] == m]
@@ -113,10 +131,16 @@ def table(results: dict[str, list[dict]]) -> str:
 
         both_f = [f for r in rows for f in r["fixed_D"] + r["fixed_K"]]
         both_r = [f for r in rows for f in r["rerun_D"] + r["rerun_K"]]
+        both_p = [
+            f
+            for r in rows
+            for f in r.get("replicates_D", r["rerun_D"]) + r.get("replicates_K", r["rerun_K"])
+        ]
         lines.append(
             f"{m:<6} D {pooled('fixed_D')} -> {pooled('rerun_D')};  "
             f"K {pooled('fixed_K')} -> {pooled('rerun_K')};  "
-            f"D+K {100 * np.mean(both_f):.0f} % -> {100 * np.mean(both_r):.0f} %;  "
+            f"D+K {100 * np.mean(both_f):.0f} % -> (repl {100 * np.mean(both_p):.0f} %) "
+            f"{100 * np.mean(both_r):.0f} %;  "
             f"rerun {np.median([r['rerun_s'] for r in rows]):.0f} s median "
             f"({rows[0]['n_rerun'] + rows[0]['n_failed']} replicates)"
         )

@@ -302,6 +302,13 @@ class BootstrapIntervals:
         (a fallback taken in some resamples).
     n_unperturbed_trials : int
         ``rerun``: unperturbed dynamic trials resampled (0 for ``fixed``).
+    D_bias, K_bias : (2, 2) arrays or None
+        ``rerun``: the isolation's bias term, subtracted from the lower and
+        added to the upper bound of ``D_ci``, ``K_ci`` (the percentile
+        interval of the replicates is ``D_ci -/+ D_bias``); the isolation's
+        ``details["isolation_spread_D"]`` and ``["isolation_spread_K"]`` where
+        the method gives them (jfit: :func:`hapticlab.analysis.joint_fit.isolate_jfit`),
+        else None (the intervals are the replicates' alone).
     """
 
     pi_ci: np.ndarray
@@ -323,16 +330,23 @@ class BootstrapIntervals:
     n_failed: int = 0
     replicate_warnings: dict = field(default_factory=dict)
     n_unperturbed_trials: int = 0
+    D_bias: np.ndarray | None = None
+    K_bias: np.ndarray | None = None
 
     @classmethod
     def from_replicates(
         cls, pi_boot: np.ndarray, D_boot: np.ndarray, K_boot: np.ndarray, level: float, **rest
     ) -> BootstrapIntervals:
-        """The intervals of the replicates at ``level`` (percentile); ``rest``: the other fields."""
+        """The intervals of the replicates at ``level`` (percentile); ``rest``: the other fields.
+
+        A ``D_bias`` / ``K_bias`` in ``rest`` widens the intervals by that much at each end.
+        """
+        D_ci = widened(percentile_interval(D_boot, level), rest.get("D_bias"))
+        K_ci = widened(percentile_interval(K_boot, level), rest.get("K_bias"))
         return cls(
             pi_ci=percentile_interval(pi_boot, level),
-            D_ci=percentile_interval(D_boot, level),
-            K_ci=percentile_interval(K_boot, level),
+            D_ci=D_ci,
+            K_ci=K_ci,
             pi_boot=pi_boot,
             D_boot=D_boot,
             K_boot=K_boot,
@@ -357,7 +371,8 @@ class BootstrapIntervals:
 
     def description(self) -> str:
         """One line saying what the interval is."""
-        return interval_note(self.level, self.n_boot, self.seed, self.isolation)
+        bias = self.D_bias is not None or self.K_bias is not None
+        return interval_note(self.level, self.n_boot, self.seed, self.isolation, bias)
 
 
 ISOLATION_NOTES = {
@@ -367,12 +382,23 @@ ISOLATION_NOTES = {
 """How each :data:`~hapticlab.analysis.choices.BOOTSTRAP_ISOLATIONS` is named under a table."""
 
 
-def interval_note(level: float, n_boot: int, seed: int, isolation: str = "fixed") -> str:
+def interval_note(
+    level: float, n_boot: int, seed: int, isolation: str = "fixed", bias: bool = False
+) -> str:
     """One line saying what the bootstrap intervals are (under a table of estimates)."""
     return (
         f"[lower, upper]: {level * 100:g} % percentile bootstrap over trials, "
         f"{n_boot} replicates (seed {seed}), {ISOLATION_NOTES[isolation]}"
+        + (", D and K widened by the isolation's spread" if bias else "")
     )
+
+
+def widened(ci: np.ndarray, bias: np.ndarray | None) -> np.ndarray:
+    """``ci`` (..., 2) with ``bias`` (...) subtracted from the lower, added to the upper bound."""
+    if bias is None:
+        return ci
+    b = np.abs(np.asarray(bias, dtype=float))
+    return np.stack([ci[..., 0] - b, ci[..., 1] + b], axis=-1)
 
 
 def percentile_interval(replicates: np.ndarray, level: float) -> np.ndarray:

@@ -158,9 +158,13 @@ ISOLATION_METHODS.builtin(
     "hapticlab.analysis.joint_fit:isolate_jfit",
     label="jfit",
     origin="hapticlab",
-    help="GOM plus a per-trial jerk of the unperturbed movement fitted jointly with D, K, "
+    help="mfji plus a per-trial ramp of the unperturbed torque fitted jointly with D, K, "
     "docs/analysis.md",
+    needs_null_trials=True,
+    fixed_cutoffs=True,
     refines_with_estimate=True,
+    keep_after_s=MODEL_HORIZON_S,
+    **_FJI,
 )
 
 _INFO_KEYS = frozenset(f.name for f in fields(MethodInfo))

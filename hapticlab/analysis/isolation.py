@@ -104,6 +104,10 @@ class Isolation:
         ``residual_axes``).
     warnings : list of AnalysisWarning
         Fallbacks the method took (e.g. a cut-off without an ESD crossing).
+    base : Kinematics or None
+        The unperturbed estimate this isolation refines (jfit: mFJI's), (n, W, 2);
+        the re-isolating bootstrap hands its drawn rows to the replicates
+        (``IsolationContext.reference``). None for the other methods.
     """
 
     method: str
@@ -112,6 +116,7 @@ class Isolation:
     cutoff_hz: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
     details: dict = field(default_factory=dict)
     warnings: list[AnalysisWarning] = field(default_factory=list)
+    base: Kinematics | None = None
 
 
 def highpass_sos(cutoff_hz: float, sample_rate_hz: float, order: int = HP_ORDER) -> np.ndarray:
@@ -293,6 +298,12 @@ class IsolationContext:
     estimate : callable or None
         ``estimate(isolation) -> DynamicEstimate``: D and K (eq 36-38) from an
         isolation of this task (``refines_with_estimate``).
+    reference : Kinematics or None
+        A warm start: the full-data analysis's ``Isolation.base`` for this
+        task's perturbed trials (the re-isolating bootstrap's replicates,
+        :mod:`hapticlab.analysis.reisolation`). A method that refines another
+        method's isolation (jfit refines mFJI's) starts from it instead of
+        running that method again; the others ignore it.
     """
 
     apparatus: Apparatus
@@ -301,6 +312,7 @@ class IsolationContext:
     n_est: int | None = None
     pi: np.ndarray | None = None
     estimate: Callable[[Isolation], DynamicEstimate] | None = None
+    reference: Kinematics | None = None
 
 
 IsolationMethod = Callable[[ConditionedTask, IsolationContext], Isolation]

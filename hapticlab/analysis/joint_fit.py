@@ -9,7 +9,10 @@ away from any such reference by 0.03-0.05 m/s^2 RMS over the estimation
 interval, driven by the arm's slow torque noise; through the admittance's and
 the arm's inertia (eq 1, 25-26) that is a torque error as large as the
 stiffness torque ``K Delta q`` itself, smooth and growing from onset, and the
-least squares of eq 38 put much of it into K.
+least squares of eq 38 put much of it into K. mFJI's isolation has a second
+error of the same shape: its model correction (eq 1 with constant D, K over
+the filter's reach past ``T_est``) misses what the arm does later (the bed's
+delayed voluntary loop), and the high-pass's loss of that part is smooth too.
 
 Whatever the reference misses, the residual of eq 38 about it is the torque
 that would move the arm from the reference to the trial's true unperturbed
@@ -19,9 +22,14 @@ reach, where the trial's own state is its unperturbed state) and, over
 command change slowly (below about 3 Hz). jfit makes that ramp an unknown of
 the fit:
 
-1. the reference ``s*_i`` is Gomi & Kawato's averaged unbiased dynamics
-   (:func:`hapticlab.analysis.isolation.averaged_unbiased_dynamics`), which
-   starts from the trial's own position, velocity and acceleration;
+1. the reference ``s*_i`` is model-corrected FJI's isolation
+   (:func:`hapticlab.analysis.model_corrected.isolate_mfji`: aFJI with the
+   high-pass distortion of the estimated model's response removed), which
+   starts from the trial's own state at window sample 0 and follows the
+   trial's own movement (its isolated Delta x is close to the twin's; GOM's
+   mean, the reference of this fit before, adds the mean change of position
+   to the trial's onset position and so misses the trial's own velocity:
+   Delta x NRMSE 21-48 % on the validation study against mFJI's 1-5 %);
 2. about it, eq 37-38 get two more unknowns per trial, a joint-torque ramp
    ``c_i t`` from window sample 0 (the nuisance torque), and three for the
    session, a correction ``delta pi`` of the static task's inertial
@@ -45,11 +53,19 @@ test bed (with the static task's pi, K NAE up to 25 %; with the joint
 correction within 10 %, docs/robustness.md). The dynamic task identifies
 ``delta pi`` well (its accelerations are large).
 
-The perturbation response cannot hide in the ramps: it is not a ramp from
-window sample 0 (the force pulse, eq 27-29, rises from zero and reverses), and
-its direction changes from trial to trial. What the ramps cost is the part of
-the response a ramp can explain: on the exact reference (twin) with the true
-pi, K moves by 1-5 %.
+The perturbation response cannot hide in the ramps only as far as it is not
+a ramp from window sample 0 (the force pulse, eq 27-29, rises from zero and
+reverses, and its direction changes from trial to trial). What the ramps
+cost is the part of the response a ramp can explain: on the exact reference
+(twin) with the true pi, K moves by 1-5 % on the test bed and hapticlab's
+arms, but by 20 % on the validation study's fast reach (``tmov1``), whose
+arm's response over ``T_est`` is not that of a constant D, K: there the
+ramps take a part of it that is linear in the perturbation's direction
+(docs/robustness.md, "The joint fit on mFJI's isolation").
+
+:func:`joint_estimate` with GOM's reference (cheap: no model iterations) is
+the cross-check of every other method
+(:func:`hapticlab.analysis.plausibility.disagreement_warnings`).
 
 Assumptions: dynamic task in admittance mode (eq 25-26); the trial-to-trial
 variation of the unperturbed movement's torque is, over ``T_est`` after
@@ -78,6 +94,7 @@ from hapticlab.analysis.isolation import (
     averaged_unbiased_dynamics,
     with_unperturbed_force,
 )
+from hapticlab.analysis.model_corrected import isolate_mfji
 from hapticlab.model.kinematics import jacobian, joint_kinematics, solve2
 from hapticlab.session.model import Apparatus, ArmGeometry
 
@@ -203,12 +220,14 @@ def moved_reference(
 
 
 def joint_estimate(
-    ct: ConditionedTask, pi: np.ndarray, arm: ArmGeometry, apparatus: Apparatus, n_est: int
+    ct: ConditionedTask,
+    pi: np.ndarray,
+    arm: ArmGeometry,
+    apparatus: Apparatus,
+    n_est: int,
+    reference: Kinematics | None = None,
 ) -> tuple[Kinematics, VariationalDynamics, JointFit]:
-    """Steps 1-3: the GOM reference, its variational dynamics over the window and the joint fit.
-
-    Also the plausibility cross-check of the other methods
-    (:func:`hapticlab.analysis.plausibility.disagreement_warnings`).
+    """Steps 2-3 about a reference: its variational dynamics over the window and the joint fit.
 
     Parameters
     ----------
@@ -218,8 +237,12 @@ def joint_estimate(
         The static task's inertial parameters, kg m^2.
     n_est : int
         Samples of the estimation interval from the onset.
+    reference : Kinematics, optional
+        The unperturbed estimate the fit starts from (jfit: mFJI's isolation);
+        GOM's averaged unbiased dynamics if not given (the cross-check of the
+        other methods, :func:`hapticlab.analysis.pipeline.cross_check_warnings`).
     """
-    ref = averaged_unbiased_dynamics(ct, apparatus).unperturbed
+    ref = averaged_unbiased_dynamics(ct, apparatus).unperturbed if reference is None else reference
     vd = variational_dynamics(ct.window, ref, arm.l1, arm.l2)
     part = vd.interval(ct.lead, n_est)
     A = dynamic_observation_matrix(part)
@@ -230,9 +253,25 @@ def joint_estimate(
 def isolate_jfit(ct: ConditionedTask, context: IsolationContext) -> Isolation:
     """jfit as a registered method: steps 1-4 of the module docstring.
 
-    Needs the static task's ``pi`` and the session (its arm) in the context
-    (``MethodInfo.refines_with_estimate``). ``details`` hold the joint fit's
-    ``D``, ``K``, ``delta_pi`` and the RMS of the ramps per joint (N m/s).
+    Needs what mFJI needs (the static task's ``pi``, the session and the
+    estimation in the context: ``MethodInfo.refines_with_estimate``); fixed
+    cut-offs go to mFJI. mFJI's fallbacks (aFJI's plain FJI, no fixed point of
+    the model correction) are the reference's and stay in the warnings.
+    ``details`` hold mFJI's, and the joint fit's ``D``, ``K``, ``delta_pi`` and
+    the RMS of the ramps per joint (N m/s); ``base`` is mFJI's unperturbed
+    estimate. ``isolation_spread_D`` and ``_K`` are the element-wise
+    differences between this joint fit and the joint fit on GOM's reference
+    (:func:`joint_estimate` without one): how much D, K move with the choice
+    of an admissible reference, a bias no resample of the trials shows; the
+    re-isolating bootstrap widens its intervals by it
+    (:func:`hapticlab.analysis.reisolation.isolation_spread`).
+
+    Given the context's ``reference`` (a bootstrap replicate's rows of the
+    full-data ``base``), the fit starts from it and mFJI does not run:
+    the replicate re-fits the ramps, ``delta pi``, D and K on its trials, with
+    each trial's mFJI isolation that of the full data (mFJI's cut-offs and
+    model correction depend on the other trials only through the ESDs and
+    D, K; re-running it costs about 2 s a replicate on a paper-sized session).
     """
     if context.pi is None or context.session is None:
         raise ValueError(
@@ -241,16 +280,40 @@ def isolate_jfit(ct: ConditionedTask, context: IsolationContext) -> Isolation:
         )
     if ct.mode != "admittance":
         raise ValueError(f"the joint fit needs a task in admittance mode, not {ct.mode!r}")
+    if context.reference is not None:  # a bootstrap replicate: the full-data mFJI's rows
+        base = Isolation("mfji", context.reference, cutoff_hz=np.full(2, np.nan))
+    else:
+        base = isolate_mfji(ct, context)
     arm, apparatus, pi = context.session.arm, context.apparatus, np.asarray(context.pi)
     n_est = ct.n_window - ct.lead if context.n_est is None else context.n_est
-    ref, vd, fit = joint_estimate(ct, pi, arm, apparatus, n_est)
+    ref, vd, fit = joint_estimate(ct, pi, arm, apparatus, n_est, base.unperturbed)
     with np.errstate(all="ignore"):
         force = nuisance_force(ct, ref, vd.dY, fit, arm)
         moved = moved_reference(ct, ref, force, pi, fit, arm, apparatus)
-    details = {
-        "joint_D": fit.D.tolist(),
-        "joint_K": fit.K.tolist(),
-        "delta_pi": fit.delta_pi.tolist(),
-        "ramp_rms": np.sqrt((fit.ramps**2).mean(axis=0)).tolist(),
-    }
-    return Isolation("jfit", moved, details=details)
+    details = dict(base.details)
+    if context.reference is None:  # not in a replicate: the bias term of the intervals
+        try:
+            alt = joint_estimate(ct, pi, arm, apparatus, n_est)[2]
+        except (ValueError, np.linalg.LinAlgError):  # no spread: the intervals are unwidened
+            alt = None
+        if alt is not None:
+            details["isolation_spread_D"] = np.abs(fit.D - alt.D).tolist()
+            details["isolation_spread_K"] = np.abs(fit.K - alt.K).tolist()
+    details.update(
+        {
+            "reference": base.method,
+            "joint_D": fit.D.tolist(),
+            "joint_K": fit.K.tolist(),
+            "delta_pi": fit.delta_pi.tolist(),
+            "ramp_rms": np.sqrt((fit.ramps**2).mean(axis=0)).tolist(),
+        }
+    )
+    return Isolation(
+        "jfit",
+        moved,
+        base.spectra,
+        base.cutoff_hz,
+        details,
+        list(base.warnings),
+        base=base.unperturbed,
+    )

@@ -75,7 +75,7 @@ from hapticlab.analysis.choices import (
     ISOLATION_METHODS,
     method_info,
 )
-from hapticlab.analysis.conditioning import ConditionedTask
+from hapticlab.analysis.conditioning import ConditionedTask, Kinematics
 from hapticlab.analysis.estimation import (
     DynamicEstimate,
     dynamic_normal_equations,
@@ -222,6 +222,9 @@ class ReplicateJob:
     n_est : int
         Samples of the dynamic estimation interval.
     window_trials : int
+    reference : Kinematics or None
+        The full-data isolation's ``base`` (jfit: mFJI's unperturbed estimate),
+        whose drawn rows are each replicate's ``IsolationContext.reference``.
     """
 
     session: Session
@@ -232,9 +235,22 @@ class ReplicateJob:
     cutoff_hz: np.ndarray | None
     n_est: int
     window_trials: int
+    reference: Kinematics | None = None
 
-    def context(self, session: Session, estimator: WindowEstimator) -> IsolationContext:
-        """The isolation context of a replicate, as the pipeline builds it."""
+    def context(
+        self,
+        session: Session,
+        estimator: WindowEstimator,
+        perturbed: np.ndarray | None = None,
+    ) -> IsolationContext:
+        """The isolation context of a replicate, as the pipeline builds it.
+
+        With ``perturbed`` (the drawn positions) and a ``reference``, the
+        context carries the reference's drawn rows (a warm start).
+        """
+        reference = None
+        if self.reference is not None and perturbed is not None:
+            reference = self.reference[np.sort(np.asarray(perturbed, dtype=int))]
         return IsolationContext(
             session.apparatus,
             self.cutoff_hz,
@@ -242,6 +258,7 @@ class ReplicateJob:
             self.n_est,
             estimator.pi if self.refines else None,
             estimator if self.refines else None,
+            reference,
         )
 
     def replicate(
@@ -252,7 +269,7 @@ class ReplicateJob:
         session = resample_session(self.session, self.ct.task, perturbed, unperturbed)
         arm = session.arm
         estimator = WindowEstimator(ct, pi, arm.l1, arm.l2, self.n_est, self.window_trials)
-        iso = self.run(ct, self.context(session, estimator))
+        iso = self.run(ct, self.context(session, estimator, perturbed))
         est = estimator(iso)
         return est.D.mean(axis=0), est.K.mean(axis=0), [w.code for w in iso.warnings]
 
@@ -384,6 +401,7 @@ def bootstrap_reisolated(
         cfg.cutoff_hz,
         samples(cfg.T_est_dynamic, result.session.sample_rate_hz),
         cfg.window_trials,
+        result.dynamic.isolation.base,
     )
     arm = result.session.arm
     check_context(  # what isolate() checks before a method runs, once for all replicates
@@ -410,6 +428,7 @@ def bootstrap_reisolated(
     K_boot = result.K_q + scale * (np.stack([done[b][1] for b in ok]) - result.K_q)
     pi_boot = pi_boot_all[ok]
     codes = Counter(c for b in ok for c in set(done[b][2]))
+    D_bias, K_bias = isolation_spread(result.dynamic.isolation)
     return BootstrapIntervals.from_replicates(
         pi_boot,
         D_boot,
@@ -427,7 +446,23 @@ def bootstrap_reisolated(
         n_failed=len(failed),
         replicate_warnings=dict(sorted(codes.items())),
         n_unperturbed_trials=int(m),
+        D_bias=D_bias,
+        K_bias=K_bias,
     )
+
+
+def isolation_spread(iso: Isolation) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The isolation's bias term of D and K, ``details["isolation_spread_D"/"_K"]``, or None.
+
+    A bias every resample shares stays outside the replicates' spread; a
+    method that can size it (jfit: the difference between its joint fits on
+    two admissible references) puts it in its details, and the intervals are
+    widened by it at both ends.
+    """
+    d = iso.details
+    if "isolation_spread_D" not in d or "isolation_spread_K" not in d:
+        return None, None
+    return np.asarray(d["isolation_spread_D"], float), np.asarray(d["isolation_spread_K"], float)
 
 
 def session_intervals(

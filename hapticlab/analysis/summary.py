@@ -243,7 +243,9 @@ def bootstrap_summary(boot: BootstrapIntervals) -> dict:
     ``seed``, ``isolation`` (``rerun`` or ``fixed``), ``method`` (one line),
     the bootstrap standard errors ``pi_se``, ``D_q_se``, ``K_q_se``, the
     resampled trial counts and, for ``rerun``, ``n_failed`` (replicates left
-    out) and ``replicate_warnings`` (code -> replicates whose isolation raised it).
+    out) and ``replicate_warnings`` (code -> replicates whose isolation raised it);
+    ``D_q_bias``, ``K_q_bias``: the isolation's bias term added at both ends of
+    ``D_ci``, ``K_ci`` (jfit's isolation spread), or null.
     """
     return {
         "pi_ci": _list(boot.pi_ci),
@@ -271,6 +273,8 @@ def bootstrap_summary(boot: BootstrapIntervals) -> dict:
             "n_unperturbed_trials": boot.n_unperturbed_trials,
             "n_failed": boot.n_failed,
             "replicate_warnings": dict(boot.replicate_warnings),
+            "D_q_bias": None if boot.D_bias is None else _list(boot.D_bias),
+            "K_q_bias": None if boot.K_bias is None else _list(boot.K_bias),
         },
     }
 
@@ -285,7 +289,8 @@ def bootstrap_note(summary: dict) -> str | None:
         return None
     if "skipped" in b:
         return f"no bootstrap intervals: {b['skipped']}"
-    return interval_note(b["level"], b["n_boot"], b["seed"], b.get("isolation", "fixed"))
+    bias = b.get("D_q_bias") is not None or b.get("K_q_bias") is not None
+    return interval_note(b["level"], b["n_boot"], b["seed"], b.get("isolation", "fixed"), bias)
 
 
 def result_summary(
