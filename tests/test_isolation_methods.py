@@ -102,7 +102,7 @@ def test_every_builtin_method_loads_and_declares_known_needs():
         assert callable(ISOLATION_METHODS.load(name))
         info = method_info(name)
         assert info.fixed_cutoffs <= info.highpass
-    assert [m for m in BUILTIN if method_info(m).needs_null_trials] == ["afji", "mfji"]
+    assert [m for m in BUILTIN if method_info(m).needs_null_trials] == ["afji", "mfji", "jfit"]
     assert [m for m in BUILTIN if method_info(m).needs_twins] == ["twin"]
 
 

@@ -57,11 +57,11 @@ The perturbation response cannot hide in the ramps only as far as it is not
 a ramp from window sample 0 (the force pulse, eq 27-29, rises from zero and
 reverses, and its direction changes from trial to trial). What the ramps
 cost is the part of the response a ramp can explain: on the exact reference
-(twin) with the true pi, K moves by 1-5 % on the test bed and hapticlab's
-arms, but by 20 % on the validation study's fast reach (``tmov1``), whose
-arm's response over ``T_est`` is not that of a constant D, K: there the
-ramps take a part of it that is linear in the perturbation's direction
-(docs/robustness.md, "The joint fit on mFJI's isolation").
+(twin) with the true pi, K moves by 1-5 % on the test bed, but by 20 % on the
+validation study's fast reach (``tmov1``), whose arm's response over
+``T_est`` is not that of a constant D, K: there the ramps take a part of it
+that is linear in the perturbation's direction (docs/robustness.md, "The
+joint fit on mFJI's isolation").
 
 :func:`joint_estimate` with GOM's reference (cheap: no model iterations) is
 the cross-check of every other method
