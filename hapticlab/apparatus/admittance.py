@@ -15,13 +15,63 @@ The force is held over one control period (zero-order hold); with state
 with ``A_d = expm(A T)``, ``B_d = int_0^T expm(A t) dt B`` (computed once by
 one matrix exponential of the augmented matrix), so the rendered dynamics do
 not depend on the loop rate.
+
+The per-cycle products are compiled (numba, cached): :func:`zoh_step` is the one
+implementation of the discrete eq 26 and of its plain lead, :func:`ramp_lead` of the
+lead with the perturbation's rate, and :func:`admittance_command` both in one call,
+the control cycle's form (:meth:`AdmittanceModel.command`). Their matrix products are
+``np.dot``, which numba hands to the same BLAS ``gemv`` as NumPy, so they give the
+same bits as NumPy's products.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 from scipy import signal
 from scipy.linalg import expm
+
+
+@register_jitable
+def zoh_step(A_d, B_d, state, force):
+    """``A_d s + B_d f``: eq 26 over one hold (or the state a lead ahead, with the lead's
+    matrices), a new array."""
+    return np.dot(A_d, state) + np.dot(B_d, force)
+
+
+@register_jitable
+def ramp_lead(A_L, G0, G1, state, force, force_rate):
+    """``e^{AL} s + G0 f + G1 df/dt``: the state a lead ahead with a force ramp (see
+    :meth:`AdmittanceModel.lead_ramp`), a new array."""
+    return np.dot(A_L, state) + np.dot(G0, force) + np.dot(G1, force_rate)
+
+
+@njit(cache=True)
+def zoh_step_of(A_d, B_d, state, force):
+    """:func:`zoh_step` for a caller in Python."""
+    return zoh_step(A_d, B_d, state, force)
+
+
+@njit(cache=True)
+def ramp_lead_of(A_L, G0, G1, state, force, force_rate):
+    """:func:`ramp_lead` for a caller in Python."""
+    return ramp_lead(A_L, G0, G1, state, force, force_rate)
+
+
+@njit(cache=True)
+def admittance_command(A_d, B_d, A_L, G0, G1, ramp, state, f, u_pert, force_rate, command):
+    """One admittance cycle: ``state <- A_d state + B_d (f + u_pert)`` (eq 26, in place),
+    then the command ``[x1, x2, xd1, xd2]`` a lead ahead into ``command``: with the
+    force ramp ``force_rate`` (:func:`ramp_lead`, ``ramp`` true; ``A_L, G0, G1``) or
+    the force held (:func:`zoh_step` with ``A_L, G0`` the plain lead's matrices)."""
+    force = f + u_pert
+    state[:] = zoh_step(A_d, B_d, state, force)
+    if ramp:
+        s = ramp_lead(A_L, G0, G1, state, force, force_rate)
+    else:
+        s = zoh_step(A_L, G0, state, force)
+    command[:] = s
 
 
 class AdmittanceModel:
@@ -64,6 +114,12 @@ class AdmittanceModel:
         self._half = self.discretise(self.lead_s)
         self.state = np.zeros(4)
         """Reference ``[x1, x2, xd1, xd2]`` in m and m/s (apparatus frame)."""
+        # numba compiles (or loads from its cache) on the first call: now, on copies,
+        # not in the first admittance cycle
+        z2, out = np.zeros(2), np.zeros(4)
+        A_h, B_h = self._half
+        admittance_command(self.A_d, self.B_d, A_h, B_h, B_h, False, out.copy(), z2, z2, z2, out)
+        zoh_step_of(A_h, B_h, out, z2)
 
     def reset(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Start the reference at ``position`` (m) and ``velocity`` (m/s, default rest)."""
@@ -104,8 +160,7 @@ class AdmittanceModel:
             c = np.ascontiguousarray
             self._ramp = (c(E[:4, :4]), c(E[:4, 4:6]), c(E[:4, 6:8]))
         A_L, G0, G1 = self._ramp
-        # ndarray.dot: the same matrix-vector product as @ with less call overhead
-        return A_L.dot(self.state) + G0.dot(force) + G1.dot(force_rate)
+        return ramp_lead_of(A_L, G0, G1, self.state, np.asarray(force, float), force_rate)
 
     _ramp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -121,7 +176,7 @@ class AdmittanceModel:
         if self._half is None:
             self._half = self.discretise(self.lead_s)
         A_h, B_h = self._half
-        return A_h.dot(self.state) + B_h.dot(force)
+        return zoh_step_of(A_h, B_h, self.state, np.asarray(force, float))
 
     _half: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -132,12 +187,37 @@ class AdmittanceModel:
         really elapsed, so a stall of the loop does not leave the reference
         behind the handle (the stages would then pull it back).
         """
-        if dt is None or abs(dt - self.period) < 1e-6 * self.period:
-            A_d, B_d = self.A_d, self.B_d
-        else:
-            A_d, B_d = self.discretise(dt)
-        self.state = A_d.dot(self.state) + B_d.dot(force)
+        A_d, B_d = self._hold(dt)
+        self.state = zoh_step_of(A_d, B_d, self.state, np.asarray(force, float))
         return self.state
+
+    def _hold(self, dt: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """``A_d, B_d`` of a hold of ``dt`` s (the period's, unless ``dt`` differs)."""
+        if dt is None or abs(dt - self.period) < 1e-6 * self.period:
+            return self.A_d, self.B_d
+        return self.discretise(dt)
+
+    def command(
+        self,
+        f: np.ndarray,
+        u_pert: np.ndarray,
+        force_rate: np.ndarray | None,
+        out: np.ndarray,
+        dt: float | None = None,
+    ) -> None:
+        """One control cycle of eq 26 in one compiled call: :meth:`step` with the force
+        ``f + u_pert`` (N, two float64 arrays) held for ``dt``, then into ``out`` (4,)
+        the command a lead ahead, :meth:`lead_ramp` with ``force_rate`` (N/s) or, when
+        it is None, :meth:`lead`. :attr:`state` is updated in place."""
+        A_d, B_d = self._hold(dt)
+        if force_rate is None:
+            A_h, B_h = self._half
+            admittance_command(A_d, B_d, A_h, B_h, B_h, False, self.state, f, u_pert, f, out)
+            return
+        if self._ramp is None:
+            self.lead_ramp(f, force_rate)  # forms the ramp's matrices
+        A_L, G0, G1 = self._ramp
+        admittance_command(A_d, B_d, A_L, G0, G1, True, self.state, f, u_pert, force_rate, out)
 
 
 def step_response(M: float, D: float, force: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

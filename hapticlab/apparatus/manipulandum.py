@@ -165,6 +165,8 @@ class Manipulandum:
         self.f = np.zeros(2)
         self.x_cmd = row[_FIELDS["x_cmd"]]
         self.v_cmd = row[_FIELDS["v_cmd"]]
+        self._cmd = row[_FIELDS["x_cmd"].start : _FIELDS["v_cmd"].stop]
+        """``[x_cmd, v_cmd]`` as one view (they are adjacent in the row)."""
         self.wrench = row[_FIELDS["wrench"]]
         """The recorded wrench: the newest sample, or the sensor's period mean."""
         self._f_recorded = self.wrench[:2]  # a view: the recorded force
@@ -527,25 +529,23 @@ class Manipulandum:
         if self._stall:
             self._restart_after_stall(self._stall)
         if mode is Mode.ADMITTANCE:
-            force = self.f + self.u_pert
-            self.admittance.step(force, self._dt)
             bands = self.lead_bands
-            if bands is not None:
+            # over the drives' delay the perturbation's own course is known
+            rate = self._perturbation_rate() if self.setpoint_delay_s > 0.0 else None
+            if bands is None:  # eq 26 and its lead in one compiled call
+                self.admittance.command(self.f, self.u_pert, rate, self._cmd, self._dt)
+            else:
+                force = self.f + self.u_pert
+                self.admittance.step(force, self._dt)
                 # the measured force's part of the lead through its bands; the
                 # perturbation and the state keep the plain lead (BandSplitLead)
                 led = self.u_pert
-            else:
-                led = force
-            if self.setpoint_delay_s > 0.0:
-                # over the drives' delay the perturbation's own course is known
-                s = self.admittance.lead_ramp(led, self._perturbation_rate())
-            else:
-                s = self.admittance.lead(led)
-            if bands is not None:
-                s = s + bands.step(self.f)
-            self.x_cmd[:] = s[:2]
-            self.v_cmd[:] = s[2:]
-            x1, x2 = float(s[0]), float(s[1])
+                if rate is not None:
+                    s = self.admittance.lead_ramp(led, rate)
+                else:
+                    s = self.admittance.lead(led)
+                self._cmd[:] = s + bands.step(self.f)
+            x1, x2 = self._cmd[0], self._cmd[1]
             if not self.supervisor.inside(x1, x2):
                 # the admittance would take the handle out: trip before commanding it
                 self._trip_now(
