@@ -30,7 +30,7 @@ from hapticlab.apparatus.admittance import AdmittanceModel, BandSplitLead
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
-from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage
+from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage, fused_devices
 from hapticlab.model.setpoint import quintic_segment, reference_state
 from hapticlab.session.quantise import FORCE_STEP, TORQUE_STEP, VELOCITY_STEP
 from hapticlab.session.recorder import Channel, SampleRecorder
@@ -171,6 +171,11 @@ class Manipulandum:
         """The recorded wrench: the newest sample, or the sensor's period mean."""
         self._f_recorded = self.wrench[:2]  # a view: the recorded force
         self._period_mean = force_sensor.period_mean if force_sensor.records_period_mean else None
+        self._xv = row[_FIELDS["x"].start : _FIELDS["v"].stop]
+        """``[x, v]`` as one view (adjacent in the row)."""
+        self._fused = None if self._period_mean is not None else fused_devices(stages, force_sensor)
+        """The devices read in one call and commanded in one call when their backends
+        offer it (:class:`~hapticlab.devices.FusedDevices`: the simulated rig), else None."""
         self.u_pert = row[_FIELDS["u_pert"]]
         self.sensor_counter = -1
         self._saturated = False
@@ -462,6 +467,14 @@ class Manipulandum:
         self.mode = Mode.DISABLED
 
     def _read(self) -> None:
+        fused = self._fused
+        if fused is not None and self._faults[0] is None and self._faults[1] is None:
+            got = fused.read(self._xv, self.wrench)
+            if got is not None:  # the same values as the reads below
+                self.sensor_counter, self._saturated, stamp = got
+                self._stamps[0] = self._stamps[1] = stamp
+                self.f[:] = self.wrench[:2]
+                return
         for axis, stage in enumerate(self.stages):
             if self._faults[axis] is not None:
                 continue  # a faulted stage is not read again until reset
@@ -582,13 +595,21 @@ class Manipulandum:
                 return
         else:
             return
-        # the setpoints as Python floats (ndarray.tolist: one call for both axes)
-        x_cmd, v_cmd = self.x_cmd.tolist(), self.v_cmd.tolist()
+        # the setpoints as Python floats (ndarray.tolist: one call for all four)
+        x1, x2, v1, v2 = c = self._cmd.tolist()
+        fused = self._fused
+        if (
+            fused is not None
+            and self._faults[0] is None
+            and self._faults[1] is None
+            and fused.command(x1, v1, x2, v2)
+        ):
+            return
         for axis, stage in enumerate(self.stages):
             if self._faults[axis] is not None:
                 continue
             try:
-                stage.command_position(x_cmd[axis], v_cmd[axis])
+                stage.command_position(c[axis], c[2 + axis])
             except DeviceError as exc:
                 self._faults[axis] = str(exc)
                 if self.trip is None:

@@ -4,6 +4,7 @@ Devices know nothing of protocols or analysis. See ``docs/devices.md``.
 """
 
 from hapticlab.devices.force_sensor import ForceSensor
+from hapticlab.devices.fused import FusedDevices, fused_devices
 from hapticlab.devices.lifecycle import (
     Device,
     DeviceError,
@@ -21,6 +22,7 @@ __all__ = [
     "DeviceFault",
     "DeviceStateError",
     "ForceSensor",
+    "FusedDevices",
     "LifecycleState",
     "MocapFrame",
     "MotionCapture",
@@ -29,4 +31,5 @@ __all__ = [
     "StageFeedback",
     "StageLimitError",
     "WrenchSample",
+    "fused_devices",
 ]

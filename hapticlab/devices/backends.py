@@ -13,8 +13,8 @@ Every backend also offers the lifecycle hooks ``configure() -> dict``
 Optional features are typed capabilities, each a ``runtime_checkable``
 protocol that a backend (or its class) satisfies by defining the member:
 :class:`SetpointDelay`, :class:`GroupDelay`, :class:`PeriodMean`,
-:class:`RigCheck` and :class:`WorldUser`. The device front ends ask ``isinstance(backend, ...)``
-instead of looking attributes up by name.
+:class:`RigCheck`, :class:`WorldUser` and :class:`FusedCycle`. The device front
+ends ask ``isinstance(backend, ...)`` instead of looking attributes up by name.
 """
 
 from __future__ import annotations
@@ -154,8 +154,40 @@ class WorldUser(Protocol):
     uses_world: bool
 
 
+@runtime_checkable
+class FusedIO(Protocol):
+    """The two stages and the force sensor of a manipulandum read in one call and
+    commanded in one call (:class:`FusedCycle`), with the same results as their own
+    ``read`` and ``write_setpoint`` in the manipulandum's order (stage x1, stage x2,
+    sensor; x1, x2)."""
+
+    def read(self, xv: np.ndarray, wrench: np.ndarray) -> tuple[int, bool, float] | None:
+        """Write ``[x1, x2, xd1, xd2]`` (m, m/s) into ``xv`` and the wrench into
+        ``wrench``; return the sensor's counter, its saturation flag and the stages'
+        timestamp (s). None, with nothing read, when a device is not in the plain case
+        this call covers (then each is read on its own)."""
+        ...
+
+    def command(self, x1: float, v1: float, x2: float, v2: float) -> bool:
+        """Both stages' setpoints (m, m/s); False, with nothing written, when a stage
+        is not in the plain case (then each is commanded on its own)."""
+        ...
+
+
+@runtime_checkable
+class FusedCycle(Protocol):
+    """A stage or force-sensor backend that can serve the manipulandum's devices
+    together (the simulated backends on one world): ``fused_cycle(stages, sensor)``
+    takes the two stage backends (x1, x2) and the sensor backend and gives their
+    :class:`FusedIO`, or None when they do not share one."""
+
+    def fused_cycle(self, stages: tuple[Any, Any], sensor: Any) -> FusedIO | None: ...
+
+
 __all__ = [
     "ForceSensorBackend",
+    "FusedCycle",
+    "FusedIO",
     "GroupDelay",
     "LifecycleBackend",
     "MotionCaptureBackend",

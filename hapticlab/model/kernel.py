@@ -314,6 +314,21 @@ def set_segment(buf, axis, t0, interpolation, p1, v1, dt, max_interpolation):
     negative, the time since the previous setpoint, between ``dt`` and
     ``max_interpolation``.
     """
+    start_segment(buf, axis, t0, interpolation, p1, v1, dt, max_interpolation)
+
+
+@njit(cache=True)
+def set_segments(buf, axis1, i1, p1, v1, axis2, i2, p2, v2, t0, dt, max_interpolation):
+    """:func:`set_segment` of ``axis1`` toward ``(p1, v1)`` with the interpolation
+    ``i1``, then of ``axis2``, both at ``t0``: a control cycle's two setpoints in one
+    call."""
+    start_segment(buf, axis1, t0, i1, p1, v1, dt, max_interpolation)
+    start_segment(buf, axis2, t0, i2, p2, v2, dt, max_interpolation)
+
+
+@register_jitable
+def start_segment(buf, axis, t0, interpolation, p1, v1, dt, max_interpolation):
+    """The body of :func:`set_segment` (compiled into its callers)."""
     o = SEG1 if axis == 0 else SEG2
     seg = buf[o : o + 11]
     if interpolation < 0.0:

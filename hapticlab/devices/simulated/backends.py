@@ -159,6 +159,22 @@ class _SimulatedBackend:
         self.world.advance_to(t)
         return t
 
+    def fused_cycle(self, stages: tuple, sensor) -> SimulatedFusedIO | None:
+        """The :class:`SimulatedFusedIO` of two simulated stages and a simulated force
+        sensor on this backend's world (:class:`~hapticlab.devices.backends.FusedCycle`),
+        else None."""
+        s1, s2 = stages
+        if not (
+            isinstance(s1, SimulatedStageBackend)
+            and isinstance(s2, SimulatedStageBackend)
+            and isinstance(sensor, SimulatedForceSensorBackend)
+            and s1.world is self.world
+            and s2.world is self.world
+            and sensor.world is self.world
+        ):
+            return None
+        return SimulatedFusedIO(s1, s2, sensor)
+
     def _identity(self, **extra: str) -> dict[str, str]:
         return {"vendor": "hapticlab", "model": self.model, "serial": self.device, **extra}
 
@@ -292,7 +308,15 @@ class SimulatedStageBackend(_SimulatedBackend):
         else:
             r = world.record_at(t)  # advances to t
         axis = self.axis
-        # quantised to the resolutions (0: none), with Python floats
+        position, velocity = self.measured(r)
+        return _tuple_new(
+            StageFeedback, (position, velocity, world._enabled[axis], world._fault[axis], t)
+        )
+
+    def measured(self, r: tuple[float, ...]) -> tuple[float, float]:
+        """The reported position and velocity (m, m/s) of the physics record ``r``: the
+        power-on offset added, quantised to the resolutions (0: none), Python floats."""
+        axis = self.axis
         position = r[1 + axis] + self.offset
         res = self._res_x
         if res > 0:
@@ -301,9 +325,7 @@ class SimulatedStageBackend(_SimulatedBackend):
         res = self._res_v
         if res > 0:
             velocity = round(velocity / res) * res
-        return _tuple_new(
-            StageFeedback, (position, velocity, world._enabled[axis], world._fault[axis], t)
-        )
+        return position, velocity
 
     def home(self) -> None:
         """Clear the power-on offset; the stage is enabled holding its position."""
@@ -550,6 +572,76 @@ class SimulatedForceSensorBackend(_SimulatedBackend):
         self._tare = np.clip(clean + averaged, -self._fs, self._fs)
         self._tare_t = tuple(self._tare.tolist())
         self._last = self._make()
+
+
+class SimulatedFusedIO:
+    """Two simulated stages and the simulated force sensor read and commanded together
+    (:class:`~hapticlab.devices.backends.FusedIO`): one look-up of the world's present
+    sample for both stages' readings, the sensor's sample as its own read takes it, and
+    both setpoints in one kernel call. It serves the plain case, the one of every
+    cycle of the simulated rig: no stage latency, no setpoint delay, no fault, no
+    injected stale sensor; otherwise it declines and the backends are used one by one.
+
+    Parameters
+    ----------
+    stage1, stage2 : SimulatedStageBackend
+        The manipulandum's x1 and x2 stages (their ``axis`` options say the world's).
+    sensor : SimulatedForceSensorBackend
+    """
+
+    def __init__(
+        self,
+        stage1: SimulatedStageBackend,
+        stage2: SimulatedStageBackend,
+        sensor: SimulatedForceSensorBackend,
+    ) -> None:
+        self.stages = (stage1, stage2)
+        self.sensor = sensor
+        self.world = sensor.world
+        self._clock_now = sensor._clock_now
+
+    def read(self, xv: np.ndarray, wrench: np.ndarray) -> tuple[int, bool, float] | None:
+        """As ``stage1.read(); stage2.read(); sensor.read()``: ``[x1, x2, xd1, xd2]`` into
+        ``xv``, the wrench into ``wrench``; ``(counter, saturated, time)``, or None."""
+        s1, s2 = self.stages
+        sensor = self.sensor
+        world = self.world
+        fault = world._fault
+        if (
+            s1._queue
+            or s2._queue
+            or s1._latency
+            or s2._latency
+            or sensor._stale
+            or fault[0] is not None
+            or fault[1] is not None
+        ):
+            return None
+        t = self._clock_now()
+        r = world.record_at(t)  # advances to t; both stages read this sample
+        p1, v1 = s1.measured(r)
+        p2, v2 = s2.measured(r)
+        xv[:] = (p1, p2, v1, v2)
+        world.advance_to(t)
+        w = sensor._sample(t)
+        wrench[:] = w.wrench
+        return w.counter, w.saturated, t
+
+    def command(self, x1: float, v1: float, x2: float, v2: float) -> bool:
+        """As ``stage1.write_setpoint(x1, v1); stage2.write_setpoint(x2, v2)``; False
+        (nothing written) with a setpoint delay."""
+        s1, s2 = self.stages
+        if s1.setpoint_delay_s or s2.setpoint_delay_s:
+            return False
+        t = self._clock_now()
+        world = self.world
+        world.advance_to(t)
+        world.set_setpoints(
+            (s1.axis, float(x1) - s1.offset, v1, s1._interpolation),
+            (s2.axis, float(x2) - s2.offset, v2, s2._interpolation),
+            t,
+        )
+        return True
 
 
 def world_handle_mass(world: SimulatedWorld) -> float:

@@ -285,6 +285,7 @@ class SimulatedWorld:
         buf, ring = self._buf.copy(), self._ring[:2].copy()
         present = buf[kernel.PRESENT_AT : kernel.PRESENT_AT + kernel.PRESENT]
         kernel.set_segment(buf, 0, 0.0, -1.0, 0.0, 0.0, self.dt, MAX_INTERPOLATION_S)
+        kernel.set_segments(buf, 0, -1.0, 0.0, 0.0, 1, -1.0, 0.0, 0.0, 0.0, self.dt, 0.01)
         p = self.participant
         if p is None:
             kernel.free_handle_advance(buf, 0, 0, self.dt, ring)
@@ -481,6 +482,36 @@ class SimulatedWorld:
             -1.0 if interpolation_s is None else float(interpolation_s),
             float(position),
             float(velocity),
+            self.dt,
+            MAX_INTERPOLATION_S,
+        )
+        self._present_val = None
+
+    def set_setpoints(
+        self,
+        first: tuple[int, float, float, float | None],
+        second: tuple[int, float, float, float | None],
+        t: float,
+    ) -> None:
+        """Two setpoints valid from time ``t``, each ``(axis, position, velocity,
+        interpolation_s)`` as :meth:`set_setpoint` takes them, in one kernel call (the
+        first, then the second)."""
+        a1, p1, v1, i1 = first
+        a2, p2, v2, i2 = second
+        if a1 not in (0, 1) or a2 not in (0, 1):
+            self._check_axis(a1)
+            self._check_axis(a2)
+        kernel.set_segments(
+            self._buf,
+            a1,
+            -1.0 if i1 is None else float(i1),
+            float(p1),
+            float(v1),
+            a2,
+            -1.0 if i2 is None else float(i2),
+            float(p2),
+            float(v2),
+            float(t),
             self.dt,
             MAX_INTERPOLATION_S,
         )
