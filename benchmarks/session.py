@@ -32,7 +32,7 @@ with numba's cache empty (it compiles the kernel) and filled (it loads it).
 ``--cycles N`` runs ``N`` control cycles of the manipulandum on the simulated rig,
 the stages holding and then ``N`` more in admittance mode (the arm holding its
 posture; the recorder writing into a sink that drops the chunks), and prints
-nothing: a workload for an instruction count, which a shared machine's load does
+the loop thread's CPU time per cycle: a workload for an instruction count, which a shared machine's load does
 not change, e.g. ``valgrind --tool=cachegrind --cache-sim=no`` of ``--cycles 500``
 and ``--cycles 2500``: the difference of the two "I refs" over 4000 is the
 instructions of one cycle (run each twice: the first run under valgrind compiles
@@ -240,10 +240,13 @@ def cycles_main(rig_path: Path, n: int) -> None:
     m.enable()
     rig.world.participant.hold(rig.world.present().position)
     loop = ControlLoop(rig.clock, rig.spec.rate_hz)
+    cpu = time.thread_time()
     loop.run(m.step, max_cycles=n)
     m.start_admittance()
     loop.run(m.step, max_cycles=n)
+    cpu = time.thread_time() - cpu
     recorder.close()
+    print(f"{2 * n} cycles: {1e6 * cpu / (2 * n):.2f} us of the loop thread's CPU time per cycle")
 
 
 def main() -> None:

@@ -21,6 +21,11 @@ Trips raised from outside the cycle's checks (:meth:`Manipulandum.raise_trip
 <hapticlab.apparatus.manipulandum.Manipulandum.raise_trip>`): ``device_fault`` (a
 device raised), ``motion_capture`` (markers lost or no frames during a trial,
 ``markers_lost_after_s``) and ``operator``.
+
+The limits of a cycle (:func:`limits_hold`) and the watchdogs (:func:`watchdog_update`)
+are compiled functions, shared by :meth:`SafetySupervisor.check` and the manipulandum's
+compiled control cycle (:mod:`hapticlab.apparatus.control_cycle`); the watchdogs' state
+is one float64 array (:attr:`SafetySupervisor.watch`, NaN for "not seen yet").
 """
 
 from __future__ import annotations
@@ -29,8 +34,98 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 
 from hapticlab.apparatus.config import SafetySection
+
+W_COUNTER, W_COUNTER_SINCE, W_STAMP, W_SINCE = 0, 1, 2, 4
+"""Offsets in the watchdogs' state: the sensor counter last seen and since when, the
+two stages' feedback timestamps last seen (2) and since when (2)."""
+STALE_SENSOR, STALE_STAGE_1, STALE_STAGE_2 = 1, 2, 3
+""":func:`watchdog_update`'s codes of a stale reading (0: none)."""
+
+
+@register_jitable
+def limits_hold(x1, x2, v1, v2, f1, f2, saturated, lo1, hi1, lo2, hi2, speed_limit, force_limit):
+    """True when the handle is inside the workspace box, its speed ``hypot(v)`` at most
+    ``speed_limit``, the force ``hypot(f)`` at most ``force_limit`` and the sensor not
+    saturated (m, m/s, N)."""
+    return (
+        lo1 <= x1 <= hi1
+        and lo2 <= x2 <= hi2
+        and not math.hypot(v1, v2) > speed_limit
+        and not math.hypot(f1, f2) > force_limit
+        and not saturated
+    )
+
+
+@register_jitable
+def watchdog_update(watch, t, counter, s1, s2, stale_after):
+    """Update the watchdogs ``watch`` at clock time ``t`` (s) with the sensor counter and
+    the stages' feedback timestamps ``s1``, ``s2``; a value that changed restarts its
+    watchdog. Returns the first stale reading (:data:`STALE_SENSOR`, ...; unchanged for
+    more than ``stale_after`` s) or 0; after a stale one the later ones are not updated."""
+    if counter != watch[W_COUNTER]:
+        watch[W_COUNTER] = counter
+        watch[W_COUNTER_SINCE] = t
+    elif t - watch[W_COUNTER_SINCE] > stale_after:
+        return STALE_SENSOR
+    if s1 != watch[W_STAMP]:
+        watch[W_STAMP] = s1
+        watch[W_SINCE] = t
+    elif t - watch[W_SINCE] > stale_after:
+        return STALE_STAGE_1
+    if s2 != watch[W_STAMP + 1]:
+        watch[W_STAMP + 1] = s2
+        watch[W_SINCE + 1] = t
+    elif t - watch[W_SINCE + 1] > stale_after:
+        return STALE_STAGE_2
+    return 0
+
+
+@register_jitable
+def limits_and_watchdogs(
+    watch, t, x1, x2, v1, v2, f1, f2, saturated, counter, s1, s2, limits, admittance
+):
+    """One cycle's checks when no stage reports a fault: -1 when a limit fails (nothing
+    updated), else :func:`watchdog_update`'s code. ``limits`` is
+    :attr:`SafetySupervisor.limit_values`."""
+    speed_limit = limits[5] if admittance else limits[4]
+    if not limits_hold(
+        x1,
+        x2,
+        v1,
+        v2,
+        f1,
+        f2,
+        saturated,
+        limits[0],
+        limits[1],
+        limits[2],
+        limits[3],
+        speed_limit,
+        limits[6],
+    ):
+        return -1
+    return watchdog_update(watch, t, counter, s1, s2, limits[7])
+
+
+@njit(cache=True)
+def watchdog_update_of(watch, t, counter, s1, s2, stale_after):
+    """:func:`watchdog_update` for a caller in Python."""
+    return watchdog_update(watch, t, counter, s1, s2, stale_after)
+
+
+@njit(cache=True)
+def limits_and_watchdogs_of(
+    watch, t, x1, x2, v1, v2, f1, f2, saturated, counter, s1, s2, limits, admittance
+):
+    """:func:`limits_and_watchdogs` for a caller in Python."""
+    return limits_and_watchdogs(
+        watch, t, x1, x2, v1, v2, f1, f2, saturated, counter, s1, s2, limits, admittance
+    )
+
 
 TRIP_CODES = (
     "stage_fault",
@@ -89,14 +184,39 @@ class SafetySupervisor:
         self.hi = np.array([workspace[0][1], workspace[1][1]], dtype=float)
         self._lo1, self._lo2 = float(self.lo[0]), float(self.lo[1])
         self._hi1, self._hi2 = float(self.hi[0]), float(self.hi[1])
-        self._counter: int | None = None
-        self._counter_since = 0.0
-        self._stage_stamp: list[float | None] = [None, None]
-        self._stage_since = [0.0, 0.0]
-        # the limits as floats, for the common cycle's one condition (check)
-        self._speed_limits = (float(limits.speed_limit), float(limits.admittance_speed_limit))
-        self._force_limit = float(limits.force_limit)
-        self._stale_after = float(limits.stale_after_s)
+        self.limit_values = np.array(
+            [
+                self._lo1,
+                self._hi1,
+                self._lo2,
+                self._hi2,
+                limits.speed_limit,
+                limits.admittance_speed_limit,
+                limits.force_limit,
+                limits.stale_after_s,
+            ],
+            dtype=float,
+        )
+        """``[lo1, hi1, lo2, hi2, speed_limit, admittance_speed_limit, force_limit,
+        stale_after_s]`` (m, m/s, N, s) for the compiled checks."""
+        self.watch = np.array([np.nan, 0.0, np.nan, np.nan, 0.0, 0.0])
+        """The watchdogs' state (:data:`W_COUNTER`, ...; NaN: not seen since the reset)."""
+        limits_and_watchdogs_of(
+            self.watch.copy(),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            False,
+            0.0,
+            0.0,
+            0.0,
+            self.limit_values,
+            False,
+        )  # numba compiles (or loads) it now, not in the first cycle
 
     def inside(self, x1: float, x2: float) -> bool:
         """True when the position (m, apparatus frame) lies inside the workspace box."""
@@ -104,10 +224,9 @@ class SafetySupervisor:
 
     def reset(self, t: float) -> None:
         """Forget the watchdog history (after a pause or a re-enable), at clock time t."""
-        self._counter = None
-        self._counter_since = t
-        self._stage_stamp = [None, None]
-        self._stage_since = [t, t]
+        w = self.watch
+        w[W_COUNTER] = w[W_STAMP] = w[W_STAMP + 1] = np.nan
+        w[W_COUNTER_SINCE] = w[W_SINCE] = w[W_SINCE + 1] = t
 
     def check(
         self,
@@ -144,38 +263,27 @@ class SafetySupervisor:
         stage_faults : (str or None, str or None)
         """
         lim = self.limits
-        # the common cycle, every check passed, in one condition on Python floats
-        # (the same comparisons as below; any failure takes the detailed path)
-        x1, x2 = float(x[0]), float(x[1])
-        v1, v2 = float(v[0]), float(v[1])
-        f1, f2 = float(f[0]), float(f[1])
-        if (
-            stage_faults[0] is None
-            and stage_faults[1] is None
-            and self._lo1 <= x1 <= self._hi1
-            and self._lo2 <= x2 <= self._hi2
-            and not math.hypot(v1, v2) > self._speed_limits[admittance]
-            and not math.hypot(f1, f2) > self._force_limit
-            and not saturated
-        ):
-            if sensor_counter != self._counter:
-                self._counter = sensor_counter
-                self._counter_since = t
-            elif t - self._counter_since > self._stale_after:
-                return self._stale_sensor(t, cycle, sensor_counter)
-            s1, s2 = stage_stamps
-            stamps, since = self._stage_stamp, self._stage_since
-            if s1 != stamps[0]:
-                stamps[0] = s1
-                since[0] = t
-            elif t - since[0] > self._stale_after:
-                return self._stale_stage(t, cycle, 0)
-            if s2 != stamps[1]:
-                stamps[1] = s2
-                since[1] = t
-            elif t - since[1] > self._stale_after:
-                return self._stale_stage(t, cycle, 1)
-            return None
+        s1, s2 = stage_stamps
+        if stage_faults[0] is None and stage_faults[1] is None:
+            code = limits_and_watchdogs_of(
+                self.watch,
+                t,
+                float(x[0]),
+                float(x[1]),
+                float(v[0]),
+                float(v[1]),
+                float(f[0]),
+                float(f[1]),
+                bool(saturated),
+                float(sensor_counter),
+                float(s1),
+                float(s2),
+                self.limit_values,
+                bool(admittance),
+            )
+            if code >= 0:  # every limit holds: the watchdogs' verdict
+                return self._stale(code, t, cycle, sensor_counter)
+        # a limit failed: name it
         for axis, fault in enumerate(stage_faults):
             if fault is not None:
                 return SafetyTrip("stage_fault", f"stage x{axis + 1} fault: {fault}", t, cycle)
@@ -204,25 +312,27 @@ class SafetySupervisor:
             )
         if saturated:
             return SafetyTrip("saturation", "force sensor saturated", t, cycle)
-        if sensor_counter != self._counter:
-            self._counter = sensor_counter
-            self._counter_since = t
-        elif t - self._counter_since > lim.stale_after_s:
+        # every limit holds after all (the compiled hypot and Python's may differ in
+        # the last bit at a limit): the watchdogs decide
+        code = watchdog_update_of(
+            self.watch, t, float(sensor_counter), float(s1), float(s2), lim.stale_after_s
+        )
+        return self._stale(code, t, cycle, sensor_counter)
+
+    def _stale(self, code: int, t: float, cycle: int, sensor_counter: int) -> SafetyTrip | None:
+        """The trip of :func:`watchdog_update`'s ``code`` (None for 0)."""
+        if code == 0:
+            return None
+        if code == STALE_SENSOR:
             return self._stale_sensor(t, cycle, sensor_counter)
-        for axis, stamp in enumerate(stage_stamps):
-            if stamp != self._stage_stamp[axis]:
-                self._stage_stamp[axis] = stamp
-                self._stage_since[axis] = t
-            elif t - self._stage_since[axis] > lim.stale_after_s:
-                return self._stale_stage(t, cycle, axis)
-        return None
+        return self._stale_stage(t, cycle, code - STALE_STAGE_1)
 
     def _stale_sensor(self, t: float, cycle: int, sensor_counter: int) -> SafetyTrip:
         limit = self.limits.stale_after_s
         return SafetyTrip(
             "stale_sensor",
             f"force sensor sample {sensor_counter} unchanged for "
-            f"{1e3 * (t - self._counter_since):.1f} ms (limit {1e3 * limit} ms)",
+            f"{1e3 * (t - self.watch[W_COUNTER_SINCE]):.1f} ms (limit {1e3 * limit} ms)",
             t,
             cycle,
         )
@@ -231,7 +341,7 @@ class SafetySupervisor:
         return SafetyTrip(
             "stale_stage",
             f"stage x{axis + 1} feedback unchanged for "
-            f"{1e3 * (t - self._stage_since[axis]):.1f} ms",
+            f"{1e3 * (t - self.watch[W_SINCE + axis]):.1f} ms",
             t,
             cycle,
         )
