@@ -18,8 +18,8 @@ not depend on the loop rate.
 
 The per-cycle products are compiled (numba, cached): :func:`zoh_step` is the one
 implementation of the discrete eq 26 and of its plain lead, :func:`ramp_lead` of the
-lead with the perturbation's rate, and :func:`admittance_command` both in one call,
-the control cycle's form (:meth:`AdmittanceModel.command`). Their matrix products are
+lead with the perturbation's rate; the manipulandum's compiled control cycle
+(:mod:`hapticlab.apparatus.control_cycle`) calls them too. Their matrix products are
 ``np.dot``, which numba hands to the same BLAS ``gemv`` as NumPy, so they give the
 same bits as NumPy's products.
 """
@@ -57,21 +57,6 @@ def zoh_step_of(A_d, B_d, state, force):
 def ramp_lead_of(A_L, G0, G1, state, force, force_rate):
     """:func:`ramp_lead` for a caller in Python."""
     return ramp_lead(A_L, G0, G1, state, force, force_rate)
-
-
-@njit(cache=True)
-def admittance_command(A_d, B_d, A_L, G0, G1, ramp, state, f, u_pert, force_rate, command):
-    """One admittance cycle: ``state <- A_d state + B_d (f + u_pert)`` (eq 26, in place),
-    then the command ``[x1, x2, xd1, xd2]`` a lead ahead into ``command``: with the
-    force ramp ``force_rate`` (:func:`ramp_lead`, ``ramp`` true; ``A_L, G0, G1``) or
-    the force held (:func:`zoh_step` with ``A_L, G0`` the plain lead's matrices)."""
-    force = f + u_pert
-    state[:] = zoh_step(A_d, B_d, state, force)
-    if ramp:
-        s = ramp_lead(A_L, G0, G1, state, force, force_rate)
-    else:
-        s = zoh_step(A_L, G0, state, force)
-    command[:] = s
 
 
 class AdmittanceModel:
@@ -114,12 +99,11 @@ class AdmittanceModel:
         self._half = self.discretise(self.lead_s)
         self.state = np.zeros(4)
         """Reference ``[x1, x2, xd1, xd2]`` in m and m/s (apparatus frame)."""
-        # numba compiles (or loads from its cache) on the first call: now, on copies,
-        # not in the first admittance cycle
-        z2, out = np.zeros(2), np.zeros(4)
-        A_h, B_h = self._half
-        admittance_command(self.A_d, self.B_d, A_h, B_h, B_h, False, out.copy(), z2, z2, z2, out)
-        zoh_step_of(A_h, B_h, out, z2)
+        # numba compiles (or loads from its cache) on the first call: now, not in the
+        # first admittance cycle
+        z2, z4 = np.zeros(2), np.zeros(4)
+        zoh_step_of(self.A_d, self.B_d, z4, z2)
+        ramp_lead_of(self.A_d, self.B_d, self.B_d, z4, z2, z2)
 
     def reset(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Start the reference at ``position`` (m) and ``velocity`` (m/s, default rest)."""
@@ -150,16 +134,7 @@ class AdmittanceModel:
         (holding it would put the reference off while the perturbation rises);
         with ``force_rate = 0`` this is :meth:`lead`.
         """
-        if self._ramp is None:
-            L = self.lead_s
-            aug = np.zeros((8, 8))
-            aug[:4, :4] = self._A * L
-            aug[:4, 4:6] = self._B * L
-            aug[4:6, 6:8] = np.eye(2) * L
-            E = expm(aug)
-            c = np.ascontiguousarray
-            self._ramp = (c(E[:4, :4]), c(E[:4, 4:6]), c(E[:4, 6:8]))
-        A_L, G0, G1 = self._ramp
+        A_L, G0, G1 = self.ramp_matrices()
         return ramp_lead_of(A_L, G0, G1, self.state, np.asarray(force, float), force_rate)
 
     _ramp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -173,9 +148,7 @@ class AdmittanceModel:
         show up as a damping error in the rendered admittance at the
         perturbation's frequencies (docs/emulators.md, "Measured").
         """
-        if self._half is None:
-            self._half = self.discretise(self.lead_s)
-        A_h, B_h = self._half
+        A_h, B_h = self.lead_matrices()
         return zoh_step_of(A_h, B_h, self.state, np.asarray(force, float))
 
     _half: tuple[np.ndarray, np.ndarray] | None = None
@@ -187,37 +160,35 @@ class AdmittanceModel:
         really elapsed, so a stall of the loop does not leave the reference
         behind the handle (the stages would then pull it back).
         """
-        A_d, B_d = self._hold(dt)
+        A_d, B_d = self.hold_matrices(dt)
         self.state = zoh_step_of(A_d, B_d, self.state, np.asarray(force, float))
         return self.state
 
-    def _hold(self, dt: float | None) -> tuple[np.ndarray, np.ndarray]:
+    def hold_matrices(self, dt: float | None) -> tuple[np.ndarray, np.ndarray]:
         """``A_d, B_d`` of a hold of ``dt`` s (the period's, unless ``dt`` differs)."""
         if dt is None or abs(dt - self.period) < 1e-6 * self.period:
             return self.A_d, self.B_d
         return self.discretise(dt)
 
-    def command(
-        self,
-        f: np.ndarray,
-        u_pert: np.ndarray,
-        force_rate: np.ndarray | None,
-        out: np.ndarray,
-        dt: float | None = None,
-    ) -> None:
-        """One control cycle of eq 26 in one compiled call: :meth:`step` with the force
-        ``f + u_pert`` (N, two float64 arrays) held for ``dt``, then into ``out`` (4,)
-        the command a lead ahead, :meth:`lead_ramp` with ``force_rate`` (N/s) or, when
-        it is None, :meth:`lead`. :attr:`state` is updated in place."""
-        A_d, B_d = self._hold(dt)
-        if force_rate is None:
-            A_h, B_h = self._half
-            admittance_command(A_d, B_d, A_h, B_h, B_h, False, self.state, f, u_pert, f, out)
-            return
+    def lead_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """``A_h, B_h``: the state :attr:`lead_s` ahead with the force held (:meth:`lead`)."""
+        if self._half is None:
+            self._half = self.discretise(self.lead_s)
+        return self._half
+
+    def ramp_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``A_L, G0, G1``: the state :attr:`lead_s` ahead with a force ramp
+        (:meth:`lead_ramp`)."""
         if self._ramp is None:
-            self.lead_ramp(f, force_rate)  # forms the ramp's matrices
-        A_L, G0, G1 = self._ramp
-        admittance_command(A_d, B_d, A_L, G0, G1, True, self.state, f, u_pert, force_rate, out)
+            L = self.lead_s
+            aug = np.zeros((8, 8))
+            aug[:4, :4] = self._A * L
+            aug[:4, 4:6] = self._B * L
+            aug[4:6, 6:8] = np.eye(2) * L
+            E = expm(aug)
+            c = np.ascontiguousarray
+            self._ramp = (c(E[:4, :4]), c(E[:4, 4:6]), c(E[:4, 6:8]))
+        return self._ramp
 
 
 def step_response(M: float, D: float, force: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -26,12 +26,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hapticlab.apparatus import control_cycle as cc
 from hapticlab.apparatus.admittance import AdmittanceModel, BandSplitLead
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
 from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage, fused_devices
-from hapticlab.model.setpoint import quintic_segment, reference_state
 from hapticlab.session.quantise import FORCE_STEP, TORQUE_STEP, VELOCITY_STEP
 from hapticlab.session.recorder import Channel, SampleRecorder
 
@@ -75,6 +75,19 @@ _WIDTH = _at
 del _at, _c
 """Where each channel of :data:`RECORD_CHANNELS` sits in the packed sample
 (:meth:`hapticlab.session.recorder.SampleRecorder.write_packed`)."""
+if (
+    _FIELDS["t"].start,
+    _FIELDS["x"].start,
+    _FIELDS["v"].start,
+    _FIELDS["x_cmd"].start,
+    _FIELDS["v_cmd"].start,
+    _FIELDS["wrench"].start,
+    _FIELDS["u_pert"].start,
+) != (cc.ROW_T, cc.ROW_X, cc.ROW_V, cc.ROW_X_CMD, cc.ROW_V_CMD, cc.ROW_WRENCH, cc.ROW_U_PERT):
+    raise ImportError("RECORD_CHANNELS and the compiled cycle's row layout differ")
+
+_NO_ROWS = np.zeros((0, 2))
+"""The compiled cycle's path and perturbation when there is none."""
 
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 
@@ -154,7 +167,25 @@ class Manipulandum:
         )
         """The band-split lead of the measured force (None: the plain lead)."""
         self.supervisor = SafetySupervisor(safety, section.workspace)
-        self.mode = Mode.DISABLED
+        self._c = c = np.zeros(cc.C_SIZE)
+        """The per-cycle state of :func:`~hapticlab.apparatus.control_cycle.control_cycle`
+        (offsets ``C_...`` of :mod:`hapticlab.apparatus.control_cycle`)."""
+        c[cc.C_RATE], c[cc.C_PERIOD] = self.rate_hz, self.period
+        c[cc.C_LEAD] = self.admittance.lead_s
+        c[cc.C_RAMP] = self.setpoint_delay_s > 0.0
+        c[cc.C_BANDS] = self.lead_bands is not None
+        c[cc.C_REJOIN_S], c[cc.C_MAX_REJOIN] = REJOIN_S, MAX_REJOIN_STALL_S
+        c[cc.C_TRIP_UNTIL] = math.inf
+        c[cc.C_ONSET] = -1.0
+        # the lead's matrices: with the perturbation's rate over a setpoint delay, else
+        # the plain lead's (the third unused)
+        self._lead = (
+            self.admittance.ramp_matrices()
+            if self.setpoint_delay_s > 0.0
+            else (*self.admittance.lead_matrices(), self.admittance.B_d)
+        )
+        self._pert_rows = _NO_ROWS
+        self._mode = Mode.DISABLED
         self.trip: SafetyTrip | None = None
         self.cycle = -1
         # measured state (apparatus frame) and commands, reused every cycle: views of
@@ -184,23 +215,34 @@ class Manipulandum:
         self._hold = np.zeros(2)
         self._path_x: np.ndarray | None = None
         self._path_v: np.ndarray | None = None
-        self._path_i = 0
-        self._path_t0 = 0.0
-        self._rejoin: tuple[tuple, tuple] | None = None
-        """Per axis, the setpoint segment of the offset from the path after a stall."""
-        self._pert_t0 = 0.0
-        self._pert: np.ndarray | None = None
-        self._pert_i = 0
-        self._trigger: tuple[int, float] | None = None
-        self.perturbation_onset: int | None = None
-        """Cycle at which the last perturbation started (None before it fires)."""
-        self._trip_until = math.inf
         self._capture: dict[str, np.ndarray] | None = None
         self._capture_n = 0
         self._t_prev: float | None = None
         self._dt = self.period
         self._stall = 0.0
-        self._no_rate = np.zeros(2)
+        self._control(0.0, 0, False)  # numba compiles (or loads) the cycle now, not in cycle 0
+
+    # ------------------------------------------------------------------ state
+    @property
+    def mode(self) -> Mode:
+        """The control mode."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: Mode) -> None:
+        self._mode = mode
+        self._c[cc.C_MODE] = mode
+
+    @property
+    def perturbation_onset(self) -> int | None:
+        """Cycle at which the last perturbation started (None before it fires)."""
+        onset = self._c[cc.C_ONSET]
+        return None if onset < 0 else int(onset)
+
+    @property
+    def _path_i(self) -> int:
+        """Index of the path's row of the next cycle."""
+        return int(self._c[cc.C_PATH_I])
 
     # ------------------------------------------------------------------ commands
     @property
@@ -264,8 +306,13 @@ class Manipulandum:
             raise ValueError(
                 f"the path is faster than the speed limit {self.safety.speed_limit} m/s"
             )
-        self._path_x, self._path_v, self._path_i = x, v, 0
-        self._rejoin = None
+        self._set_path(x, v)
+
+    def _set_path(self, x: np.ndarray, v: np.ndarray) -> None:
+        """Follow ``x``, ``v`` from the next cycle (no rejoin in progress), then hold."""
+        self._path_x, self._path_v = np.ascontiguousarray(x), np.ascontiguousarray(v)
+        self._c[cc.C_PATH_I] = 0.0
+        self._c[cc.C_REJOIN] = 0.0
         self._hold[:] = x[-1]
         self.mode = Mode.POSITION
 
@@ -330,10 +377,7 @@ class Manipulandum:
         s = np.arange(1, n + 1) / n
         x = x0 + (T * (s - s**3 + 0.5 * s**4))[:, None] * v0
         v = (1.0 - 3.0 * s**2 + 2.0 * s**3)[:, None] * v0
-        self._path_x, self._path_v, self._path_i = x, v, 0
-        self._rejoin = None
-        self._hold[:] = x[-1]
-        self.mode = Mode.POSITION
+        self._set_path(x, v)
 
     def arm_perturbation(self, force: np.ndarray, trigger: tuple[int, float] | None = None) -> None:
         """Add the force profile ``force`` (P, 2) N to u_pert, one row per cycle.
@@ -351,14 +395,16 @@ class Manipulandum:
             raise ValueError(
                 f"perturbation peak {peak:.1f} N above the force limit {self.safety.force_limit} N"
             )
-        self._pert, self._pert_i = force, -1
-        self._trigger = trigger
-        self.perturbation_onset = None
+        c = self._c
+        self._pert_rows = np.ascontiguousarray(force)
+        c[cc.C_PERT_ON], c[cc.C_PERT_I], c[cc.C_ONSET] = 1.0, -1.0, -1.0
+        c[cc.C_TRIG_ON] = trigger is not None
+        if trigger is not None:
+            c[cc.C_TRIG_AXIS], c[cc.C_TRIG_X] = int(trigger[0]), float(trigger[1])
 
     def cancel_perturbation(self) -> None:
         """Drop an armed or running perturbation (u_pert is zero from the next cycle)."""
-        self._pert = None
-        self._trigger = None
+        self._c[cc.C_PERT_ON] = self._c[cc.C_TRIG_ON] = 0.0
 
     def raise_trip(self, code: str, message: str) -> None:
         """Trip the supervisor from outside the cycle's checks (e.g. motion capture lost).
@@ -415,7 +461,9 @@ class Manipulandum:
         """One control cycle at scheduled time ``t`` (s); always returns True.
 
         The loop goes on after a trip: the supervisor's hold and disable run
-        in the following cycles and every sample is recorded.
+        in the following cycles and every sample is recorded. Between reading the
+        devices and commanding them the cycle is compiled
+        (:func:`~hapticlab.apparatus.control_cycle.control_cycle`).
         """
         self.cycle = k
         dt = t - self._t_prev if self._t_prev is not None else self.period
@@ -426,25 +474,98 @@ class Manipulandum:
         self._dt = self.period if self._stall or dt <= 0.0 else dt
         self._t_prev = t
         self._read()
-        if self.trip is None:
-            trip = self.supervisor.check(
-                t,
-                k,
-                self.x,
-                self.v,
-                self.f,
-                self.mode is Mode.ADMITTANCE,
-                self.sensor_counter,
-                self._saturated,
-                (self._stamps[0], self._stamps[1]),
-                (self._faults[0], self._faults[1]),
-            )
-            if trip is not None:
-                self._trip_now(trip)
-        self._perturbation_sample(k, t)
-        self._command(t)
+        check = self.trip is None
+        if check and (self._faults[0] is not None or self._faults[1] is not None):
+            self._check(t, k)  # a stage fault: the supervisor names it
+            check = False
+        code = self._control(t, k, check)
+        if code < 0:  # a limit failed or a watchdog expired: the supervisor names it
+            if code == cc.LIMIT_FAILED:
+                self._check(t, k)
+            else:
+                self._trip_now(self.supervisor.stale_trip(-code - 1, t, k, self.sensor_counter))
+            code = self._control(t, k, False)
+        if code:
+            code = self._flags(code, t)
+        if not code & (cc.F_DISABLE | cc.F_NO_COMMAND):
+            self._send(t)
         self._record(t)
         return True
+
+    def _control(self, t: float, k: int, check: bool) -> int:
+        """:func:`~hapticlab.apparatus.control_cycle.control_cycle` of this cycle."""
+        c = self._c
+        c[cc.C_T], c[cc.C_K], c[cc.C_CHECK], c[cc.C_STALL] = t, k, check, self._stall
+        c[cc.C_COUNTER], c[cc.C_SATURATED] = self.sensor_counter, self._saturated
+        c[cc.C_STAMP1], c[cc.C_STAMP2] = self._stamps
+        A_d, B_d = self.admittance.hold_matrices(self._dt)
+        A_L, G0, G1 = self._lead
+        path_x = self._path_x
+        return cc.control_cycle(
+            c,
+            self._sample,
+            self.f,
+            self._hold,
+            _NO_ROWS if path_x is None else path_x,
+            _NO_ROWS if path_x is None else self._path_v,
+            self._pert_rows,
+            A_d,
+            B_d,
+            A_L,
+            G0,
+            G1,
+            self.admittance.state,
+            self.supervisor.watch,
+            self.supervisor.limit_values,
+        )
+
+    def _check(self, t: float, k: int) -> None:
+        """The supervisor's full check of this cycle (:meth:`SafetySupervisor.check`)."""
+        trip = self.supervisor.check(
+            t,
+            k,
+            self.x,
+            self.v,
+            self.f,
+            self.mode is Mode.ADMITTANCE,
+            self.sensor_counter,
+            self._saturated,
+            (self._stamps[0], self._stamps[1]),
+            (self._faults[0], self._faults[1]),
+        )
+        if trip is not None:
+            self._trip_now(trip)
+
+    def _flags(self, code: int, t: float) -> int:
+        """Act on the compiled cycle's flags (``F_...``); returns them, with
+        ``F_WORKSPACE`` added when the band-split command leaves the workspace."""
+        if code & cc.F_MODE_HOLD:
+            self._mode = Mode.HOLD  # the path ended
+        bands = self.lead_bands
+        if code & cc.F_RESTARTED and bands is not None:
+            bands.reset(self.f)
+        if code & cc.F_BANDS:
+            # the measured force's part of the lead through its bands; the
+            # perturbation and the state keep the plain lead (BandSplitLead)
+            self._cmd[:] = self._cmd + bands.step(self.f)
+            if not self.supervisor.inside(self._cmd[0], self._cmd[1]):
+                code |= cc.F_WORKSPACE
+        if code & cc.F_WORKSPACE:
+            # the admittance would take the handle out: trip before commanding it
+            x1, x2 = self._cmd[0], self._cmd[1]
+            self._trip_now(
+                SafetyTrip(
+                    "workspace",
+                    f"admittance reference [{x1:+.4f}, {x2:+.4f}] m leaves the workspace",
+                    t,
+                    self.cycle,
+                )
+            )
+            self.x_cmd[:] = self._hold
+            self.v_cmd[:] = 0.0
+        if code & cc.F_DISABLE:
+            self.disable()
+        return code
 
     # ------------------------------------------------------------------ internals
     def _require_enabled(self, action: str) -> None:
@@ -509,92 +630,14 @@ class Manipulandum:
         if self.trip is not None:
             return
         self.trip = trip
-        self._pert = None
-        self._trigger = None
+        c = self._c
+        c[cc.C_PERT_ON] = c[cc.C_TRIG_ON] = 0.0
         self._hold[:] = self.x
-        self._trip_until = trip.time + self.safety.hold_s
+        c[cc.C_TRIP_UNTIL] = trip.time + self.safety.hold_s
         self.mode = Mode.TRIPPED
 
-    def _perturbation_sample(self, k: int, t: float) -> None:
-        self.u_pert[:] = 0.0
-        pert = self._pert
-        if pert is None:
-            return
-        if self._pert_i < 0:
-            trig = self._trigger
-            if trig is not None and self.x[trig[0]] < trig[1]:
-                return
-            self._pert_i = 0
-            self._pert_t0 = t
-            self.perturbation_onset = k
-        # indexed by time, like paths: a late cycle does not stretch the profile
-        i = max(self._pert_i, int(round((t - self._pert_t0) * self.rate_hz)))
-        if i >= pert.shape[0]:
-            self._pert = None
-            return
-        self.u_pert[:] = pert[i]
-        self._pert_i = i + 1
-        if self._pert_i >= pert.shape[0]:
-            self._pert = None
-
-    def _command(self, t: float) -> None:
-        mode = self.mode
-        if self._stall:
-            self._restart_after_stall(self._stall)
-        if mode is Mode.ADMITTANCE:
-            bands = self.lead_bands
-            # over the drives' delay the perturbation's own course is known
-            rate = self._perturbation_rate() if self.setpoint_delay_s > 0.0 else None
-            if bands is None:  # eq 26 and its lead in one compiled call
-                self.admittance.command(self.f, self.u_pert, rate, self._cmd, self._dt)
-            else:
-                force = self.f + self.u_pert
-                self.admittance.step(force, self._dt)
-                # the measured force's part of the lead through its bands; the
-                # perturbation and the state keep the plain lead (BandSplitLead)
-                led = self.u_pert
-                if rate is not None:
-                    s = self.admittance.lead_ramp(led, rate)
-                else:
-                    s = self.admittance.lead(led)
-                self._cmd[:] = s + bands.step(self.f)
-            x1, x2 = self._cmd[0], self._cmd[1]
-            if not self.supervisor.inside(x1, x2):
-                # the admittance would take the handle out: trip before commanding it
-                self._trip_now(
-                    SafetyTrip(
-                        "workspace",
-                        f"admittance reference [{x1:+.4f}, {x2:+.4f}] m leaves the workspace",
-                        t,
-                        self.cycle,
-                    )
-                )
-                self.x_cmd[:] = self._hold
-                self.v_cmd[:] = 0.0
-        elif mode is Mode.POSITION:
-            # rows are indexed by time, so a late cycle does not slow the path down
-            if self._path_i == 0:
-                self._path_t0 = t
-            i = max(self._path_i, int(round((t - self._path_t0) * self.rate_hz)))
-            i = min(i, self._path_x.shape[0] - 1)
-            if self._stall and self._path_i and self._stall <= MAX_REJOIN_STALL_S:
-                self._rejoin_path(t, self._stall, self._path_x[i], self._path_v[i])
-            if self._rejoin is None:
-                self.x_cmd[:] = self._path_x[i]
-                self.v_cmd[:] = self._path_v[i]
-            else:
-                self._rejoined(t, self._path_x[i], self._path_v[i])
-            self._path_i = i + 1
-            if self._path_i >= self._path_x.shape[0] and self._rejoin is None:
-                self.mode = Mode.HOLD
-        elif mode is Mode.HOLD or mode is Mode.TRIPPED:
-            self.x_cmd[:] = self._hold
-            self.v_cmd[:] = 0.0
-            if mode is Mode.TRIPPED and t >= self._trip_until:
-                self.disable()
-                return
-        else:
-            return
+    def _send(self, t: float) -> None:
+        """Command the stages with this cycle's setpoints (x_cmd, v_cmd)."""
         # the setpoints as Python floats (ndarray.tolist: one call for all four)
         x1, x2, v1, v2 = c = self._cmd.tolist()
         fused = self._fused
@@ -616,65 +659,6 @@ class Manipulandum:
                     self._trip_now(
                         SafetyTrip("device_fault", f"stage x{axis + 1}: {exc}", t, self.cycle)
                     )
-
-    def _perturbation_rate(self) -> np.ndarray:
-        """Rate of the perturbation force over the next period, N/s (its profile is
-        known; zero when none is running)."""
-        pert = self._pert
-        i = self._pert_i  # the index of the next sample
-        if pert is None or i <= 0 or i >= pert.shape[0]:
-            return self._no_rate
-        return (pert[i] - self.u_pert) * self.rate_hz
-
-    def _restart_after_stall(self, stall: float) -> None:
-        """Bumpless restart of the admittance after a cycle ``stall`` s late.
-
-        During the stall the drives followed their last setpoint extrapolated at
-        the commanded velocity, while the participant kept pushing. Integrating
-        the stall's force would put the new setpoint ``a stall^2 / 2`` away from
-        that reference (85 um, hundreds of N through the stiff servo, for a
-        13 ms stall at 1 m/s^2). The admittance restarts on the drives'
-        reference instead: its state is set so that this cycle's setpoint
-        continues the extrapolation, ``x_cmd + v_cmd stall`` one period on,
-        with the commanded velocity. Paths and perturbation profiles stay
-        indexed by time: the drive's extrapolation already followed them.
-        """
-        if self.mode is Mode.ADMITTANCE:
-            lead = self.admittance.lead_s
-            self.admittance.reset(self.x_cmd + self.v_cmd * (stall - lead), self.v_cmd.copy())
-            if self.lead_bands is not None:
-                self.lead_bands.reset(self.f)
-
-    def _rejoin_path(self, t: float, stall: float, x: np.ndarray, v: np.ndarray) -> None:
-        """Start a bumpless return to the path after a cycle ``stall`` s late.
-
-        During the stall the drives extrapolated their last setpoint at the
-        commanded velocity (:mod:`hapticlab.model.setpoint`); the path, indexed
-        by time, curved away from that line by ``a stall^2 / 2`` (0.6 mm and
-        70 mm/s for a 34 ms stall at 1 m/s^2). Commanding the path's row at once
-        would make the drives close that gap within one interpolation period:
-        hundreds of N on the force sensor and a speed spike, a safety trip.
-        Instead the setpoints carry the offset from the path, starting at the
-        drives' extrapolated reference one period on and its velocity, and
-        fading to zero over :data:`REJOIN_S` with the drive's own quintic.
-        """
-        ex = self.x_cmd + self.v_cmd * (stall + self.period) - x
-        ev = self.v_cmd - v
-        segments = []
-        for p, w in zip(ex.tolist(), ev.tolist(), strict=True):
-            start = (t, 0.0, p, w, 0.0, 0.0, 0.0, 0.0, p, w, 0.0)
-            segments.append(quintic_segment(start, t, REJOIN_S, 0.0, 0.0))
-        self._rejoin = (segments[0], segments[1])
-
-    def _rejoined(self, t: float, x: np.ndarray, v: np.ndarray) -> None:
-        """The path's row ``x``, ``v`` plus the fading offset of :meth:`_rejoin_path`."""
-        s1, s2 = self._rejoin
-        o1, w1, _ = reference_state(s1, t)
-        o2, w2, _ = reference_state(s2, t)
-        self.x_cmd[0], self.x_cmd[1] = x[0] + o1, x[1] + o2
-        self.v_cmd[0], self.v_cmd[1] = v[0] + w1, v[1] + w2
-        if t >= s1[0] + s1[1]:
-            self._rejoin = None
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:

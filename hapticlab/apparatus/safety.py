@@ -282,7 +282,7 @@ class SafetySupervisor:
                 bool(admittance),
             )
             if code >= 0:  # every limit holds: the watchdogs' verdict
-                return self._stale(code, t, cycle, sensor_counter)
+                return self.stale_trip(code, t, cycle, sensor_counter)
         # a limit failed: name it
         for axis, fault in enumerate(stage_faults):
             if fault is not None:
@@ -317,10 +317,11 @@ class SafetySupervisor:
         code = watchdog_update_of(
             self.watch, t, float(sensor_counter), float(s1), float(s2), lim.stale_after_s
         )
-        return self._stale(code, t, cycle, sensor_counter)
+        return self.stale_trip(code, t, cycle, sensor_counter)
 
-    def _stale(self, code: int, t: float, cycle: int, sensor_counter: int) -> SafetyTrip | None:
-        """The trip of :func:`watchdog_update`'s ``code`` (None for 0)."""
+    def stale_trip(self, code: int, t: float, cycle: int, sensor_counter: int) -> SafetyTrip | None:
+        """The trip of :func:`watchdog_update`'s ``code`` (None for 0) at clock time ``t``
+        (s) in ``cycle``."""
         if code == 0:
             return None
         if code == STALE_SENSOR:
