@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import yaml
 
+from hapticlab.apparatus import manipulandum
 from hapticlab.apparatus.exercise import ReachingExercise
 from hapticlab.apparatus.manipulandum import (
     RECORD_CHANNELS,
-    Manipulandum,
     Mode,
     manipulandum_from_rig,
 )
@@ -78,7 +78,7 @@ def scripted_rig(clock):
 def reach_with(stalls: dict[int, float], restart: bool = True, monkeypatch=None):
     clock = ScriptedRealTimeClock(stalls)
     if not restart:
-        monkeypatch.setattr(Manipulandum, "_restart_after_stall", lambda self, stall: None)
+        monkeypatch.setattr(manipulandum, "RESTART_AFTER_STALL", False)
     with scripted_rig(clock) as (rig, m, recorder, sink):
         exercise = ReachingExercise.on_rig(m, rig, duration_s=2.5)
         timing = ControlLoop(clock, 1000.0).run(exercise)
@@ -106,7 +106,7 @@ def move_with(stalls: dict[int, float], rejoin: bool = True, monkeypatch=None):
     """A 0.1 m minimum-jerk move in position mode on the scripted real-time clock."""
     clock = ScriptedRealTimeClock(stalls)
     if not rejoin:
-        monkeypatch.setattr(Manipulandum, "_rejoin_path", lambda self, t, stall, x, v: None)
+        monkeypatch.setattr(manipulandum, "MAX_REJOIN_STALL_S", -1.0)  # never rejoin
     with scripted_rig(clock) as (_, m, recorder, sink):
         m.move_to(m.x + np.array([0.0, 0.1]))
 

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from hapticlab.apparatus.admittance import ramp_lead, zoh_step
-from hapticlab.apparatus.safety import limits_and_watchdogs
+from hapticlab.apparatus.safety import STORE_SIZE, limits_and_watchdogs
 from hapticlab.model.setpoint import quintic_segment, reference_state
 
 # the modes (hapticlab.apparatus.manipulandum.Mode)
@@ -31,18 +31,16 @@ DISABLED, HOLD, POSITION, ADMITTANCE, TRIPPED, STOPPED = 0, 1, 2, 3, 4, 5
 # ---------------------------------------------------------------------- the sample's row
 ROW_T, ROW_X, ROW_V, ROW_X_CMD, ROW_V_CMD, ROW_WRENCH, ROW_U_PERT = 0, 1, 3, 5, 7, 9, 15
 """Offsets of t, x (2), v (2), x_cmd (2), v_cmd (2), wrench (6) and u_pert (2) in the row."""
+ROW_MODE, ROW_COUNTER = 17, 18
+"""Offsets of the mode and the sensor counter in the row."""
 
 # ---------------------------------------------------------------------- the control buffer
 C_MODE = 0
 """The mode (an int)."""
 C_T, C_K = 1, 2
 """This cycle's time (s) and index (inputs)."""
-C_CHECK = 3
-"""1: run the supervisor's limits and watchdogs (no trip yet, no stage fault)."""
 C_STALL = 4
 """How late this cycle is beyond a period after the previous one, s (0: no stall)."""
-C_COUNTER, C_SATURATED, C_STAMP1, C_STAMP2 = 5, 6, 7, 8
-"""The sensor's counter and saturation flag, the stages' feedback timestamps (inputs)."""
 C_PERT_ON, C_PERT_I, C_PERT_T0, C_ONSET = 9, 10, 11, 12
 """A perturbation armed or running (1), the index of its next sample (-1: not fired),
 its start time (s), the cycle it fired in (-1: not yet)."""
@@ -59,7 +57,27 @@ rate (a setpoint delay), 1: the band-split lead, the rejoin's duration and the l
 stall that rejoins (s)."""
 C_TRIP_UNTIL = 48
 """After a trip, the time at which the stages are disabled (s)."""
-C_SIZE = 49
+C_RESTART = 49
+"""1: after a stall the admittance restarts on the drives' reference (0: it goes on as
+if no time had passed)."""
+C_HOLD, C_F = 50, 52
+"""The held position (2, m) and the loop's force (2, N: the measured force)."""
+C_SAFETY = 54
+"""The supervisor's store (:data:`hapticlab.apparatus.safety.STORE_SIZE` values: its
+limits, then its watchdogs)."""
+C_SIZE = C_SAFETY + STORE_SIZE
+
+# ---------------------------------------------------------------------- the matrices
+M_A_D, M_B_D, M_A_L, M_G0, M_G1, M_SIZE = 0, 16, 24, 40, 48, 56
+"""Offsets in the matrices' array: eq 26 over the cycle's hold ``A_d`` (4, 4) and ``B_d``
+(4, 2), the lead's ``A_L`` (4, 4), ``G0`` and ``G1`` (4, 2 each; with a force held,
+``A_L, G0`` are the plain lead's and ``G1`` unused), each row-major."""
+
+
+def pack_matrices(A_d, B_d, A_L, G0, G1) -> np.ndarray:
+    """The matrices' array of :func:`control_cycle` (offsets ``M_...``)."""
+    return np.concatenate([np.ravel(m) for m in (A_d, B_d, A_L, G0, G1)]).astype(float)
+
 
 # ---------------------------------------------------------------------- return codes
 F_MODE_HOLD = 1
@@ -80,37 +98,43 @@ LIMIT_FAILED = -1
 
 
 @njit(cache=True)
-def control_cycle(c, row, f, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, state, watch, lim):
-    """One cycle from the readings in ``row`` (x, v), ``f`` (the loop's force, N) and
-    ``c`` (counter, flags, stamps) to the command in ``row`` (x_cmd, v_cmd) and u_pert.
+def control_cycle(c, t, k, check, stall, counter, saturated, s1, s2, row, mats, path, pert, state):
+    """One cycle at time ``t`` (s), index ``k``, from the readings in ``row`` (x, v) and
+    ``c`` (the loop's force) to the command in ``row`` (x_cmd, v_cmd), u_pert and the
+    row's t, mode and sensor counter.
+
+    ``check``: run the supervisor's limits and watchdogs; ``stall``: s late (0: none);
+    ``counter``, ``saturated``: the sensor's; ``s1``, ``s2``: the stages' feedback
+    timestamps. ``mats``: the matrices (offsets ``M_...``); ``path``: the path's rows
+    ``[x1, x2, xd1, xd2]`` (N, 4); ``pert``: the perturbation force (P, 2) N;
+    ``state``: eq 26's state.
 
     Returns :data:`LIMIT_FAILED`, ``-(1 + code)`` for a stale watchdog
     (:func:`hapticlab.apparatus.safety.watchdog_update`'s code), both before anything
     else changed; otherwise the flags ``F_...`` (0: command the stages).
-
-    ``hold``: the held position (m); ``path_x``, ``path_v``: the path (N, 2);
-    ``pert``: the perturbation force (P, 2) N; ``A_d, B_d``: eq 26 over this cycle's
-    hold; ``A_L, G0, G1``: the lead's matrices (with the ramp) or ``A_L, G0`` the plain
-    lead's; ``state``: eq 26's state; ``watch``, ``lim``: the supervisor's watchdogs and
-    limits.
     """
-    t = c[C_T]
+    c[C_T] = t
+    c[C_K] = k
+    c[C_STALL] = stall
+    row[ROW_T] = t
+    row[ROW_COUNTER] = counter
     mode = int(c[C_MODE])
-    if c[C_CHECK] != 0.0:
+    row[ROW_MODE] = mode
+    if check:
         code = limits_and_watchdogs(
-            watch,
+            c[C_SAFETY + 8 : C_SAFETY + STORE_SIZE],
             t,
             row[ROW_X],
             row[ROW_X + 1],
             row[ROW_V],
             row[ROW_V + 1],
-            f[0],
-            f[1],
-            c[C_SATURATED] != 0.0,
-            c[C_COUNTER],
-            c[C_STAMP1],
-            c[C_STAMP2],
-            lim,
+            c[C_F],
+            c[C_F + 1],
+            saturated,
+            counter,
+            s1,
+            s2,
+            c[C_SAFETY : C_SAFETY + 8],
             mode == ADMITTANCE,
         )
         if code != 0:
@@ -118,7 +142,9 @@ def control_cycle(c, row, f, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, 
     rate = c[C_RATE]
     u = row[ROW_U_PERT : ROW_U_PERT + 2]
     perturbation_sample(c, row, u, pert, t, rate)
-    return command(c, row, f, u, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, state, lim)
+    flags = command(c, row, u, path, pert, mats, state)
+    row[ROW_MODE] = c[C_MODE]
+    return flags
 
 
 @njit(cache=True)
@@ -149,7 +175,7 @@ def perturbation_sample(c, row, u, pert, t, rate):
 
 
 @njit(cache=True)
-def command(c, row, f, u, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, state, lim):
+def command(c, row, u, path, pert, mats, state):
     """The setpoints of the mode into the row's x_cmd, v_cmd (see :func:`control_cycle`)."""
     t = c[C_T]
     mode = int(c[C_MODE])
@@ -158,7 +184,7 @@ def command(c, row, f, u, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, sta
     cmd = row[ROW_X_CMD : ROW_X_CMD + 4]  # x_cmd, v_cmd
     flags = 0
     if mode == ADMITTANCE:
-        if stall != 0.0:
+        if stall != 0.0 and c[C_RESTART] != 0.0:
             # bumpless restart: the drives followed their last setpoint extrapolated at
             # the commanded velocity; this cycle's setpoint continues it
             lead = c[C_LEAD]
@@ -167,7 +193,11 @@ def command(c, row, f, u, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, sta
             state[2] = cmd[2]
             state[3] = cmd[3]
             flags |= F_RESTARTED
-        force = f + u
+        A_d = mats[M_A_D:M_B_D].reshape((4, 4))
+        B_d = mats[M_B_D:M_A_L].reshape((4, 2))
+        A_L = mats[M_A_L:M_G0].reshape((4, 4))
+        G0 = mats[M_G0:M_G1].reshape((4, 2))
+        force = c[C_F : C_F + 2] + u
         state[:] = zoh_step(A_d, B_d, state, force)
         # the band-split lead leads the measured force through its bands (Python)
         led = u if c[C_BANDS] != 0.0 else force
@@ -178,36 +208,38 @@ def command(c, row, f, u, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, sta
                 force_rate = np.zeros(2)
             else:
                 force_rate = (pert[i] - u) * rate
+            G1 = mats[M_G1:M_SIZE].reshape((4, 2))
             s = ramp_lead(A_L, G0, G1, state, led, force_rate)
         else:
             s = zoh_step(A_L, G0, state, led)
         cmd[:] = s
         if c[C_BANDS] != 0.0:
             return flags | F_BANDS
+        lim = c[C_SAFETY : C_SAFETY + 4]  # the workspace box
         if not (lim[0] <= s[0] <= lim[1] and lim[2] <= s[1] <= lim[3]):
             return flags | F_WORKSPACE
         return flags
     if mode == POSITION:
         # rows are indexed by time, so a late cycle does not slow the path down
-        n = path_x.shape[0]
+        n = path.shape[0]
         p = int(c[C_PATH_I])
         if p == 0:
             c[C_PATH_T0] = t
         i = min(max(p, int(round((t - c[C_PATH_T0]) * rate))), n - 1)
         if stall != 0.0 and p != 0 and stall <= c[C_MAX_REJOIN]:
-            rejoin_path(c, cmd, t, stall, path_x[i], path_v[i])
+            rejoin_path(c, cmd, t, stall, path[i])
         if c[C_REJOIN] == 0.0:
-            cmd[0], cmd[1] = path_x[i, 0], path_x[i, 1]
-            cmd[2], cmd[3] = path_v[i, 0], path_v[i, 1]
+            for j in range(4):
+                cmd[j] = path[i, j]
         else:
-            rejoined(c, cmd, t, path_x[i], path_v[i])
+            rejoined(c, cmd, t, path[i])
         c[C_PATH_I] = i + 1
         if i + 1 >= n and c[C_REJOIN] == 0.0:
             c[C_MODE] = HOLD
             flags |= F_MODE_HOLD
         return flags
     if mode == HOLD or mode == TRIPPED:
-        cmd[0], cmd[1] = hold[0], hold[1]
+        cmd[0], cmd[1] = c[C_HOLD], c[C_HOLD + 1]
         cmd[2] = cmd[3] = 0.0
         if mode == TRIPPED and t >= c[C_TRIP_UNTIL]:
             return F_DISABLE
@@ -216,15 +248,15 @@ def command(c, row, f, u, hold, path_x, path_v, pert, A_d, B_d, A_L, G0, G1, sta
 
 
 @njit(cache=True)
-def rejoin_path(c, cmd, t, stall, x, v):
-    """Start a bumpless return to the path's row ``x``, ``v`` after a cycle ``stall`` s
+def rejoin_path(c, cmd, t, stall, xv):
+    """Start a bumpless return to the path's row ``xv`` (x, v) after a cycle ``stall`` s
     late: the setpoints carry the offset from the path, starting at the drives'
     extrapolated reference one period on and its velocity and fading to zero over
     ``c[C_REJOIN_S]`` with the drive's own quintic (:func:`quintic_segment`)."""
     T = c[C_REJOIN_S]
     for a in range(2):
-        p = cmd[a] + cmd[2 + a] * (stall + c[C_PERIOD]) - x[a]
-        w = cmd[2 + a] - v[a]
+        p = cmd[a] + cmd[2 + a] * (stall + c[C_PERIOD]) - xv[a]
+        w = cmd[2 + a] - xv[2 + a]
         seg = quintic_segment((t, 0.0, p, w, 0.0, 0.0, 0.0, 0.0, p, w, 0.0), t, T, 0.0, 0.0)
         o = C_SEG1 if a == 0 else C_SEG2
         for j in range(11):
@@ -233,13 +265,13 @@ def rejoin_path(c, cmd, t, stall, x, v):
 
 
 @njit(cache=True)
-def rejoined(c, cmd, t, x, v):
-    """The path's row ``x``, ``v`` plus the fading offset of :func:`rejoin_path`."""
+def rejoined(c, cmd, t, xv):
+    """The path's row ``xv`` (x, v) plus the fading offset of :func:`rejoin_path`."""
     s1 = c[C_SEG1 : C_SEG1 + 11]
     s2 = c[C_SEG2 : C_SEG2 + 11]
     o1, w1, _ = reference_state(s1, t)
     o2, w2, _ = reference_state(s2, t)
-    cmd[0], cmd[1] = x[0] + o1, x[1] + o2
-    cmd[2], cmd[3] = v[0] + w1, v[1] + w2
+    cmd[0], cmd[1] = xv[0] + o1, xv[1] + o2
+    cmd[2], cmd[3] = xv[2] + w1, xv[3] + w2
     if t >= s1[0] + s1[1]:
         c[C_REJOIN] = 0.0

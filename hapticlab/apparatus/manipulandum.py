@@ -29,7 +29,7 @@ import numpy as np
 from hapticlab.apparatus import control_cycle as cc
 from hapticlab.apparatus.admittance import AdmittanceModel, BandSplitLead
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
-from hapticlab.apparatus.safety import TRIP_CODES, SafetySupervisor, SafetyTrip
+from hapticlab.apparatus.safety import STORE_SIZE, TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
 from hapticlab.devices import DeviceError, ForceSensor, LifecycleState, ServoStage, fused_devices
 from hapticlab.session.quantise import FORCE_STEP, TORQUE_STEP, VELOCITY_STEP
@@ -83,11 +83,25 @@ if (
     _FIELDS["v_cmd"].start,
     _FIELDS["wrench"].start,
     _FIELDS["u_pert"].start,
-) != (cc.ROW_T, cc.ROW_X, cc.ROW_V, cc.ROW_X_CMD, cc.ROW_V_CMD, cc.ROW_WRENCH, cc.ROW_U_PERT):
+    _MODE,
+    _COUNTER,
+) != (
+    cc.ROW_T,
+    cc.ROW_X,
+    cc.ROW_V,
+    cc.ROW_X_CMD,
+    cc.ROW_V_CMD,
+    cc.ROW_WRENCH,
+    cc.ROW_U_PERT,
+    cc.ROW_MODE,
+    cc.ROW_COUNTER,
+):
     raise ImportError("RECORD_CHANNELS and the compiled cycle's row layout differ")
 
 _NO_ROWS = np.zeros((0, 2))
-"""The compiled cycle's path and perturbation when there is none."""
+"""The compiled cycle's perturbation when there is none."""
+_NO_PATH = np.zeros((0, 4))
+"""The compiled cycle's path when there is none."""
 
 CAPTURE_CHANNELS = ("t", "x", "f_sensor", "u_pert")
 
@@ -102,6 +116,11 @@ REJOIN_S = 0.1
 
 MAX_REJOIN_STALL_S = 0.5
 """Longer gaps are pauses between loop runs (the stages hold): no rejoin."""
+
+RESTART_AFTER_STALL = True
+"""After a stall the admittance restarts on the drives' extrapolated reference (False:
+it goes on as if no time had passed, which the stiff servo turns into a force spike;
+the counterfactual the tests compare with)."""
 
 
 class Manipulandum:
@@ -166,15 +185,18 @@ class Manipulandum:
             None if bands is None else BandSplitLead(self.admittance, bands, loop_force_delay)
         )
         """The band-split lead of the measured force (None: the plain lead)."""
-        self.supervisor = SafetySupervisor(safety, section.workspace)
         self._c = c = np.zeros(cc.C_SIZE)
         """The per-cycle state of :func:`~hapticlab.apparatus.control_cycle.control_cycle`
         (offsets ``C_...`` of :mod:`hapticlab.apparatus.control_cycle`)."""
+        self.supervisor = SafetySupervisor(
+            safety, section.workspace, c[cc.C_SAFETY : cc.C_SAFETY + STORE_SIZE]
+        )
         c[cc.C_RATE], c[cc.C_PERIOD] = self.rate_hz, self.period
         c[cc.C_LEAD] = self.admittance.lead_s
         c[cc.C_RAMP] = self.setpoint_delay_s > 0.0
         c[cc.C_BANDS] = self.lead_bands is not None
         c[cc.C_REJOIN_S], c[cc.C_MAX_REJOIN] = REJOIN_S, MAX_REJOIN_STALL_S
+        c[cc.C_RESTART] = RESTART_AFTER_STALL
         c[cc.C_TRIP_UNTIL] = math.inf
         c[cc.C_ONSET] = -1.0
         # the lead's matrices: with the perturbation's rate over a setpoint delay, else
@@ -184,6 +206,8 @@ class Manipulandum:
             if self.setpoint_delay_s > 0.0
             else (*self.admittance.lead_matrices(), self.admittance.B_d)
         )
+        self._mats = cc.pack_matrices(self.admittance.A_d, self.admittance.B_d, *self._lead)
+        """The matrices of the compiled cycle with the period's hold."""
         self._pert_rows = _NO_ROWS
         self._mode = Mode.DISABLED
         self.trip: SafetyTrip | None = None
@@ -193,7 +217,8 @@ class Manipulandum:
         self._sample = row = np.zeros(_WIDTH)
         self.x = row[_FIELDS["x"]]
         self.v = row[_FIELDS["v"]]
-        self.f = np.zeros(2)
+        self.f = c[cc.C_F : cc.C_F + 2]
+        """The loop's force (N): the measured force of the handle on the sensor."""
         self.x_cmd = row[_FIELDS["x_cmd"]]
         self.v_cmd = row[_FIELDS["v_cmd"]]
         self._cmd = row[_FIELDS["x_cmd"].start : _FIELDS["v_cmd"].stop]
@@ -212,7 +237,9 @@ class Manipulandum:
         self._saturated = False
         self._stamps = [0.0, 0.0]
         self._faults: list[str | None] = [None, None]
-        self._hold = np.zeros(2)
+        self._hold = c[cc.C_HOLD : cc.C_HOLD + 2]
+        self._path = _NO_PATH
+        """The path's rows ``[x1, x2, xd1, xd2]`` (N, 4)."""
         self._path_x: np.ndarray | None = None
         self._path_v: np.ndarray | None = None
         self._capture: dict[str, np.ndarray] | None = None
@@ -310,7 +337,10 @@ class Manipulandum:
 
     def _set_path(self, x: np.ndarray, v: np.ndarray) -> None:
         """Follow ``x``, ``v`` from the next cycle (no rejoin in progress), then hold."""
-        self._path_x, self._path_v = np.ascontiguousarray(x), np.ascontiguousarray(v)
+        path = np.empty((x.shape[0], 4))
+        path[:, :2] = x
+        path[:, 2:] = v
+        self._path, self._path_x, self._path_v = path, path[:, :2], path[:, 2:]
         self._c[cc.C_PATH_I] = 0.0
         self._c[cc.C_REJOIN] = 0.0
         self._hold[:] = x[-1]
@@ -489,34 +519,33 @@ class Manipulandum:
             code = self._flags(code, t)
         if not code & (cc.F_DISABLE | cc.F_NO_COMMAND):
             self._send(t)
+        row = self._sample  # the compiled cycle wrote t, the mode and the counter
+        if row[_MODE] != self._mode:  # a trip or a disable after it
+            row[_MODE] = self._mode
         self._record(t)
         return True
 
     def _control(self, t: float, k: int, check: bool) -> int:
         """:func:`~hapticlab.apparatus.control_cycle.control_cycle` of this cycle."""
-        c = self._c
-        c[cc.C_T], c[cc.C_K], c[cc.C_CHECK], c[cc.C_STALL] = t, k, check, self._stall
-        c[cc.C_COUNTER], c[cc.C_SATURATED] = self.sensor_counter, self._saturated
-        c[cc.C_STAMP1], c[cc.C_STAMP2] = self._stamps
-        A_d, B_d = self.admittance.hold_matrices(self._dt)
-        A_L, G0, G1 = self._lead
-        path_x = self._path_x
+        adm = self.admittance
+        A_d, B_d = adm.hold_matrices(self._dt)
+        mats = self._mats if A_d is adm.A_d else cc.pack_matrices(A_d, B_d, *self._lead)
+        s1, s2 = self._stamps
         return cc.control_cycle(
-            c,
+            self._c,
+            t,
+            k,
+            check,
+            self._stall,
+            self.sensor_counter,
+            self._saturated,
+            s1,
+            s2,
             self._sample,
-            self.f,
-            self._hold,
-            _NO_ROWS if path_x is None else path_x,
-            _NO_ROWS if path_x is None else self._path_v,
+            mats,
+            self._path,
             self._pert_rows,
-            A_d,
-            B_d,
-            A_L,
-            G0,
-            G1,
-            self.admittance.state,
-            self.supervisor.watch,
-            self.supervisor.limit_values,
+            adm.state,
         )
 
     def _check(self, t: float, k: int) -> None:
@@ -662,11 +691,9 @@ class Manipulandum:
 
     def _record(self, t: float) -> None:
         if self.recorder is not None:
-            row = self._sample  # x, v, x_cmd, v_cmd, wrench and u_pert are its views
-            row[_T] = t
-            row[_MODE] = int(self.mode)
-            row[_COUNTER] = self.sensor_counter
-            self.recorder.write_packed(row)
+            # x, v, x_cmd, v_cmd, wrench and u_pert are views of the row; step wrote t,
+            # the mode and the counter
+            self.recorder.write_packed(self._sample)
         cap = self._capture
         if cap is not None and self._capture_n < cap["t"].shape[0]:
             i = self._capture_n

@@ -39,6 +39,9 @@ from numba.extending import register_jitable
 
 from hapticlab.apparatus.config import SafetySection
 
+STORE_SIZE = 14
+"""Values of a supervisor's store: the limits (8, :attr:`SafetySupervisor.limit_values`),
+then the watchdogs' state (6, :attr:`SafetySupervisor.watch`)."""
 W_COUNTER, W_COUNTER_SINCE, W_STAMP, W_SINCE = 0, 1, 2, 4
 """Offsets in the watchdogs' state: the sensor counter last seen and since when, the
 two stages' feedback timestamps last seen (2) and since when (2)."""
@@ -176,15 +179,22 @@ class SafetySupervisor:
     limits : SafetySection
     workspace : ((float, float), (float, float))
         Allowed handle box per axis, m (apparatus frame).
+    store : (STORE_SIZE,) float64 array, optional
+        Where the limits and the watchdogs' state live (default: an array of its own;
+        the manipulandum passes a part of its control buffer).
     """
 
-    def __init__(self, limits: SafetySection, workspace: tuple) -> None:
+    def __init__(
+        self, limits: SafetySection, workspace: tuple, store: np.ndarray | None = None
+    ) -> None:
         self.limits = limits
         self.lo = np.array([workspace[0][0], workspace[1][0]], dtype=float)
         self.hi = np.array([workspace[0][1], workspace[1][1]], dtype=float)
         self._lo1, self._lo2 = float(self.lo[0]), float(self.lo[1])
         self._hi1, self._hi2 = float(self.hi[0]), float(self.hi[1])
-        self.limit_values = np.array(
+        self.store = np.zeros(STORE_SIZE) if store is None else store
+        self.limit_values = self.store[:8]
+        self.limit_values[:] = np.array(
             [
                 self._lo1,
                 self._hi1,
@@ -199,7 +209,8 @@ class SafetySupervisor:
         )
         """``[lo1, hi1, lo2, hi2, speed_limit, admittance_speed_limit, force_limit,
         stale_after_s]`` (m, m/s, N, s) for the compiled checks."""
-        self.watch = np.array([np.nan, 0.0, np.nan, np.nan, 0.0, 0.0])
+        self.watch = self.store[8:]
+        self.watch[:] = (np.nan, 0.0, np.nan, np.nan, 0.0, 0.0)
         """The watchdogs' state (:data:`W_COUNTER`, ...; NaN: not seen since the reset)."""
         limits_and_watchdogs_of(
             self.watch.copy(),
