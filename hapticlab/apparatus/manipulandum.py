@@ -209,7 +209,7 @@ class Manipulandum:
         self._mats = cc.pack_matrices(self.admittance.A_d, self.admittance.B_d, *self._lead)
         """The matrices of the compiled cycle with the period's hold."""
         self._pert_rows = _NO_ROWS
-        self._mode = Mode.DISABLED
+        self.mode = Mode.DISABLED
         self.trip: SafetyTrip | None = None
         self.cycle = -1
         # measured state (apparatus frame) and commands, reused every cycle: views of
@@ -258,7 +258,8 @@ class Manipulandum:
     @mode.setter
     def mode(self, mode: Mode) -> None:
         self._mode = mode
-        self._c[cc.C_MODE] = mode
+        self._mode_value = value = int(mode)
+        self._c[cc.C_MODE] = value
 
     @property
     def perturbation_onset(self) -> int | None:
@@ -520,8 +521,8 @@ class Manipulandum:
         if not code & (cc.F_DISABLE | cc.F_NO_COMMAND):
             self._send(t)
         row = self._sample  # the compiled cycle wrote t, the mode and the counter
-        if row[_MODE] != self._mode:  # a trip or a disable after it
-            row[_MODE] = self._mode
+        if row[_MODE] != self._mode_value:  # a trip or a disable after it
+            row[_MODE] = self._mode_value
         self._record(t)
         return True
 
@@ -569,7 +570,7 @@ class Manipulandum:
         """Act on the compiled cycle's flags (``F_...``); returns them, with
         ``F_WORKSPACE`` added when the band-split command leaves the workspace."""
         if code & cc.F_MODE_HOLD:
-            self._mode = Mode.HOLD  # the path ended
+            self.mode = Mode.HOLD  # the path ended
         bands = self.lead_bands
         if code & cc.F_RESTARTED and bands is not None:
             bands.reset(self.f)
