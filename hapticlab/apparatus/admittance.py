@@ -16,18 +16,17 @@ with ``A_d = expm(A T)``, ``B_d = int_0^T expm(A t) dt B`` (computed once by
 one matrix exponential of the augmented matrix), so the rendered dynamics do
 not depend on the loop rate.
 
-The per-cycle products are compiled (numba, cached): :func:`zoh_step` is the one
-implementation of the discrete eq 26 and of its plain lead, :func:`ramp_lead` of the
-lead with the perturbation's rate; the manipulandum's compiled control cycle
-(:mod:`hapticlab.apparatus.control_cycle`) calls them too. Their matrix products are
-``np.dot``, which numba hands to the same BLAS ``gemv`` as NumPy, so they give the
-same bits as NumPy's products.
+:func:`zoh_step` is the one implementation of the discrete eq 26 and of its plain lead,
+:func:`ramp_lead` of the lead with the perturbation's rate: plain NumPy for
+:class:`AdmittanceModel`, compiled into the manipulandum's control cycle
+(:mod:`hapticlab.apparatus.control_cycle`, ``register_jitable``). Their matrix products
+are ``np.dot``, which numba hands to the same BLAS ``gemv`` as NumPy, so compiled and
+in Python they give the same bits.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numba.extending import register_jitable
 from scipy import signal
 from scipy.linalg import expm
@@ -45,18 +44,6 @@ def ramp_lead(A_L, G0, G1, state, force, force_rate):
     """``e^{AL} s + G0 f + G1 df/dt``: the state a lead ahead with a force ramp (see
     :meth:`AdmittanceModel.lead_ramp`), a new array."""
     return np.dot(A_L, state) + np.dot(G0, force) + np.dot(G1, force_rate)
-
-
-@njit(cache=True)
-def zoh_step_of(A_d, B_d, state, force):
-    """:func:`zoh_step` for a caller in Python."""
-    return zoh_step(A_d, B_d, state, force)
-
-
-@njit(cache=True)
-def ramp_lead_of(A_L, G0, G1, state, force, force_rate):
-    """:func:`ramp_lead` for a caller in Python."""
-    return ramp_lead(A_L, G0, G1, state, force, force_rate)
 
 
 class AdmittanceModel:
@@ -99,11 +86,6 @@ class AdmittanceModel:
         self._half = self.discretise(self.lead_s)
         self.state = np.zeros(4)
         """Reference ``[x1, x2, xd1, xd2]`` in m and m/s (apparatus frame)."""
-        # numba compiles (or loads from its cache) on the first call: now, not in the
-        # first admittance cycle
-        z2, z4 = np.zeros(2), np.zeros(4)
-        zoh_step_of(self.A_d, self.B_d, z4, z2)
-        ramp_lead_of(self.A_d, self.B_d, self.B_d, z4, z2, z2)
 
     def reset(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Start the reference at ``position`` (m) and ``velocity`` (m/s, default rest)."""
@@ -135,7 +117,7 @@ class AdmittanceModel:
         with ``force_rate = 0`` this is :meth:`lead`.
         """
         A_L, G0, G1 = self.ramp_matrices()
-        return ramp_lead_of(A_L, G0, G1, self.state, np.asarray(force, float), force_rate)
+        return ramp_lead(A_L, G0, G1, self.state, np.asarray(force, float), force_rate)
 
     _ramp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -149,7 +131,7 @@ class AdmittanceModel:
         perturbation's frequencies (docs/emulators.md, "Measured").
         """
         A_h, B_h = self.lead_matrices()
-        return zoh_step_of(A_h, B_h, self.state, np.asarray(force, float))
+        return zoh_step(A_h, B_h, self.state, np.asarray(force, float))
 
     _half: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -161,7 +143,7 @@ class AdmittanceModel:
         behind the handle (the stages would then pull it back).
         """
         A_d, B_d = self.hold_matrices(dt)
-        self.state = zoh_step_of(A_d, B_d, self.state, np.asarray(force, float))
+        self.state = zoh_step(A_d, B_d, self.state, np.asarray(force, float))
         return self.state
 
     def hold_matrices(self, dt: float | None) -> tuple[np.ndarray, np.ndarray]:

@@ -13,13 +13,16 @@ its return code.
 
 The manipulandum's per-cycle state lives in one float64 array, the *control buffer*
 (offsets ``C_...``), and the recorded sample in its row (offsets ``ROW_...``, the
-order of :data:`hapticlab.apparatus.manipulandum.RECORD_CHANNELS`).
+order of :data:`hapticlab.apparatus.manipulandum.RECORD_CHANNELS`). Only
+:func:`control_cycle` is compiled on its own; the functions it calls are compiled into
+it (``register_jitable``), which keeps numba's first compilation short.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from hapticlab.apparatus.admittance import ramp_lead, zoh_step
 from hapticlab.apparatus.safety import STORE_SIZE, limits_and_watchdogs
@@ -147,7 +150,7 @@ def control_cycle(c, t, k, check, stall, counter, saturated, s1, s2, row, mats, 
     return flags
 
 
-@njit(cache=True)
+@register_jitable
 def perturbation_sample(c, row, u, pert, t, rate):
     """u_pert of this cycle (N): the armed profile's row, indexed by time since it fired
     (a late cycle does not stretch it); it fires at once, or at the first cycle whose
@@ -174,7 +177,7 @@ def perturbation_sample(c, row, u, pert, t, rate):
         c[C_PERT_ON] = 0.0
 
 
-@njit(cache=True)
+@register_jitable
 def command(c, row, u, path, pert, mats, state):
     """The setpoints of the mode into the row's x_cmd, v_cmd (see :func:`control_cycle`)."""
     t = c[C_T]
@@ -247,7 +250,7 @@ def command(c, row, u, path, pert, mats, state):
     return F_NO_COMMAND
 
 
-@njit(cache=True)
+@register_jitable
 def rejoin_path(c, cmd, t, stall, xv):
     """Start a bumpless return to the path's row ``xv`` (x, v) after a cycle ``stall`` s
     late: the setpoints carry the offset from the path, starting at the drives'
@@ -264,7 +267,7 @@ def rejoin_path(c, cmd, t, stall, xv):
     c[C_REJOIN] = 1.0
 
 
-@njit(cache=True)
+@register_jitable
 def rejoined(c, cmd, t, xv):
     """The path's row ``xv`` (x, v) plus the fading offset of :func:`rejoin_path`."""
     s1 = c[C_SEG1 : C_SEG1 + 11]

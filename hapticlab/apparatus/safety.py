@@ -23,9 +23,11 @@ device raised), ``motion_capture`` (markers lost or no frames during a trial,
 ``markers_lost_after_s``) and ``operator``.
 
 The limits of a cycle (:func:`limits_hold`) and the watchdogs (:func:`watchdog_update`)
-are compiled functions, shared by :meth:`SafetySupervisor.check` and the manipulandum's
-compiled control cycle (:mod:`hapticlab.apparatus.control_cycle`); the watchdogs' state
-is one float64 array (:attr:`SafetySupervisor.watch`, NaN for "not seen yet").
+are one implementation for two callers: the manipulandum's compiled control cycle
+(:mod:`hapticlab.apparatus.control_cycle`, which numba compiles them into) and
+:meth:`SafetySupervisor.check` (plain Python); the watchdogs' state is one float64 array
+(:attr:`SafetySupervisor.watch`, NaN for "not seen yet"). Compiled and in Python the
+speed and force ``hypot`` may differ in the last bit, which matters only at a limit.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from numba import njit
 from numba.extending import register_jitable
 
 from hapticlab.apparatus.config import SafetySection
@@ -112,22 +113,6 @@ def limits_and_watchdogs(
     ):
         return -1
     return watchdog_update(watch, t, counter, s1, s2, limits[7])
-
-
-@njit(cache=True)
-def watchdog_update_of(watch, t, counter, s1, s2, stale_after):
-    """:func:`watchdog_update` for a caller in Python."""
-    return watchdog_update(watch, t, counter, s1, s2, stale_after)
-
-
-@njit(cache=True)
-def limits_and_watchdogs_of(
-    watch, t, x1, x2, v1, v2, f1, f2, saturated, counter, s1, s2, limits, admittance
-):
-    """:func:`limits_and_watchdogs` for a caller in Python."""
-    return limits_and_watchdogs(
-        watch, t, x1, x2, v1, v2, f1, f2, saturated, counter, s1, s2, limits, admittance
-    )
 
 
 TRIP_CODES = (
@@ -212,22 +197,6 @@ class SafetySupervisor:
         self.watch = self.store[8:]
         self.watch[:] = (np.nan, 0.0, np.nan, np.nan, 0.0, 0.0)
         """The watchdogs' state (:data:`W_COUNTER`, ...; NaN: not seen since the reset)."""
-        limits_and_watchdogs_of(
-            self.watch.copy(),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            False,
-            0.0,
-            0.0,
-            0.0,
-            self.limit_values,
-            False,
-        )  # numba compiles (or loads) it now, not in the first cycle
 
     def inside(self, x1: float, x2: float) -> bool:
         """True when the position (m, apparatus frame) lies inside the workspace box."""
@@ -276,7 +245,7 @@ class SafetySupervisor:
         lim = self.limits
         s1, s2 = stage_stamps
         if stage_faults[0] is None and stage_faults[1] is None:
-            code = limits_and_watchdogs_of(
+            code = limits_and_watchdogs(
                 self.watch,
                 t,
                 float(x[0]),
@@ -325,7 +294,7 @@ class SafetySupervisor:
             return SafetyTrip("saturation", "force sensor saturated", t, cycle)
         # every limit holds after all (the compiled hypot and Python's may differ in
         # the last bit at a limit): the watchdogs decide
-        code = watchdog_update_of(
+        code = watchdog_update(
             self.watch, t, float(sensor_counter), float(s1), float(s2), lim.stale_after_s
         )
         return self.stale_trip(code, t, cycle, sensor_counter)
