@@ -27,16 +27,19 @@ p50 and p99 over every cycle of the run, from the file's loop timing) of both.
 wall second for each participant, the servo on (both stages hold the
 handle, the arm holds its posture) and off (the arm reaches with the free
 handle), and the cost of the first run, in a fresh process,
-with numba's cache empty (it compiles the kernel) and filled (it loads it).
+with numba's cache empty (it compiles the kernel and the manipulandum's control cycle)
+and filled (it loads them).
 
 ``--cycles N`` runs ``N`` control cycles of the manipulandum on the simulated rig,
 the stages holding and then ``N`` more in admittance mode (the arm holding its
 posture; the recorder writing into a sink that drops the chunks), and prints
-the loop thread's CPU time per cycle: a workload for an instruction count, which a shared machine's load does
-not change, e.g. ``valgrind --tool=cachegrind --cache-sim=no`` of ``--cycles 500``
-and ``--cycles 2500``: the difference of the two "I refs" over 4000 is the
-instructions of one cycle (run each twice: the first run under valgrind compiles
-the kernel for valgrind's CPU).
+the loop thread's CPU time per cycle: a workload for an instruction count, which a
+shared machine's load does not change, e.g. ``valgrind --tool=cachegrind
+--cache-sim=no`` of ``--cycles 500`` and ``--cycles 2500``: the difference of the two
+"I refs" over 4000 is the instructions of one cycle. Set ``NUMBA_CPU_NAME=generic
+NUMBA_CPU_FEATURES=+sse2`` for the native warm-up run and both valgrind runs (so that
+valgrind's runs load numba's cache instead of compiling for valgrind's CPU) and
+``OPENBLAS_NUM_THREADS=1`` (an idle OpenBLAS thread's spinning counts otherwise).
 
 Usage:  python benchmarks/session.py [--repeats 1] [--protocol protocols/experiment.yaml]
         python benchmarks/session.py --quick [--repeats 3]
@@ -154,9 +157,17 @@ w = SimulatedWorld()
 t1 = time.perf_counter()
 w.enable_axis(0)
 w.advance_to(0.01)
-print(t1 - t, time.perf_counter() - t1)
+t2 = time.perf_counter()
+from hapticlab.apparatus.manipulandum import manipulandum_from_rig
+from hapticlab.rig import DEFAULT_RIG, Rig
+rig = Rig.load(DEFAULT_RIG)
+rig.bring_up()
+t3 = time.perf_counter()
+manipulandum_from_rig(rig)
+print(t1 - t, t2 - t1, time.perf_counter() - t3)
 """
-"""Import the world and build it, then run 10 ms with a servo on: the first-run cost."""
+"""Import the world and build it, then run 10 ms with a servo on, then build the default
+rig's manipulandum (its compiled control cycle): the first-run costs."""
 
 
 def world_speed(participant: str, servo: bool, seconds: float = 2.0) -> float:
@@ -177,9 +188,9 @@ def world_speed(participant: str, servo: bool, seconds: float = 2.0) -> float:
     return (w.step_index - k0) / (time.perf_counter() - wall)
 
 
-def first_run_s(cache_dir: str) -> tuple[float, float]:
+def first_run_s(cache_dir: str) -> tuple[float, float, float]:
     """Wall times of :data:`FIRST_RUN` in a fresh interpreter with numba's cache in
-    ``cache_dir``: import and build, the first 10 ms (s)."""
+    ``cache_dir``: import and build, the first 10 ms, the manipulandum (s)."""
     code = str(Path(hapticlab.__file__).resolve().parents[1])  # this process's code
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PYTHONPATH=code)
     out = subprocess.run(
@@ -187,8 +198,8 @@ def first_run_s(cache_dir: str) -> tuple[float, float]:
     )
     if out.returncode:
         raise SystemExit(out.stderr.strip().splitlines()[-1])
-    build, first = out.stdout.split()[-2:]
-    return float(build), float(first)
+    build, first, manipulandum = out.stdout.split()[-3:]
+    return float(build), float(first), float(manipulandum)
 
 
 def world_main(repeats: int) -> None:
@@ -207,7 +218,9 @@ def world_main(repeats: int) -> None:
     for name, runs in (("empty numba cache (compiles)", cold), ("filled cache", warm)):
         print(
             f"first run, {name}: import and build {statistics.median(r[0] for r in runs):.2f} s, "
-            f"first 10 ms {statistics.median(r[1] for r in runs):.2f} s (median of {repeats})"
+            f"first 10 ms {statistics.median(r[1] for r in runs):.2f} s, the manipulandum "
+            f"(its control cycle) {statistics.median(r[2] for r in runs):.2f} s "
+            f"(median of {repeats})"
         )
 
 
