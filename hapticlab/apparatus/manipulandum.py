@@ -636,7 +636,8 @@ class Manipulandum:
                 continue
             self.x[axis] = fb.position
             self.v[axis] = fb.velocity
-            self._stamps[axis] = fb.timestamp
+            # Python floats, ints and bools: the compiled cycle's argument types
+            self._stamps[axis] = float(fb.timestamp)
             if fb.fault is not None:
                 self._faults[axis] = fb.fault
         try:
@@ -653,8 +654,8 @@ class Manipulandum:
         # period gives the recorded wrench (the loop cannot take a delayed sample)
         self.wrench[:] = wrench if self._period_mean is None else self._period_mean()
         self.f[:] = wrench[:2]
-        self.sensor_counter = w.counter
-        self._saturated = w.saturated
+        self.sensor_counter = int(w.counter)
+        self._saturated = bool(w.saturated)
 
     def _trip_now(self, trip: SafetyTrip) -> None:
         if self.trip is not None:
