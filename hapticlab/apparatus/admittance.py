@@ -15,13 +15,35 @@ The force is held over one control period (zero-order hold); with state
 with ``A_d = expm(A T)``, ``B_d = int_0^T expm(A t) dt B`` (computed once by
 one matrix exponential of the augmented matrix), so the rendered dynamics do
 not depend on the loop rate.
+
+:func:`zoh_step` is the one implementation of the discrete eq 26 and of its plain lead,
+:func:`ramp_lead` of the lead with the perturbation's rate: plain NumPy for
+:class:`AdmittanceModel`, compiled into the manipulandum's control cycle
+(:mod:`hapticlab.apparatus.control_cycle`, ``register_jitable``). Their matrix products
+are ``np.dot``, which numba hands to the same BLAS ``gemv`` as NumPy, so compiled and
+in Python they give the same bits.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba.extending import register_jitable
 from scipy import signal
 from scipy.linalg import expm
+
+
+@register_jitable
+def zoh_step(A_d, B_d, state, force):
+    """``A_d s + B_d f``: eq 26 over one hold (or the state a lead ahead, with the lead's
+    matrices), a new array."""
+    return np.dot(A_d, state) + np.dot(B_d, force)
+
+
+@register_jitable
+def ramp_lead(A_L, G0, G1, state, force, force_rate):
+    """``e^{AL} s + G0 f + G1 df/dt``: the state a lead ahead with a force ramp (see
+    :meth:`AdmittanceModel.lead_ramp`), a new array."""
+    return np.dot(A_L, state) + np.dot(G0, force) + np.dot(G1, force_rate)
 
 
 class AdmittanceModel:
@@ -94,18 +116,8 @@ class AdmittanceModel:
         (holding it would put the reference off while the perturbation rises);
         with ``force_rate = 0`` this is :meth:`lead`.
         """
-        if self._ramp is None:
-            L = self.lead_s
-            aug = np.zeros((8, 8))
-            aug[:4, :4] = self._A * L
-            aug[:4, 4:6] = self._B * L
-            aug[4:6, 6:8] = np.eye(2) * L
-            E = expm(aug)
-            c = np.ascontiguousarray
-            self._ramp = (c(E[:4, :4]), c(E[:4, 4:6]), c(E[:4, 6:8]))
-        A_L, G0, G1 = self._ramp
-        # ndarray.dot: the same matrix-vector product as @ with less call overhead
-        return A_L.dot(self.state) + G0.dot(force) + G1.dot(force_rate)
+        A_L, G0, G1 = self.ramp_matrices()
+        return ramp_lead(A_L, G0, G1, self.state, np.asarray(force, float), force_rate)
 
     _ramp: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -118,10 +130,8 @@ class AdmittanceModel:
         show up as a damping error in the rendered admittance at the
         perturbation's frequencies (docs/emulators.md, "Measured").
         """
-        if self._half is None:
-            self._half = self.discretise(self.lead_s)
-        A_h, B_h = self._half
-        return A_h.dot(self.state) + B_h.dot(force)
+        A_h, B_h = self.lead_matrices()
+        return zoh_step(A_h, B_h, self.state, np.asarray(force, float))
 
     _half: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -132,12 +142,35 @@ class AdmittanceModel:
         really elapsed, so a stall of the loop does not leave the reference
         behind the handle (the stages would then pull it back).
         """
-        if dt is None or abs(dt - self.period) < 1e-6 * self.period:
-            A_d, B_d = self.A_d, self.B_d
-        else:
-            A_d, B_d = self.discretise(dt)
-        self.state = A_d.dot(self.state) + B_d.dot(force)
+        A_d, B_d = self.hold_matrices(dt)
+        self.state = zoh_step(A_d, B_d, self.state, np.asarray(force, float))
         return self.state
+
+    def hold_matrices(self, dt: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """``A_d, B_d`` of a hold of ``dt`` s (the period's, unless ``dt`` differs)."""
+        if dt is None or abs(dt - self.period) < 1e-6 * self.period:
+            return self.A_d, self.B_d
+        return self.discretise(dt)
+
+    def lead_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """``A_h, B_h``: the state :attr:`lead_s` ahead with the force held (:meth:`lead`)."""
+        if self._half is None:
+            self._half = self.discretise(self.lead_s)
+        return self._half
+
+    def ramp_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``A_L, G0, G1``: the state :attr:`lead_s` ahead with a force ramp
+        (:meth:`lead_ramp`)."""
+        if self._ramp is None:
+            L = self.lead_s
+            aug = np.zeros((8, 8))
+            aug[:4, :4] = self._A * L
+            aug[:4, 4:6] = self._B * L
+            aug[4:6, 6:8] = np.eye(2) * L
+            E = expm(aug)
+            c = np.ascontiguousarray
+            self._ramp = (c(E[:4, :4]), c(E[:4, 4:6]), c(E[:4, 6:8]))
+        return self._ramp
 
 
 def step_response(M: float, D: float, force: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
