@@ -223,9 +223,9 @@ def test_markers_lost_during_a_trial_trip_and_the_trial_is_run_again(small, tmp_
     holder = {}
     original = session_module._display
 
-    def capture(rig, display):
+    def capture(rig, display, loop=None):
         holder["rig"] = rig
-        return original(rig, display)
+        return original(rig, display, loop)
 
     monkeypatch.setattr(session_module, "_display", capture)
     result = run_session(
