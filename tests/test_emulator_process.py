@@ -182,3 +182,48 @@ def test_a_bus_on_another_port_than_the_process_is_refused():
     spec["buses"]["ft"]["options"]["port"] = 1
     with pytest.raises(ConfigError, match="port 1, the process serves socketcand_port"):
         Rig.from_text(yaml.safe_dump(spec, sort_keys=False))
+
+
+def host_of(text: str, **options):
+    """The emulator process's host of ``text``, built in this process (free ports)."""
+    from hapticlab.config import parse_yaml
+    from hapticlab.devices.emulators.process import EmulatorHost, EmulatorProcess
+    from hapticlab.rig import parse_rig
+
+    spec, sections, _, emulators = parse_rig(parse_yaml(text, "rig.yaml"))
+    (opts,) = [o for cls, o, _ in emulators.values() if cls is EmulatorProcess]
+    opts = opts.model_copy(update=options)
+    return EmulatorHost(spec.rate_hz, sections, dict(sections["buses"]), opts)
+
+
+def test_the_world_stands_at_time_0_until_the_masters_first_sync():
+    import can
+
+    from hapticlab.devices.emulators.process import SYNC_ID
+
+    host = host_of(rig_text())
+    try:
+        time.sleep(0.3)  # the world's thread ticks every ms; no SYNC yet
+        assert not host.world_started.is_set()
+        host.world.sync()
+        assert host.world.time == 0.0
+        port = host.ports["socketcand"]
+        with can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="motion") as bus:
+            bus.send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
+            assert host.world_started.wait(WAIT_S)
+            time.sleep(0.2)
+            host.world.sync()
+            assert 0.1 <= host.world.time < WAIT_S
+    finally:
+        host.close()
+
+
+def test_world_start_serve_runs_the_world_from_the_start():
+    host = host_of(rig_text(), world_start="serve")
+    try:
+        assert host.world_started.is_set()
+        time.sleep(0.2)
+        host.world.sync()
+        assert host.world.time >= 0.1
+    finally:
+        host.close()

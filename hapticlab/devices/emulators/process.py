@@ -92,6 +92,9 @@ WORLD_TICK_S = 1e-3
 thread), so an emulator's read never computes a long stretch of physics inside a bus
 callback (the world still advances lazily, to the exact time, on every read)."""
 
+SYNC_ID = 0x080
+"""CANopen SYNC's COB-ID (CiA 301): the master's first SYNC on a served bus starts the world."""
+
 PARTICIPANT_CALLS = ("reach", "hold", "follow", "truth")
 """What the master may ask of the simulated participant (``SimulatedParticipantDisplay``,
 the session's truth)."""
@@ -183,6 +186,13 @@ class EmulatorProcess:
         startup_timeout_s : float
             How long to wait for the process to serve (the world's kernel
             compiles on the first run after an install, about 8 s).
+        world_start : {"first_sync", "serve"}
+            When the world's time starts to run. ``first_sync`` (default): at
+            the master's first SYNC on a served bus, the start of its control
+            cycles, so the simulated participant does not drag the disabled,
+            free handle while the master starts (seconds on a busy machine);
+            until then the world stands at time 0. ``serve``: when the process
+            serves.
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -194,6 +204,7 @@ class EmulatorProcess:
         realtime: bool = True
         priority: integer(ge=1, le=99) = 70
         startup_timeout_s: real(gt=0.0, le=600.0) = 120.0
+        world_start: Literal["first_sync", "serve"] = "first_sync"
 
         @model_validator(mode="after")
         def _check_emulators(self):
@@ -492,6 +503,13 @@ class EmulatorHost:
     ) -> None:
         self.options = options
         self.clock = RealTimeClock()
+        self.world_started = threading.Event()
+        """Set when the world's time runs (``world_start``: the master's first SYNC)."""
+        if options.world_start == "first_sync":
+            # the emulators' GridClock reads a published cycle time: the world stands at 0
+            self.clock.publish_cycle(0.0)
+        else:
+            self.world_started.set()
         world_cls, simulation = _world_options(options.simulation)
         served = {n: b for n, b in buses.items() if b.interface == "socketcand"}
         port = options.socketcand_port if socketcand_port is None else socketcand_port
@@ -499,9 +517,10 @@ class EmulatorHost:
         own = {**sections, "simulation": simulation, "buses": dict(buses)}
         self.context = BackendContext(self.clock, "", float(rate_hz), own, {})
         for name, section in served.items():  # the emulators' networks sit on the hubs
-            self.context.shared[(EMULATOR_KEY, name)] = _HubNetwork(
-                self.server.hubs[section.channel]
-            )
+            hub_network = _HubNetwork(self.server.hubs[section.channel])
+            self.context.shared[(EMULATOR_KEY, name)] = hub_network
+            if not self.world_started.is_set():
+                hub_network.network.subscribe(SYNC_ID, self._on_first_sync)
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
         self.emulators: dict[str, Any] = self.context.emulators
@@ -522,6 +541,17 @@ class EmulatorHost:
         except BaseException:
             self.close()
             raise
+
+    def _on_first_sync(self, can_id: int, data, timestamp: float) -> None:
+        """A SYNC from the master (reader thread): at the first, the world's time starts at 0."""
+        if self.world_started.is_set():
+            return
+        with self.world.lock:
+            if self.world_started.is_set():
+                return
+            self.clock.origin = time.perf_counter()  # read nowhere while a cycle is published
+            self.clock.publish_cycle(None)
+            self.world_started.set()
 
     def _run_world(self) -> None:
         """The world's own schedule: advance to the present every :data:`WORLD_TICK_S`."""
@@ -586,6 +616,7 @@ class EmulatorHost:
 __all__ = [
     "PARTICIPANT_CALLS",
     "SWITCH_INTERVAL_S",
+    "SYNC_ID",
     "WORLD_TICK_S",
     "free_ports",
     "READY",
