@@ -1060,6 +1060,7 @@ def _emulator_process_from_spec(line: str):
 
 def cmd_emulators_serve(args: argparse.Namespace) -> int:
     """Serve a rig's emulators in this process until stdin ends (a rig's child) or a signal."""
+    import gc
     import signal
     import threading
 
@@ -1091,6 +1092,10 @@ def cmd_emulators_serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     host = EmulatorHost(rate, sections, buses, options, socketcand_port=port)
+    # the heap of the imports (scipy, numba: ~180 000 objects) out of the collector's
+    # reach: a full collection of it holds the GIL 130-175 ms, no drive answers a SYNC
+    gc.collect()
+    gc.freeze()
     try:
         print(f"{READY} {json.dumps(host.ready)}", flush=True)
         if status is not None:

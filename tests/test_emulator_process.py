@@ -196,10 +196,9 @@ def host_of(text: str, **options):
     return EmulatorHost(spec.rate_hz, sections, dict(sections["buses"]), opts)
 
 
-def test_the_world_stands_at_time_0_until_the_masters_first_sync():
+@pytest.mark.parametrize("can_id", [0x000, 0x080], ids=["nmt", "sync"])
+def test_the_world_stands_at_time_0_until_the_masters_first_nmt_or_sync(can_id):
     import can
-
-    from hapticlab.devices.emulators.process import SYNC_ID
 
     host = host_of(rig_text())
     try:
@@ -209,7 +208,8 @@ def test_the_world_stands_at_time_0_until_the_masters_first_sync():
         assert host.world.time == 0.0
         port = host.ports["socketcand"]
         with can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="motion") as bus:
-            bus.send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
+            data = b"\x01\x00" if can_id == 0 else b""  # NMT: start all nodes
+            bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
             assert host.world_started.wait(WAIT_S)
             time.sleep(0.2)
             host.world.sync()

@@ -92,8 +92,9 @@ WORLD_TICK_S = 1e-3
 thread), so an emulator's read never computes a long stretch of physics inside a bus
 callback (the world still advances lazily, to the exact time, on every read)."""
 
-SYNC_ID = 0x080
-"""CANopen SYNC's COB-ID (CiA 301): the master's first SYNC on a served bus starts the world."""
+START_IDS = (0x000, 0x080)
+"""COB-IDs of CANopen's NMT command and SYNC (CiA 301): the master's first NMT command (its
+bring-up starts the nodes) or SYNC on a served bus starts the world's time."""
 
 PARTICIPANT_CALLS = ("reach", "hold", "follow", "truth")
 """What the master may ask of the simulated participant (``SimulatedParticipantDisplay``,
@@ -188,10 +189,11 @@ class EmulatorProcess:
             compiles on the first run after an install, about 8 s).
         world_start : {"first_sync", "serve"}
             When the world's time starts to run. ``first_sync`` (default): at
-            the master's first SYNC on a served bus, the start of its control
-            cycles, so the simulated participant does not drag the disabled,
-            free handle while the master starts (seconds on a busy machine);
-            until then the world stands at time 0. ``serve``: when the process
+            the master's first NMT command or SYNC on a served bus (its
+            bring-up starts the nodes, then its control cycles run), so the
+            simulated participant does not drag the disabled, free handle
+            while the master starts (seconds on a busy machine); until then
+            the world stands at time 0. ``serve``: when the process
             serves.
         """
 
@@ -504,7 +506,7 @@ class EmulatorHost:
         self.options = options
         self.clock = RealTimeClock()
         self.world_started = threading.Event()
-        """Set when the world's time runs (``world_start``: the master's first SYNC)."""
+        """Set when the world's time runs (``world_start``: the master's first NMT or SYNC)."""
         if options.world_start == "first_sync":
             # the emulators' GridClock reads a published cycle time: the world stands at 0
             self.clock.publish_cycle(0.0)
@@ -520,7 +522,8 @@ class EmulatorHost:
             hub_network = _HubNetwork(self.server.hubs[section.channel])
             self.context.shared[(EMULATOR_KEY, name)] = hub_network
             if not self.world_started.is_set():
-                hub_network.network.subscribe(SYNC_ID, self._on_first_sync)
+                for can_id in START_IDS:
+                    hub_network.network.subscribe(can_id, self._on_start)
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
         self.emulators: dict[str, Any] = self.context.emulators
@@ -542,8 +545,9 @@ class EmulatorHost:
             self.close()
             raise
 
-    def _on_first_sync(self, can_id: int, data, timestamp: float) -> None:
-        """A SYNC from the master (reader thread): at the first, the world's time starts at 0."""
+    def _on_start(self, can_id: int, data, timestamp: float) -> None:
+        """An NMT command or SYNC from the master (reader thread): at the first, the world's
+        time starts at 0."""
         if self.world_started.is_set():
             return
         with self.world.lock:
@@ -616,7 +620,7 @@ class EmulatorHost:
 __all__ = [
     "PARTICIPANT_CALLS",
     "SWITCH_INTERVAL_S",
-    "SYNC_ID",
+    "START_IDS",
     "WORLD_TICK_S",
     "free_ports",
     "READY",
