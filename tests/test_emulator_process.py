@@ -17,7 +17,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
@@ -228,21 +227,3 @@ def test_world_start_serve_runs_the_world_from_the_start():
         assert host.world.time >= 0.1
     finally:
         host.close()
-
-
-def drift_of_the_free_handle(participant_start: str) -> float:
-    """How far (m) the disabled handle moves in the world's first 1.5 s, no cue given."""
-    host = host_of(rig_text(), world_start="serve", participant_start=participant_start)
-    try:
-        assert host.world.participant.mode == participant_start
-        with host.world.lock:
-            x0 = host.world.present().position
-            host.world.advance_to(host.world.time + 1.5)
-            return float(np.hypot(*(host.world.present().position - x0)))
-    finally:
-        host.close()
-
-
-def test_the_participant_holds_the_free_handle_still_until_the_first_cue():
-    held, followed = drift_of_the_free_handle("hold"), drift_of_the_free_handle("follow")
-    assert held < 0.01 < followed  # 4.6 mm vs 21 mm (seed 0)

@@ -195,14 +195,6 @@ class EmulatorProcess:
             while the master starts (seconds on a busy machine); until then
             the world stands at time 0. ``serve``: when the process
             serves.
-        participant_start : {"hold", "follow"}
-            The simulated participant's intention until the master's first cue.
-            ``hold`` (default): it holds the hand where it starts (intrinsic
-            impedance, no voluntary pull), so the disabled, free handle stays at
-            rest through the master's bring-up, arm measurement and tare and a
-            drive that enables stops no moving handle (a drift of ~1 cm/s in
-            1.5 s of ``follow`` gave a 120-136 N spike at the first enable).
-            ``follow``: compliant, as the simulated world starts.
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -215,7 +207,6 @@ class EmulatorProcess:
         priority: integer(ge=1, le=99) = 70
         startup_timeout_s: real(gt=0.0, le=600.0) = 120.0
         world_start: Literal["first_sync", "serve"] = "first_sync"
-        participant_start: Literal["hold", "follow"] = "hold"
 
         @model_validator(mode="after")
         def _check_emulators(self):
@@ -535,10 +526,6 @@ class EmulatorHost:
                     hub_network.network.subscribe(can_id, self._on_start)
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
-        participant = getattr(self.world, "participant", None)
-        if participant is not None and options.participant_start == "hold":
-            with self.world.lock:  # until the first cue: hold the hand where it starts
-                participant.hold(self.world.present().position)
         self.emulators: dict[str, Any] = self.context.emulators
         self._stop = threading.Event()
         self._world_thread = threading.Thread(target=self._run_world, name="world", daemon=True)
