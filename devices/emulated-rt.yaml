@@ -56,12 +56,13 @@ emulators:
         drive_x1:
           kind: cia402_drive
           bus: motion
-          # a master silent for 50 ms (50 periods): quick stop, the stage holds
-          options: {node_id: 1, axis: 0, sync_timeout_periods: 50}
+          # a master silent for 0.5 s (500 periods): quick stop, the stage holds (50 quick-stopped
+          # the drives in the first trial: the loop process sends no SYNC during some calls)
+          options: {node_id: 1, axis: 0, sync_timeout_periods: 500}
         drive_x2:
           kind: cia402_drive
           bus: motion
-          options: {node_id: 2, axis: 1, sync_timeout_periods: 50}
+          options: {node_id: 2, axis: 1, sync_timeout_periods: 500}
         jr3:
           kind: jr3
           bus: ft

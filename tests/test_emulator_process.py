@@ -17,6 +17,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -117,7 +118,7 @@ def test_a_silent_master_finds_its_drive_quick_stopped(rig):
     for _ in range(5):
         x1.read()
         rig.clock.sleep(1e-3)
-    time.sleep(1.0)  # 20 timeouts of the file's 50 ms
+    time.sleep(1.0)  # 2 timeouts of the file's 0.5 s
     bus = rig.context.shared[("can_bus", "motion")]
     word = int.from_bytes(bus.network[1].sdo.upload(co.STATUSWORD, 0), "little")
     mask, value = co.STATES["QUICK STOP ACTIVE"]
@@ -225,5 +226,43 @@ def test_world_start_serve_runs_the_world_from_the_start():
         time.sleep(0.2)
         host.world.sync()
         assert host.world.time >= 0.1
+    finally:
+        host.close()
+
+
+def drift_of_the_free_handle(participant_start: str) -> float:
+    """How far (m) the disabled handle moves in the world's first 1.5 s, no cue given."""
+    host = host_of(rig_text(), world_start="serve", participant_start=participant_start)
+    try:
+        assert host.world.participant.mode == participant_start
+        with host.world.lock:
+            x0 = host.world.present().position
+            host.world.advance_to(host.world.time + 1.5)
+            return float(np.hypot(*(host.world.present().position - x0)))
+    finally:
+        host.close()
+
+
+def test_the_participant_holds_the_free_handle_still_until_the_first_sync():
+    held, followed = drift_of_the_free_handle("hold"), drift_of_the_free_handle("follow")
+    assert held < 0.01 < followed  # 4.6 mm vs 21 mm (seed 0)
+
+
+def test_the_first_sync_lets_a_holding_participant_follow():
+    import can
+
+    host = host_of(rig_text())
+    try:
+        port = host.ports["socketcand"]
+        with can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="motion") as bus:
+            bus.send(can.Message(arbitration_id=0x000, data=b"\x01\x00", is_extended_id=False))
+            assert host.world_started.wait(WAIT_S)
+            time.sleep(0.3)
+            assert host.world.participant.mode == "hold"  # NMT starts the world, not the arm
+            bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+            deadline = time.monotonic() + WAIT_S
+            while host.world.participant.mode == "hold" and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert host.world.participant.mode == "follow"
     finally:
         host.close()

@@ -195,6 +195,15 @@ class EmulatorProcess:
             while the master starts (seconds on a busy machine); until then
             the world stands at time 0. ``serve``: when the process
             serves.
+        participant_start : {"hold", "follow"}
+            The simulated participant until the master's first SYNC (its first
+            enable: the bring-up sends none). ``hold`` (default): it holds the hand
+            where it starts (intrinsic impedance, no voluntary pull), then follows
+            (compliant), as the simulated world's participant from its time 0;
+            so the free handle is at rest when the drives enable after the
+            master's arm measurement and prompts (after 1.5 s of ``follow`` it
+            moved at ~57 mm/s, and stopping it gave a 120-283 N spike at the
+            first enable). ``follow``: compliant from the start.
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -207,6 +216,7 @@ class EmulatorProcess:
         priority: integer(ge=1, le=99) = 70
         startup_timeout_s: real(gt=0.0, le=600.0) = 120.0
         world_start: Literal["first_sync", "serve"] = "first_sync"
+        participant_start: Literal["hold", "follow"] = "hold"
 
         @model_validator(mode="after")
         def _check_emulators(self):
@@ -521,11 +531,16 @@ class EmulatorHost:
         for name, section in served.items():  # the emulators' networks sit on the hubs
             hub_network = _HubNetwork(self.server.hubs[section.channel])
             self.context.shared[(EMULATOR_KEY, name)] = hub_network
-            if not self.world_started.is_set():
-                for can_id in START_IDS:
-                    hub_network.network.subscribe(can_id, self._on_start)
+            for can_id in START_IDS:
+                hub_network.network.subscribe(can_id, self._on_start)
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
+        self._holding = getattr(self.world, "participant", None) is not None and (
+            options.participant_start == "hold"
+        )
+        if self._holding:
+            with self.world.lock:  # until the first SYNC: hold the hand where it starts
+                self.world.participant.hold(self.world.present().position)
         self.emulators: dict[str, Any] = self.context.emulators
         self._stop = threading.Event()
         self._world_thread = threading.Thread(target=self._run_world, name="world", daemon=True)
@@ -547,15 +562,19 @@ class EmulatorHost:
 
     def _on_start(self, can_id: int, data, timestamp: float) -> None:
         """An NMT command or SYNC from the master (reader thread): at the first, the world's
-        time starts at 0."""
-        if self.world_started.is_set():
+        time starts at 0; at the first SYNC a holding participant starts to follow."""
+        sync = can_id == START_IDS[1]
+        if self.world_started.is_set() and not (sync and self._holding):
             return
         with self.world.lock:
-            if self.world_started.is_set():
-                return
-            self.clock.origin = time.perf_counter()  # read nowhere while a cycle is published
-            self.clock.publish_cycle(None)
-            self.world_started.set()
+            if not self.world_started.is_set():
+                self.clock.origin = time.perf_counter()  # read nowhere while a cycle is published
+                self.clock.publish_cycle(None)
+                self.world_started.set()
+            if sync and self._holding:
+                self._holding = False
+                if self.world.participant.mode == "hold":  # no cue came first
+                    self.world.participant.follow()
 
     def _run_world(self) -> None:
         """The world's own schedule: advance to the present every :data:`WORLD_TICK_S`."""
