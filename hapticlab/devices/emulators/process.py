@@ -92,6 +92,10 @@ WORLD_TICK_S = 1e-3
 thread), so an emulator's read never computes a long stretch of physics inside a bus
 callback (the world still advances lazily, to the exact time, on every read)."""
 
+START_IDS = (0x000, 0x080)
+"""COB-IDs of CANopen's NMT command and SYNC (CiA 301): the master's first NMT command (its
+bring-up starts the nodes) or SYNC on a served bus starts the world's time."""
+
 PARTICIPANT_CALLS = ("reach", "hold", "follow", "truth")
 """What the master may ask of the simulated participant (``SimulatedParticipantDisplay``,
 the session's truth)."""
@@ -183,6 +187,23 @@ class EmulatorProcess:
         startup_timeout_s : float
             How long to wait for the process to serve (the world's kernel
             compiles on the first run after an install, about 8 s).
+        world_start : {"first_sync", "serve"}
+            When the world's time starts to run. ``first_sync`` (default): at
+            the master's first NMT command or SYNC on a served bus (its
+            bring-up starts the nodes, then its control cycles run), so the
+            simulated participant does not drag the disabled, free handle
+            while the master starts (seconds on a busy machine); until then
+            the world stands at time 0. ``serve``: when the process
+            serves.
+        participant_start : {"hold", "follow"}
+            The simulated participant until the master's first SYNC (its first
+            enable: the bring-up sends none). ``hold`` (default): it holds the hand
+            where it starts (intrinsic impedance, no voluntary pull), then follows
+            (compliant), as the simulated world's participant from its time 0;
+            so the free handle is at rest when the drives enable after the
+            master's arm measurement and prompts (after 1.5 s of ``follow`` it
+            moved at ~57 mm/s, and stopping it gave a 120-283 N spike at the
+            first enable). ``follow``: compliant from the start.
         """
 
         model_config = ConfigDict(extra="forbid", frozen=True)
@@ -194,6 +215,8 @@ class EmulatorProcess:
         realtime: bool = True
         priority: integer(ge=1, le=99) = 70
         startup_timeout_s: real(gt=0.0, le=600.0) = 120.0
+        world_start: Literal["first_sync", "serve"] = "first_sync"
+        participant_start: Literal["hold", "follow"] = "hold"
 
         @model_validator(mode="after")
         def _check_emulators(self):
@@ -492,6 +515,13 @@ class EmulatorHost:
     ) -> None:
         self.options = options
         self.clock = RealTimeClock()
+        self.world_started = threading.Event()
+        """Set when the world's time runs (``world_start``: the master's first NMT or SYNC)."""
+        if options.world_start == "first_sync":
+            # the emulators' GridClock reads a published cycle time: the world stands at 0
+            self.clock.publish_cycle(0.0)
+        else:
+            self.world_started.set()
         world_cls, simulation = _world_options(options.simulation)
         served = {n: b for n, b in buses.items() if b.interface == "socketcand"}
         port = options.socketcand_port if socketcand_port is None else socketcand_port
@@ -499,11 +529,18 @@ class EmulatorHost:
         own = {**sections, "simulation": simulation, "buses": dict(buses)}
         self.context = BackendContext(self.clock, "", float(rate_hz), own, {})
         for name, section in served.items():  # the emulators' networks sit on the hubs
-            self.context.shared[(EMULATOR_KEY, name)] = _HubNetwork(
-                self.server.hubs[section.channel]
-            )
+            hub_network = _HubNetwork(self.server.hubs[section.channel])
+            self.context.shared[(EMULATOR_KEY, name)] = hub_network
+            for can_id in START_IDS:
+                hub_network.network.subscribe(can_id, self._on_start)
         self.world = world_cls.from_context(grid_context(self.context))
         self.context.world = self.world
+        self._holding = getattr(self.world, "participant", None) is not None and (
+            options.participant_start == "hold"
+        )
+        if self._holding:
+            with self.world.lock:  # until the first SYNC: hold the hand where it starts
+                self.world.participant.hold(self.world.present().position)
         self.emulators: dict[str, Any] = self.context.emulators
         self._stop = threading.Event()
         self._world_thread = threading.Thread(target=self._run_world, name="world", daemon=True)
@@ -522,6 +559,22 @@ class EmulatorHost:
         except BaseException:
             self.close()
             raise
+
+    def _on_start(self, can_id: int, data, timestamp: float) -> None:
+        """An NMT command or SYNC from the master (reader thread): at the first, the world's
+        time starts at 0; at the first SYNC a holding participant starts to follow."""
+        sync = can_id == START_IDS[1]
+        if self.world_started.is_set() and not (sync and self._holding):
+            return
+        with self.world.lock:
+            if not self.world_started.is_set():
+                self.clock.origin = time.perf_counter()  # read nowhere while a cycle is published
+                self.clock.publish_cycle(None)
+                self.world_started.set()
+            if sync and self._holding:
+                self._holding = False
+                if self.world.participant.mode == "hold":  # no cue came first
+                    self.world.participant.follow()
 
     def _run_world(self) -> None:
         """The world's own schedule: advance to the present every :data:`WORLD_TICK_S`."""
@@ -586,6 +639,7 @@ class EmulatorHost:
 __all__ = [
     "PARTICIPANT_CALLS",
     "SWITCH_INTERVAL_S",
+    "START_IDS",
     "WORLD_TICK_S",
     "free_ports",
     "READY",
