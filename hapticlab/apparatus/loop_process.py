@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hapticlab.apparatus.capture import TrialCapture
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Manipulandum, Mode
 from hapticlab.apparatus.safety import TRIP_CODES, SafetyTrip
@@ -491,8 +492,7 @@ class ManipulandumProxy:
         self.last_path_seq = 0
         """Seq of the last :meth:`follow_path` or :meth:`move_to` command."""
         self._applied: dict[int, tuple[int, float, int]] = {}
-        self._capture: dict[str, np.ndarray] | None = None
-        self._capture_n = 0
+        self._capture = TrialCapture()
         self._event = np.zeros((), dtype=EVENT)
         self._dead: str | None = None
         o = _OFFSETS
@@ -528,30 +528,19 @@ class ManipulandumProxy:
     # ------------------------------------------------------------------ capture (local)
     def capture_begin(self, max_samples: int) -> None:
         """Start copying t, x, f_sensor, u_pert of the following samples."""
-        self._capture = {
-            "t": np.zeros(max_samples),
-            "x": np.zeros((max_samples, 2)),
-            "f_sensor": np.zeros((max_samples, 2)),
-            "u_pert": np.zeros((max_samples, 2)),
-        }
-        self._capture_n = 0
+        self._capture.begin(max_samples)
 
     def capture_end(self) -> dict[str, np.ndarray]:
         """The captured samples since :meth:`capture_begin`."""
-        if self._capture is None:
-            raise RuntimeError("no capture in progress")
-        n = self._capture_n
-        out = {k: v[:n] for k, v in self._capture.items()}
-        self._capture = None
-        return out
+        return self._capture.end()
 
     @property
     def capture_count(self) -> int:
-        return self._capture_n
+        return self._capture.count
 
     @property
     def capture_full(self) -> bool:
-        return self._capture is not None and self._capture_n >= self._capture["t"].shape[0]
+        return self._capture.full
 
     # ------------------------------------------------------------------ commands
     def _require_enabled(self, action: str) -> None:
@@ -796,8 +785,7 @@ class ManipulandumProxy:
             self._trips = trips
             self._read_events()
         acked = int(s["acked"])
-        cap = self._capture
-        index = self._capture_n
+        index = self._capture.count
         if acked != self._acked:
             for seq in (self.last_path_seq,):
                 if self._acked < seq <= acked:
@@ -805,12 +793,7 @@ class ManipulandumProxy:
             self._acked = acked
             if len(self.events):
                 self._read_events()
-        if cap is not None and index < cap["t"].shape[0]:
-            cap["t"][index] = t
-            cap["x"][index] = self.x
-            cap["f_sensor"][index] = row[self._fx]
-            cap["u_pert"][index] = self.u_pert
-            self._capture_n = index + 1
+        self._capture.append(t, self.x, row[self._fx], self.u_pert)
 
     def _read_events(self) -> None:
         e = self._event

@@ -28,6 +28,7 @@ import numpy as np
 
 from hapticlab.apparatus import control_cycle as cc
 from hapticlab.apparatus.admittance import AdmittanceModel, BandSplitLead
+from hapticlab.apparatus.capture import TrialCapture
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import STORE_SIZE, TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
@@ -242,8 +243,7 @@ class Manipulandum:
         """The path's rows ``[x1, x2, xd1, xd2]`` (N, 4)."""
         self._path_x: np.ndarray | None = None
         self._path_v: np.ndarray | None = None
-        self._capture: dict[str, np.ndarray] | None = None
-        self._capture_n = 0
+        self._capture = TrialCapture()
         self._t_prev: float | None = None
         self._dt = self.period
         self._stall = 0.0
@@ -461,31 +461,20 @@ class Manipulandum:
     # ------------------------------------------------------------------ capture
     def capture_begin(self, max_samples: int) -> None:
         """Start copying t, x, f_sensor, u_pert of the following cycles into fresh buffers."""
-        self._capture = {
-            "t": np.zeros(max_samples),
-            "x": np.zeros((max_samples, 2)),
-            "f_sensor": np.zeros((max_samples, 2)),
-            "u_pert": np.zeros((max_samples, 2)),
-        }
-        self._capture_n = 0
+        self._capture.begin(max_samples)
 
     def capture_end(self) -> dict[str, np.ndarray]:
         """The captured samples since :meth:`capture_begin` (views trimmed to the count)."""
-        if self._capture is None:
-            raise RuntimeError("no capture in progress")
-        n = self._capture_n
-        out = {k: v[:n] for k, v in self._capture.items()}
-        self._capture = None
-        return out
+        return self._capture.end()
 
     @property
     def capture_count(self) -> int:
         """Samples captured since :meth:`capture_begin` (the index of the next one)."""
-        return self._capture_n
+        return self._capture.count
 
     @property
     def capture_full(self) -> bool:
-        return self._capture is not None and self._capture_n >= self._capture["t"].shape[0]
+        return self._capture.full
 
     # ------------------------------------------------------------------ the cycle
     def step(self, k: int, t: float) -> bool:
@@ -696,14 +685,7 @@ class Manipulandum:
             # x, v, x_cmd, v_cmd, wrench and u_pert are views of the row; step wrote t,
             # the mode and the counter
             self.recorder.write_packed(self._sample)
-        cap = self._capture
-        if cap is not None and self._capture_n < cap["t"].shape[0]:
-            i = self._capture_n
-            cap["t"][i] = t
-            cap["x"][i] = self.x
-            cap["f_sensor"][i] = self._f_recorded
-            cap["u_pert"][i] = self.u_pert
-            self._capture_n = i + 1
+        self._capture.append(t, self.x, self._f_recorded, self.u_pert)
 
 
 def manipulandum_from_rig(rig, recorder: SampleRecorder | None = None) -> Manipulandum:
