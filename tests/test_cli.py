@@ -148,3 +148,10 @@ def test_demo_with_an_unknown_method_is_one_line(capsys):
         "hapticlab: error: --methods: unknown isolation method 'magic'; "
         "allowed: 'fji', 'rfji', 'afji', 'mfji', 'gom', 'erd', 'twin', 'jfit'"
     )
+
+
+def test_python_dash_m_hapticlab_is_the_command():
+    done = subprocess.run(
+        [sys.executable, "-m", "hapticlab", "--version"], capture_output=True, text=True
+    )
+    assert done.returncode == 0 and done.stdout.startswith("hapticlab ")

@@ -1,0 +1,7 @@
+"""``python -m hapticlab``: the ``hapticlab`` command (:func:`hapticlab.cli.main`)."""
+
+import sys
+
+from hapticlab.cli import main
+
+sys.exit(main())
