@@ -59,3 +59,28 @@ class TrialCapture:
             buffers["f_sensor"][i] = f_sensor
             buffers["u_pert"][i] = u_pert
             self.count = i + 1
+
+
+class CapturesTrials:
+    """The capture methods of a manipulandum (the in-process one and the loop process's
+    proxy), over the :class:`TrialCapture` in ``self._capture``."""
+
+    _capture: TrialCapture
+
+    def capture_begin(self, max_samples: int) -> None:
+        """Start copying t, x, f_sensor, u_pert of the following cycles into fresh buffers."""
+        self._capture.begin(max_samples)
+
+    def capture_end(self) -> dict[str, np.ndarray]:
+        """The captured samples since :meth:`capture_begin` (views trimmed to the count)."""
+        return self._capture.end()
+
+    @property
+    def capture_count(self) -> int:
+        """Samples captured since :meth:`capture_begin` (the index of the next one)."""
+        return self._capture.count
+
+    @property
+    def capture_full(self) -> bool:
+        """The capture's buffers are full."""
+        return self._capture.full

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hapticlab.apparatus.capture import TrialCapture
+from hapticlab.apparatus.capture import CapturesTrials, TrialCapture
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.manipulandum import RECORD_CHANNELS, Manipulandum, Mode
 from hapticlab.apparatus.safety import TRIP_CODES, SafetyTrip
@@ -423,7 +423,7 @@ enough for a busy machine, short enough that the drives' own SYNC watchdog and t
 notice come within the same fraction of a second."""
 
 
-class ManipulandumProxy:
+class ManipulandumProxy(CapturesTrials):
     """The manipulandum of a loop process, seen from the main process.
 
     It has the methods and state :class:`~hapticlab.protocols.runner.ExperimentRunner`
@@ -524,23 +524,6 @@ class ManipulandumProxy:
     def applied(self, seq: int) -> tuple[int, float, int] | None:
         """(cycle, t, capture index) of the sample at which command ``seq`` took effect."""
         return self._applied.get(seq)
-
-    # ------------------------------------------------------------------ capture (local)
-    def capture_begin(self, max_samples: int) -> None:
-        """Start copying t, x, f_sensor, u_pert of the following samples."""
-        self._capture.begin(max_samples)
-
-    def capture_end(self) -> dict[str, np.ndarray]:
-        """The captured samples since :meth:`capture_begin`."""
-        return self._capture.end()
-
-    @property
-    def capture_count(self) -> int:
-        return self._capture.count
-
-    @property
-    def capture_full(self) -> bool:
-        return self._capture.full
 
     # ------------------------------------------------------------------ commands
     def _require_enabled(self, action: str) -> None:

@@ -28,7 +28,7 @@ import numpy as np
 
 from hapticlab.apparatus import control_cycle as cc
 from hapticlab.apparatus.admittance import AdmittanceModel, BandSplitLead
-from hapticlab.apparatus.capture import TrialCapture
+from hapticlab.apparatus.capture import CapturesTrials, TrialCapture
 from hapticlab.apparatus.config import ApparatusSection, SafetySection
 from hapticlab.apparatus.safety import STORE_SIZE, TRIP_CODES, SafetySupervisor, SafetyTrip
 from hapticlab.clock import Clock
@@ -124,7 +124,7 @@ it goes on as if no time had passed, which the stiff servo turns into a force sp
 the counterfactual the tests compare with)."""
 
 
-class Manipulandum:
+class Manipulandum(CapturesTrials):
     """The apparatus of paper section 2.4.1 behind one control-cycle method.
 
     Parameters
@@ -457,24 +457,6 @@ class Manipulandum:
     def emergency_stop(self, message: str = "stop requested by the operator") -> None:
         """Trip now (code ``operator``): hold, then disable."""
         self._trip_now(SafetyTrip("operator", message, self.clock.now(), self.cycle))
-
-    # ------------------------------------------------------------------ capture
-    def capture_begin(self, max_samples: int) -> None:
-        """Start copying t, x, f_sensor, u_pert of the following cycles into fresh buffers."""
-        self._capture.begin(max_samples)
-
-    def capture_end(self) -> dict[str, np.ndarray]:
-        """The captured samples since :meth:`capture_begin` (views trimmed to the count)."""
-        return self._capture.end()
-
-    @property
-    def capture_count(self) -> int:
-        """Samples captured since :meth:`capture_begin` (the index of the next one)."""
-        return self._capture.count
-
-    @property
-    def capture_full(self) -> bool:
-        return self._capture.full
 
     # ------------------------------------------------------------------ the cycle
     def step(self, k: int, t: float) -> bool:
