@@ -172,9 +172,9 @@ def test_ctrl_c_twice_stops_motion_and_ends_a_resumable_session(tiny, tmp_path):
     at = term.expect("Ctrl-C: pausing", at)
     term.ctrl_c()
     at = term.expect("Session stopped by operator (Ctrl-C twice: motion stopped): ", at)
-    # the trial in progress at the first Ctrl-C may end before the second one lands
-    done = re.match(r"([12]) trials completed, 0 attempts aborted, (\d) left", term.text[at:])
-    assert done is not None and int(done[1]) + int(done[2]) == 3, term.text[at : at + 80]
+    # the second Ctrl-C aborts the trial in progress, or lands after it ended
+    done = re.match(r"([12]) trials completed, ([01]) attempts aborted, (\d) left", term.text[at:])
+    assert done is not None and int(done[1]) + int(done[3]) == 3, term.text[at : at + 80]
     at = term.expect("Continue with: hapticlab run --resume", at)
     assert term.wait() == 1
     assert "Traceback" not in term.text and "Clear the trip" not in term.text
@@ -182,7 +182,7 @@ def test_ctrl_c_twice_stops_motion_and_ends_a_resumable_session(tiny, tmp_path):
     with h5py.File(path, "r") as f:
         assert f.attrs["run_status"] == "stopped by operator"
     result = run_session(None, None, None, resume=path, operator=AutoOperator())
-    assert result.summary.status == "completed" and result.summary.completed == int(done[2])
+    assert result.summary.status == "completed" and result.summary.completed == int(done[3])
 
 
 def test_ctrl_c_during_start_up_is_one_line_and_leaves_no_file(tiny, tmp_path):
