@@ -770,9 +770,9 @@ class ManipulandumProxy(CapturesTrials):
         acked = int(s["acked"])
         index = self._capture.count
         if acked != self._acked:
-            for seq in (self.last_path_seq,):
-                if self._acked < seq <= acked:
-                    self._applied[seq] = (cycle, t, index)
+            seq = self.last_path_seq
+            if self._acked < seq <= acked:
+                self._applied[seq] = (cycle, t, index)
             self._acked = acked
             if len(self.events):
                 self._read_events()
